@@ -1,0 +1,126 @@
+import cv2
+import numpy as np
+import pytest
+
+from tracker import camera_info
+from tracker.camera import CameraModel
+from tracker.errors import InputError
+
+K = np.array([[812.5, 0.0, 319.2], [0.0, 808.1, 241.7], [0.0, 0.0, 1.0]])
+D = np.array([-0.31, 0.12, 0.0012, -0.0009, -0.021])
+
+
+@pytest.fixture
+def cam():
+    return CameraModel(K=K, D=D, width=640, height=480, name="test")
+
+
+def test_project_matches_opencv(cam):
+    rng = np.random.default_rng(0)
+    P = np.c_[rng.uniform(-0.3, 0.3, (500, 2)), rng.uniform(0.4, 1.5, 500)]
+    ours = cam.project(P)
+    ref, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K, D)
+    assert np.max(np.abs(ours - ref.reshape(-1, 2))) < 1e-9
+
+
+def test_undistort_matches_opencv_and_truth(cam):
+    rng = np.random.default_rng(1)
+    xn = rng.uniform(-0.4, 0.4, (500, 2))
+    px = cam.normalized_to_pixels(xn)
+    ours = cam.undistort(px)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-16)
+    ref = cv2.undistortPoints(px.reshape(-1, 1, 2), K, D, criteria=crit).reshape(-1, 2)
+    assert np.max(np.abs(ours - ref)) < 1e-9
+    assert np.max(np.abs(ours - xn)) < 1e-9
+
+
+def test_undistort_without_distortion_is_exact():
+    cam = CameraModel(K=K, width=640, height=480)
+    xn = np.array([[0.1, -0.2], [0.0, 0.0]])
+    assert np.allclose(cam.undistort(cam.normalized_to_pixels(xn)), xn, atol=1e-15)
+
+
+def test_rays_are_unit_and_shapes_kept(cam):
+    px = np.array([[[100.0, 50.0], [320.0, 240.0]]])
+    r = cam.rays(px)
+    assert r.shape == (1, 2, 3)
+    assert np.allclose(np.linalg.norm(r, axis=-1), 1.0)
+
+
+def test_pixel_centre_convention():
+    cam = CameraModel.ideal(500.0, 640, 480)
+    # The optical axis hits the middle of the image: between pixels 319 and 320.
+    assert np.allclose(cam.project([[0.0, 0.0, 1.0]]), [[319.5, 239.5]])
+
+
+def test_camera_info_round_trip(tmp_path, cam):
+    path = tmp_path / "cam.yaml"
+    camera_info.save(path, cam)
+    back = camera_info.load(path)
+    assert np.array_equal(back.K, cam.K) and np.array_equal(back.D, cam.D)
+    assert (back.width, back.height, back.name) == (640, 480, "test")
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+ROS_FILE = """\
+image_width: 640
+image_height: 480
+camera_name: narrow_stereo
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [812.5, 0.0, 319.2,
+         0.0, 808.1, 241.7, 0.0, 0.0, 1.0]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [-0.31, 0.12, 0.0012, -0.0009, -0.021]
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [812.5, 0, 319.2, 0, 0, 808.1, 241.7, 0, 0, 0, 1, 0]
+"""
+
+
+def test_reads_a_ros_file():
+    cam = camera_info.loads(ROS_FILE, "ros.yaml")
+    assert cam.name == "narrow_stereo"
+    assert cam.K[1, 1] == 808.1 and cam.D[4] == -0.021
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda s: s.replace("image_width: 640\n", ""), "image_width"),
+        (lambda s: s.replace("image_height: 480", "image_height: -3"), "image_height"),
+        (lambda s: s.replace("plumb_bob", "equidistant"), "distortion_model"),
+        (
+            lambda s: s.replace("  data: [-0.31, 0.12, 0.0012, -0.0009, -0.021]", "  data: [1, 2]"),
+            "distortion_coefficients",
+        ),
+        (lambda s: s.replace("0.0, 0.0, 1.0]", "0.0, 1.0]"), "camera_matrix"),
+        (lambda s: s.replace("812.5, 0.0, 319.2", "x, 0.0, 319.2"), "camera_matrix"),
+        (lambda s: s.replace("cols: 4", "cols: 3"), "projection_matrix"),
+        (lambda s: s + "  bad: [indent\n", "YAML"),
+    ],
+)
+def test_bad_files_name_the_field(edit, field):
+    with pytest.raises(InputError) as e:
+        camera_info.loads(edit(ROS_FILE), "cam.yaml")
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("cam.yaml: ") and field in msg
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        camera_info.load(tmp_path / "nope.yaml")
+
+
+def test_skew_is_rejected():
+    with pytest.raises(InputError, match="skew"):
+        camera_info.loads(ROS_FILE.replace("812.5, 0.0, 319.2", "812.5, 0.5, 319.2"), "c.yaml")

@@ -1,0 +1,253 @@
+"""`tracker bench p3p`: this project's P3P solvers against OpenCV's, on the same problems.
+
+Two problem sets, fixed seed:
+  (a) the Lambda Twist protocol (Persson & Nordberg 2018): uniform random rotation, unit
+      translation, image points uniform in [-1, 1]², depths uniform in [0.1, 100];
+  (b) the tool triangle (5 cm base × 4 cm height) at 0.4–0.8 m, tilt 0–60°, anywhere in a
+      640×480 image at f = 800 px.
+Noiseless, so the ground truth is an exact solution; "missed" means no returned solution
+within 1e-6 (Σ|R − R_gt| + Σ|t − t_gt|, the protocol's error).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from tracker import p3p
+from tracker.transforms import R_from_rotvec, rotation_angle
+
+TRIANGLE = np.array([[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]])
+
+
+@dataclass
+class Problems:
+    name: str
+    X: np.ndarray  # (N, 3, 3) object points
+    m: np.ndarray  # (N, 3, 2) normalised image points
+    R: np.ndarray  # (N, 3, 3) true rotation
+    t: np.ndarray  # (N, 3) true translation
+
+
+def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Uniformly distributed rotations (n, 3, 3) (normalised Gaussian quaternions)."""
+    from tracker.transforms import R_from_quat
+
+    return R_from_quat(rng.normal(size=(n, 4)))
+
+
+def lambda_protocol(n: int, seed: int = 0) -> Problems:
+    rng = np.random.default_rng(seed)
+    R = random_rotations(rng, n)
+    t = rng.normal(size=(n, 3))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    m = rng.uniform(-1.0, 1.0, (n, 3, 2))
+    z = rng.uniform(0.1, 100.0, (n, 3))
+    Pc = np.concatenate([m, np.ones((n, 3, 1))], axis=2) * z[..., None]
+    X = np.einsum("nji,npj->npi", R, Pc - t[:, None])  # Rᵀ (P − t)
+    return Problems("lambda-twist protocol", X, m, R, t)
+
+
+def triangle_set(n: int, seed: int = 1, f: float = 800.0) -> Problems:
+    """The tool mark seen from the front at 0.4–0.8 m, tilted 0–60°, inside a 640×480 view."""
+    rng = np.random.default_rng(seed)
+    spin = R_from_rotvec(np.stack([np.zeros(n), np.zeros(n), rng.uniform(-np.pi, np.pi, n)], 1))
+    tilt = rng.uniform(0.0, np.radians(60.0), n)
+    phi = rng.uniform(-np.pi, np.pi, n)
+    axis = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], 1)
+    # Facing the camera: the mark's +z (its normal) points away from the camera, then tilted.
+    flip = np.diag([1.0, -1.0, -1.0])
+    R = R_from_rotvec(axis * tilt[:, None]) @ flip @ spin
+    z = rng.uniform(0.4, 0.8, n)
+    u = rng.uniform(60, 580, n) - 319.5
+    v = rng.uniform(60, 420, n) - 239.5
+    centroid = TRIANGLE.mean(axis=0)
+    t = np.stack([u / f * z, v / f * z, z], 1) - np.einsum("nij,j->ni", R, centroid)
+    Pc = np.einsum("nij,pj->npi", R, TRIANGLE) + t[:, None]
+    m = Pc[..., :2] / Pc[..., 2:3]
+    return Problems(
+        "triangle 5×4 cm, 0.4–0.8 m", np.broadcast_to(TRIANGLE, (n, 3, 3)).copy(), m, R, t
+    )
+
+
+@dataclass
+class Row:
+    solver: str
+    us_median: float
+    us_p99: float
+    rate_batch: float | None
+    rot_med: float
+    rot_p99: float
+    trans_med: float
+    trans_p99: float
+    missed_pct: float
+    invalid: int
+    mean_solutions: float
+
+
+def _score(P: Problems, sols: list[list[tuple[np.ndarray, np.ndarray]]]) -> tuple:
+    """Errors of the best solution and counts of misses and invalid solutions."""
+    n = len(sols)
+    rot = np.full(n, np.pi)
+    trans = np.full(n, np.inf)
+    missed = invalid = total = 0
+    for i, s in enumerate(sols):
+        best = np.inf
+        for R, t in s:
+            total += 1
+            R = np.asarray(R, dtype=np.float64)
+            t = np.asarray(t, dtype=np.float64).ravel()
+            Pc = P.X[i] @ R.T + t if np.all(np.isfinite(R)) and np.all(np.isfinite(t)) else None
+            bad = Pc is None or np.any(Pc[:, 2] <= 0)
+            if not bad:
+                ortho = np.abs(R.T @ R - np.eye(3)).max() <= 1e-6 and np.linalg.det(R) > 0
+                rep = np.abs(Pc[:, :2] / Pc[:, 2:3] - P.m[i]).max()
+                bad = not ortho or rep > 1e-5
+            if bad:
+                invalid += 1
+                continue
+            err = np.abs(R - P.R[i]).sum() + np.abs(t - P.t[i]).sum()
+            if err < best:
+                best = err
+                rot[i] = rotation_angle(P.R[i].T @ R)
+                trans[i] = np.linalg.norm(t - P.t[i])
+        missed += best > 1e-6
+    return rot, trans, 100.0 * missed / n, invalid, total / n
+
+
+def _cv2_solver(flag: int) -> Callable:
+    K = np.eye(3)
+
+    def run(X: np.ndarray, m: np.ndarray) -> list:
+        try:
+            _, rvecs, tvecs = cv2.solveP3P(X, m, K, None, flags=flag)
+        except cv2.error:
+            return []
+        return [(cv2.Rodrigues(r)[0], tv.ravel()) for r, tv in zip(rvecs, tvecs, strict=True)]
+
+    return run
+
+
+def _ours(method: str) -> Callable:
+    def run(X: np.ndarray, m: np.ndarray) -> list:
+        return p3p.solve(X, m, method=method)
+
+    return run
+
+
+def run_set(P: Problems, repeats: int = 5) -> list[Row]:
+    n = len(P.m)
+    rows = []
+    scalar = {
+        "ours lambda (scalar)": _ours("lambda"),
+        "ours fischler-bolles (scalar)": _ours("fischler-bolles"),
+        "cv2 SOLVEPNP_P3P": _cv2_solver(cv2.SOLVEPNP_P3P),
+        "cv2 SOLVEPNP_AP3P": _cv2_solver(cv2.SOLVEPNP_AP3P),
+    }
+    X = [np.ascontiguousarray(x) for x in P.X]
+    m = [np.ascontiguousarray(x) for x in P.m]
+    for name, fn in scalar.items():
+        times = np.empty(n)
+        sols = []
+        for i in range(n):
+            t0 = time.perf_counter_ns()
+            s = fn(X[i], m[i])
+            times[i] = time.perf_counter_ns() - t0
+            sols.append(s)
+        rot, trans, missed, invalid, mean_n = _score(P, sols)
+        rate = None
+        if name.startswith("ours"):
+            method = name.split()[1]
+            rate = _batch_rate(P, method, repeats)
+        rows.append(
+            Row(
+                name,
+                float(np.median(times) / 1e3),
+                float(np.percentile(times, 99) / 1e3),
+                rate,
+                float(np.median(rot)),
+                float(np.percentile(rot, 99)),
+                float(np.median(trans)),
+                float(np.percentile(trans, 99)),
+                missed,
+                invalid,
+                mean_n,
+            )
+        )
+    for method in ("lambda", "fischler-bolles"):
+        R, t, valid = p3p.solve_batch(P.X, P.m, method=method)
+        sols = [[(R[i, k], t[i, k]) for k in range(4) if valid[i, k]] for i in range(n)]
+        rot, trans, missed, invalid, mean_n = _score(P, sols)
+        rows.append(
+            Row(
+                f"ours {method} (batch)",
+                float("nan"),
+                float("nan"),
+                _batch_rate(P, method, repeats),
+                float(np.median(rot)),
+                float(np.percentile(rot, 99)),
+                float(np.median(trans)),
+                float(np.percentile(trans, 99)),
+                missed,
+                invalid,
+                mean_n,
+            )
+        )
+    return rows
+
+
+def _batch_rate(P: Problems, method: str, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        p3p.solve_batch(P.X, P.m, method=method)
+        best = min(best, time.perf_counter() - t0)
+    return len(P.m) / best
+
+
+def format_table(title: str, rows: list[Row]) -> str:
+    head = (
+        f"{'solver':32s} {'µs med':>7s} {'µs p99':>7s} {'batch/s':>10s} "
+        f"{'rot med':>9s} {'rot p99':>9s} {'t med':>9s} {'t p99':>9s} "
+        f"{'missed%':>8s} {'invalid':>8s} {'mean n':>7s}"
+    )
+    lines = [title, head, "-" * len(head)]
+    for r in rows:
+        rate = f"{r.rate_batch:10.0f}" if r.rate_batch else f"{'':>10s}"
+        us = (
+            f"{r.us_median:7.1f} {r.us_p99:7.1f}"
+            if np.isfinite(r.us_median)
+            else f"{'':>7s} {'':>7s}"
+        )
+        lines.append(
+            f"{r.solver:32s} {us} {rate} {r.rot_med:9.1e} {r.rot_p99:9.1e} "
+            f"{r.trans_med:9.1e} {r.trans_p99:9.1e} {r.missed_pct:8.3f} {r.invalid:8d} "
+            f"{r.mean_solutions:7.3f}"
+        )
+    return "\n".join(lines)
+
+
+def main(n: int = 20000, repeats: int = 5) -> str:
+    cv2.setNumThreads(1)
+    out = []
+    cv2_rate = None
+    ratios = []
+    for P in (lambda_protocol(n), triangle_set(n)):
+        rows = run_set(P, repeats)
+        out.append(
+            format_table(
+                f"P3P, {P.name}, N = {n} (rot rad, t m; batch/s = best of {repeats})", rows
+            )
+        )
+        cv2_rate = 1e6 / next(r.us_median for r in rows if r.solver == "cv2 SOLVEPNP_P3P")
+        ours = next(r.rate_batch for r in rows if r.solver == "ours lambda (batch)")
+        ratios.append(ours / cv2_rate)
+    out.append(
+        "batched default solver vs cv2 SOLVEPNP_P3P per-call rate: "
+        + ", ".join(f"{r:.1f}×" for r in ratios)
+    )
+    return "\n\n".join(out)

@@ -1,0 +1,121 @@
+"""Pinhole camera with plumb-bob (Brown–Conrady) distortion, OpenCV's conventions.
+
+Frames and units: camera frame x right, y down, z forward (metres); pixels with the
+centre of the top-left pixel at (0, 0). Distortion coefficients in OpenCV's order
+(k1, k2, p1, p2, k3). "Normalised" coordinates are undistorted x/z, y/z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+F64 = NDArray[np.float64]
+
+# Fixed-point undistortion in OpenCV converges linearly; these criteria reach machine
+# precision for any lens a checkerboard calibration would accept.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Intrinsics of one camera.
+
+    K: (3, 3) camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] in pixels (no skew).
+    D: (5,) distortion (k1, k2, p1, p2, k3), dimensionless.
+    width, height: image size in pixels. name: camera_name of the calibration.
+    """
+
+    K: F64
+    D: F64 = field(default_factory=lambda: np.zeros(5))
+    width: int = 640
+    height: int = 480
+    name: str = "camera"
+
+    def __post_init__(self) -> None:
+        K = np.array(self.K, dtype=np.float64).reshape(3, 3)
+        if K[0, 1] != 0.0:
+            # OpenCV's projection and undistortion ignore skew; so must we, or disagree.
+            raise ValueError(f"camera matrix skew K[0,1] = {K[0, 1]}: must be 0 (OpenCV model)")
+        D = np.zeros(5)
+        d = np.asarray(self.D, dtype=np.float64).ravel()
+        D[: d.size] = d[:5]
+        K.setflags(write=False)
+        D.setflags(write=False)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "D", D)
+
+    @classmethod
+    def ideal(cls, f: float, width: int, height: int, name: str = "camera") -> CameraModel:
+        """Distortion-free camera, square pixels of focal length f px, centred principal point."""
+        K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0, 0, 1.0]])
+        return cls(K=K, width=width, height=height, name=name)
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.D != 0.0))
+
+    def distort(self, xn: ArrayLike) -> F64:
+        """Normalised coordinates (..., 2) → distorted normalised coordinates (..., 2)."""
+        xn = np.asarray(xn, dtype=np.float64)
+        x, y = xn[..., 0], xn[..., 1]
+        k1, k2, p1, p2, k3 = self.D
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def normalized_to_pixels(self, xn: ArrayLike) -> F64:
+        """Normalised undistorted coordinates (..., 2) → pixels (..., 2), distortion applied."""
+        d = self.distort(xn) if self.has_distortion else np.asarray(xn, dtype=np.float64)
+        K = self.K
+        u = K[0, 0] * d[..., 0] + K[0, 2]
+        v = K[1, 1] * d[..., 1] + K[1, 2]
+        return np.stack([u, v], axis=-1)
+
+    def project(self, points_cam: ArrayLike) -> F64:
+        """Project points (..., 3) in the camera frame (metres, z > 0) to pixels (..., 2).
+
+        Points with z ≤ 0 give non-finite pixels; callers that may see them check z first.
+        """
+        p = np.asarray(points_cam, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = p[..., :2] / p[..., 2:3]
+        return self.normalized_to_pixels(xn)
+
+    def undistort(self, pixels: ArrayLike) -> F64:
+        """Pixels (..., 2) → normalised undistorted coordinates (..., 2) (x/z, y/z)."""
+        px = np.asarray(pixels, dtype=np.float64)
+        shape = px.shape
+        if px.size == 0:
+            return px.reshape(shape).copy()
+        if not self.has_distortion:
+            K = self.K
+            y = (px[..., 1] - K[1, 2]) / K[1, 1]
+            x = (px[..., 0] - K[0, 2]) / K[0, 0]
+            return np.stack([x, y], axis=-1)
+        out = cv2.undistortPoints(
+            px.reshape(-1, 1, 2), self.K, self.D, criteria=_UNDISTORT_CRITERIA
+        )
+        return out.reshape(shape).astype(np.float64, copy=False)
+
+    def rays(self, pixels: ArrayLike) -> F64:
+        """Pixels (..., 2) → unit bearing vectors (..., 3) in the camera frame."""
+        xn = self.undistort(pixels)
+        r = np.concatenate([xn, np.ones((*xn.shape[:-1], 1))], axis=-1)
+        return r / np.linalg.norm(r, axis=-1, keepdims=True)
+
+    def scaled(self, width: int, height: int) -> CameraModel:
+        """The same lens at another resolution (binning/scaling keeps the field of view)."""
+        sx, sy = width / self.width, height / self.height
+        K = self.K.copy()
+        K[0, :] *= sx
+        K[1, :] *= sy
+        # Pixel centres at integers: the continuous image coordinate of pixel i is i + 0.5.
+        K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
+        return CameraModel(K=K, D=self.D, width=width, height=height, name=self.name)

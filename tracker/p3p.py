@@ -1,0 +1,424 @@
+"""Perspective-three-point: every pose of a known triangle that explains three image rays.
+
+Problem: object points X_i (tool frame, metres) and their normalised image coordinates
+m_i (undistorted, z = 1). A solution (R, t) maps the tool frame into the camera frame,
+``x_cam = R @ X_i + t``, with every point in front of the camera (z > 0). Three points
+have up to four such solutions and, for a planar mark seen from the front, always at
+least two; this module returns them all and leaves the choice to the caller.
+
+Two solvers share one interface:
+
+* ``"lambda"`` (the default): the depth equations are written as two homogeneous conics
+  in the depths Λ = (λ1, λ2, λ3); a degenerate member of their pencil (a line pair,
+  found from a cubic) cuts each line with a second conic, which leaves quadratics only.
+  This is the Lambda Twist construction (Persson & Nordberg, ECCV 2018), derived and
+  implemented here from the geometry, followed by Gauss–Newton on the depths.
+* ``"fischler-bolles"``: the seed paper's quartic in u = d1/d0 (seed 001 eq. 5), the
+  reference the paper describes; kept for comparison.
+
+Both are vectorised over N problems; :func:`solve` is the single-problem front end.
+Degenerate input (collinear or coincident points, coincident rays, non-finite values)
+gives no solution, never NaN and never an exception.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tracker import _p3p_scalar
+
+F64 = NDArray[np.float64]
+
+METHODS = ("lambda", "fischler-bolles")
+#: Reprojection tolerance of a returned solution: angle between ray and point, radians.
+RAY_TOL = _p3p_scalar.RAY_TOL
+#: Two solutions closer than this (relative depth difference) are the same solution.
+DUP_TOL = _p3p_scalar.DUP_TOL
+
+
+def solve(X: ArrayLike, m: ArrayLike, method: str = "default") -> list[tuple[F64, F64]]:
+    """Every valid pose for one problem.
+
+    X: (3, 3) object points, one per row, tool frame, metres.
+    m: (3, 2) normalised image coordinates of the same points (undistorted, z = 1).
+    Returns a list of (R (3, 3), t (3,)) with ``x_cam = R @ X_i + t``; proper rotations,
+    all three depths > 0, no duplicates; [] for degenerate or non-finite input.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    if X.shape != (3, 3) or m.shape != (3, 2):
+        raise ValueError(f"p3p.solve: X must be (3, 3) and m (3, 2), got {X.shape} and {m.shape}")
+    if method in ("default", "lambda"):
+        sols = _p3p_scalar.solve(X.tolist(), m.tolist())
+        return [(np.array(R), np.array(t)) for R, t in sols]
+    R, t, valid = solve_batch(X[None], m[None], method=method)
+    return [(R[0, k], t[0, k]) for k in range(4) if valid[0, k]]
+
+
+def solve_batch(X: ArrayLike, m: ArrayLike, method: str = "default") -> tuple[F64, F64, NDArray]:
+    """Every valid pose for N problems at once.
+
+    X: (N, 3, 3) or (3, 3) (the same triangle for all) object points, rows are points.
+    m: (N, 3, 2) normalised image coordinates.
+    Returns R (N, 4, 3, 3), t (N, 4, 3), valid (N, 4) bool; slot k of problem i is a
+    solution where valid[i, k] (in no particular order); invalid slots hold zeros.
+    """
+    m = np.asarray(m, dtype=np.float64)
+    if m.ndim != 3 or m.shape[1:] != (3, 2):
+        raise ValueError(f"p3p.solve_batch: m must be (N, 3, 2), got {m.shape}")
+    n = m.shape[0]
+    X = np.asarray(X, dtype=np.float64)
+    if X.shape not in ((3, 3), (n, 3, 3)):
+        raise ValueError(f"p3p.solve_batch: X must be (3, 3) or ({n}, 3, 3), got {X.shape}")
+    if method == "default":
+        method = "lambda"
+    if method not in METHODS:
+        raise ValueError(f"p3p: unknown method {method!r}; choose from {', '.join(METHODS)}")
+    # Internally every quantity is a component array over problems (structure of arrays):
+    # y and Xs are (3 points, 3 coordinates, N), depth candidates (3, 4, N).
+    Xs = np.ascontiguousarray(np.broadcast_to(X, (n, 3, 3)).transpose(1, 2, 0))
+    with np.errstate(all="ignore"):
+        y = np.empty((3, 3, n))
+        y[:, :2] = m.transpose(1, 2, 0)
+        y[:, 2] = 1.0
+        y /= np.sqrt(y[:, 0] ** 2 + y[:, 1] ** 2 + y[:, 2] ** 2)[:, None]
+        if method == "lambda":
+            lam, refine = _lambda_depths(y, Xs)
+        else:
+            lam, refine = _fischler_bolles_depths(y, Xs), None
+        # Only candidates in front of the camera go on: about 1.7 of the 4 slots, so the
+        # rest of the work runs on a compacted list (k, i) of candidate k of problem i.
+        k_idx, i_idx = np.nonzero(np.all(lam > 0.0, axis=0))
+        lam_c = lam[:, k_idx, i_idx]
+        if refine is not None:
+            lam_c = _refine_depths(lam_c, *(q[i_idx] for q in refine[:6]))
+            lam_c *= refine[6][i_idx]
+        y_c, X_c = y[:, :, i_idx], Xs[:, :, i_idx]
+        R_c, t_c = _pose_from_depths(y_c, X_c, lam_c)
+        ok = _check(y_c, X_c, lam_c, R_c, t_c)
+    k_idx, i_idx = k_idx[ok], i_idx[ok]
+    # A candidate equal to an earlier valid one of the same problem is a duplicate.
+    depth = np.full((3, 4, n), np.nan)
+    depth[:, k_idx, i_idx] = lam_c[:, ok]
+    valid = np.zeros((4, n), dtype=bool)
+    valid[k_idx, i_idx] = True
+    for k in range(1, 4):
+        d0, d1, d2 = depth[0, k], depth[1, k], depth[2, k]
+        tol = DUP_TOL * np.maximum(np.maximum(d0, d1), d2)
+        for j in range(k):
+            diff = np.maximum(
+                np.maximum(np.abs(d0 - depth[0, j]), np.abs(d1 - depth[1, j])),
+                np.abs(d2 - depth[2, j]),
+            )
+            valid[k] &= ~((diff <= tol) & valid[j])
+    keep = valid[k_idx, i_idx]
+    k_idx, i_idx = k_idx[keep], i_idx[keep]
+    R = np.zeros((n, 4, 3, 3))
+    t = np.zeros((n, 4, 3))
+    sel = np.flatnonzero(ok)[keep]
+    R[i_idx, k_idx] = R_c[:, :, sel].transpose(2, 0, 1)
+    t[i_idx, k_idx] = t_c[:, sel].T
+    return R, t, np.ascontiguousarray(valid.T)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _dot(a, b):
+    """Dot product over the leading (coordinate) axis of component arrays (3, ...)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b) -> F64:
+    return np.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _unit(a) -> F64:
+    return a / np.sqrt(_dot(a, a))
+
+
+def _solve_homogeneous_quadratic(A: F64, B: F64, C: F64) -> tuple[F64, F64, F64, F64]:
+    """Two directions (p, q) with A p² + 2B pq + C q² = 0.
+
+    A negative discriminant is clamped to zero (the tangent case: one double direction);
+    the final checks reject directions that are not solutions. Written without division
+    so no direction is lost when A or C vanishes.
+    """
+    disc = np.sqrt(np.maximum(B * B - A * C, 0.0))
+    k = -(B + np.where(B >= 0.0, disc, -disc))
+    # Roots p/q = k/A and C/k, as directions (k, A) and (C, k). When k = 0 both collapse:
+    # then A·C = B² = 0 and the directions are the axes.
+    zero = k == 0.0
+    p1 = np.where(zero, np.where(A == 0.0, 1.0, 0.0), k)
+    q1 = np.where(zero, np.where(A == 0.0, 0.0, 1.0), A)
+    p2 = np.where(zero, np.where(C == 0.0, 0.0, 1.0), C)
+    q2 = np.where(zero, np.where(C == 0.0, 1.0, 0.0), k)
+    return p1, q1, p2, q2
+
+
+def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]:
+    """Real roots (3, N) of c3 x³ + c2 x² + c1 x + c0 and a mask (3, N) of which exist."""
+    b, c, d = c2 / c3, c1 / c3, c0 / c3
+    p = c - b * b / 3.0
+    q = (2.0 * b * b - 9.0 * c) * b / 27.0 + d
+    delta = q * q / 4.0 + p * p * p / 27.0
+    one = delta > 0.0
+    # One real root: Cardano, the larger-magnitude cube root first for stability.
+    u = np.cbrt(-q / 2.0 - np.copysign(np.sqrt(np.abs(delta)), q))
+    y1 = np.where(u != 0.0, u - p / (3.0 * np.where(u != 0.0, u, 1.0)), 0.0)
+    # Three real roots (p < 0): the trigonometric form.
+    pn = np.where(p < 0.0, p, -1.0)
+    r = 2.0 * np.sqrt(-pn / 3.0)
+    phi = np.arccos(np.clip(1.5 * q / pn * np.sqrt(-3.0 / pn), -1.0, 1.0)) / 3.0
+    k = (np.arange(3) * (2.0 * np.pi / 3.0))[:, None]
+    x = np.where(one, y1, r * np.cos(phi - k)) - b / 3.0
+    for _ in range(2):  # Newton polish on the monic cubic
+        f = ((x + b) * x + c) * x + d
+        df = (3.0 * x + 2.0 * b) * x + c
+        x = np.where(df != 0.0, x - f / np.where(df != 0.0, df, 1.0), x)
+    exists = np.ones(x.shape, dtype=bool)
+    exists[1:] = ~one
+    return x, exists & np.isfinite(x)
+
+
+# ------------------------------------------------------------------ Lambda Twist
+
+
+def _sym_adj(S):
+    """Adjugate of symmetric 3×3 matrices given as components (s00, s01, s02, s11, s12, s22)."""
+    s00, s01, s02, s11, s12, s22 = S
+    return (
+        s11 * s22 - s12 * s12,
+        s02 * s12 - s01 * s22,
+        s01 * s12 - s02 * s11,
+        s00 * s22 - s02 * s02,
+        s01 * s02 - s00 * s12,
+        s00 * s11 - s01 * s01,
+    )
+
+
+def _sym_inner(P, S):
+    """Σ_ij P_ij S_ij for symmetric matrices in component form."""
+    return P[0] * S[0] + P[3] * S[3] + P[5] * S[5] + 2.0 * (P[1] * S[1] + P[2] * S[2] + P[4] * S[4])
+
+
+def _sym_form(S, a, b):
+    """aᵀ S b for symmetric S (components) and vectors a, b (3, ...)."""
+    return (
+        a[0] * (S[0] * b[0] + S[1] * b[1] + S[2] * b[2])
+        + a[1] * (S[1] * b[0] + S[3] * b[1] + S[4] * b[2])
+        + a[2] * (S[2] * b[0] + S[4] * b[1] + S[5] * b[2])
+    )
+
+
+def _lambda_depths(y: F64, X: F64) -> tuple[F64, tuple]:
+    """Depth candidates Λ (3, 4, N) at unit scale, unchecked and unrefined, and what
+    :func:`_refine_depths` needs: (c12, c13, c23, a12, a13, a23, scale factor), each (N,)."""
+    n = y.shape[2]
+    c12, c13, c23 = _dot(y[0], y[1]), _dot(y[0], y[2]), _dot(y[1], y[2])
+    d12, d13, d23 = X[0] - X[1], X[0] - X[2], X[1] - X[2]
+    a12, a13, a23 = _dot(d12, d12), _dot(d13, d13), _dot(d23, d23)
+    # Work at unit scale (a12 + a13 + a23 = 1) so depths are of order 1 whatever the units.
+    scale = a12 + a13 + a23
+    a12, a13, a23 = a12 / scale, a13 / scale, a23 / scale
+
+    # The depth equations λi² + λj² − 2 cij λi λj = aij, with the aij eliminated pairwise,
+    # are two homogeneous conics Λᵀ D1 Λ = 0 and Λᵀ D2 Λ = 0 (components 00 01 02 11 12 22).
+    z = np.zeros(n)
+    D1 = (a23, -a23 * c12, z, a23 - a12, a12 * c23, -a12)
+    D2 = (a23, z, -a23 * c13, -a13, a13 * c23, a23 - a13)
+    adj1, adj2 = _sym_adj(D1), _sym_adj(D2)
+    det1 = D1[0] * adj1[0] + D1[1] * adj1[1] + D1[2] * adj1[2]
+    det2 = D2[0] * adj2[0] + D2[1] * adj2[1] + D2[2] * adj2[2]
+    # det(α D1 + β D2) = det1 α³ + ⟨adj1, D2⟩ α²β + ⟨adj2, D1⟩ αβ² + det2 β³. Solve for
+    # whichever of β/α or α/β keeps the leading coefficient the larger one.
+    k1, k2 = _sym_inner(adj1, D2), _sym_inner(adj2, D1)
+    flip = np.abs(det1) > np.abs(det2)
+    roots, exists = _real_cubic_roots(
+        np.where(flip, det1, det2),
+        np.where(flip, k1, k2),
+        np.where(flip, k2, k1),
+        np.where(flip, det2, det1),
+    )
+    alpha = np.where(flip, roots, 1.0)
+    beta = np.where(flip, 1.0, roots)
+
+    # Any real root gives a real line pair through every real solution; numerically take
+    # the most clearly indefinite member. For rank 2, the non-zero eigenvalues satisfy
+    # σa σb = Σ principal minors and σa + σb = trace; score = −σaσb / (σa² + σb²) ≤ ½.
+    D0c = [alpha * D1[i] + beta * D2[i] for i in range(6)]
+    minors = (
+        D0c[3] * D0c[5]
+        - D0c[4] ** 2
+        + D0c[0] * D0c[5]
+        - D0c[2] ** 2
+        + D0c[0] * D0c[3]
+        - D0c[1] ** 2
+    )
+    trace = D0c[0] + D0c[3] + D0c[5]
+    score = np.where(exists, -minors / (trace * trace - 2.0 * minors), -np.inf)
+    best = np.argmax(np.where(np.isfinite(score), score, -np.inf), axis=0)
+    cols = np.arange(n)
+    D0 = tuple(e[best, cols] for e in D0c)
+    # On the lines, D1 and D2 are proportional; cut with the larger of the two.
+    use_d1 = np.abs(beta[best, cols]) >= np.abs(alpha[best, cols])
+    G = tuple(np.where(use_d1, D1[i], D2[i]) for i in range(6))
+
+    # Null vector e of D0 (where the two lines meet): the largest cross product of rows.
+    rows = (np.stack(D0[0:3]), np.stack([D0[1], D0[3], D0[4]]), np.stack([D0[2], D0[4], D0[5]]))
+    cands = np.stack([_cross(rows[0], rows[1]), _cross(rows[0], rows[2]), _cross(rows[1], rows[2])])
+    pick = np.argmax(np.einsum("kin,kin->kn", cands, cands), axis=0)
+    e = _unit(cands[pick, :, cols].T)
+    # Orthonormal basis (u, v) of the plane ⊥ e: cross with the axis e is least along.
+    axis = np.zeros_like(e)
+    axis[np.argmin(np.abs(e), axis=0), cols] = 1.0
+    u = _unit(_cross(e, axis))
+    v = _cross(e, u)
+
+    # The two lines as directions w = p u + q v; each line through e is the plane
+    # span(e, w) of depth space, which the conic G cuts in two directions a e + b w.
+    p1, q1, p2, q2 = _solve_homogeneous_quadratic(
+        _sym_form(D0, u, u), _sym_form(D0, u, v), _sym_form(D0, v, v)
+    )
+    Gee = _sym_form(G, e, e)
+    # Depth scale from a positive-definite quadric: Σ_{i<j} |λi yi − λj yj|² = Σ aij = 1.
+    two = np.full(n, 2.0)
+    S = (two, -c12, -c13, two, -c23, two)
+    lam = np.empty((3, 4, n))
+    for j, (p, q) in enumerate(((p1, q1), (p2, q2))):
+        w = p * u + q * v
+        s1, t1, s2, t2 = _solve_homogeneous_quadratic(Gee, _sym_form(G, e, w), _sym_form(G, w, w))
+        for k, (a, b) in enumerate(((s1, t1), (s2, t2))):
+            d = a * e + b * w
+            d *= np.copysign(1.0 / np.sqrt(_sym_form(S, d, d)), d[0] + d[1] + d[2])
+            lam[:, 2 * j + k] = d
+
+    return lam, (c12, c13, c23, a12, a13, a23, np.sqrt(scale))
+
+
+def _refine_depths(
+    lam: F64, c12, c13, c23, a12, a13, a23, iterations: int = _p3p_scalar.GN_STEPS
+) -> F64:
+    """Gauss–Newton on the three depth equations; lam (3, ...), coefficients (...)."""
+    l1, l2, l3 = lam
+    for _ in range(iterations):
+        # Halved residuals and Jacobian J = [[j11, j12, 0], [j21, 0, j23], [0, j32, j33]].
+        g1 = 0.5 * (l1 * l1 + l2 * l2 - a12) - c12 * l1 * l2
+        g2 = 0.5 * (l1 * l1 + l3 * l3 - a13) - c13 * l1 * l3
+        g3 = 0.5 * (l2 * l2 + l3 * l3 - a23) - c23 * l2 * l3
+        j11, j12 = l1 - c12 * l2, l2 - c12 * l1
+        j21, j23 = l1 - c13 * l3, l3 - c13 * l1
+        j32, j33 = l2 - c23 * l3, l3 - c23 * l2
+        det = -j11 * j23 * j32 - j12 * j21 * j33
+        ok = np.abs(det) > 1e-14
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        # Cramer's rule for J δ = g.
+        l1 = l1 - (-g1 * j23 * j32 - j12 * (g2 * j33 - j23 * g3)) * inv
+        l2 = l2 - (j11 * (g2 * j33 - j23 * g3) - g1 * j21 * j33) * inv
+        l3 = l3 - (-j11 * g2 * j32 - j12 * j21 * g3 + g1 * j21 * j32) * inv
+    return np.stack([l1, l2, l3])
+
+
+# ------------------------------------------------------------- Fischler–Bolles
+
+
+def fischler_bolles_quartic(A, B, C, ca, cb, cg) -> F64:
+    """Coefficients (..., 5), highest power first, of the seed's quartic in u = d1/d0.
+
+    Seed 001 §2.2: a = |P1P2|, b = |P2P0|, c = |P0P1| (A = a², B = b², C = c²),
+    cos α = e1·e2, cos β = e2·e0, cos γ = e0·e1. With d1 = u d0, d2 = v d0 the law of
+    cosines gives v = N(u) / Dn(u), N = (A−B−C) u² − 2(A−B) cos γ u + (A−B+C),
+    Dn = 2C(cos β − u cos α), and the B/C equation becomes
+    C N² − 2C cos β N Dn + (C − B(1 + u² − 2u cos γ)) Dn² = 0; divided by −C this is
+    exactly the seed's D4 u⁴ + … + D0 (checked in the tests).
+    """
+    n2, n1, n0 = A - B - C, -2.0 * (A - B) * cg, A - B + C
+    e1, e0 = -2.0 * C * ca, 2.0 * C * cb  # Dn = e1 u + e0
+    w2, w1, w0 = -B, 2.0 * B * cg, C - B  # W = C − B(1 + u² − 2u cos γ)
+    N2 = [n2 * n2, 2 * n2 * n1, n1 * n1 + 2 * n2 * n0, 2 * n1 * n0, n0 * n0]
+    ND = [0.0, n2 * e1, n2 * e0 + n1 * e1, n1 * e0 + n0 * e1, n0 * e0]
+    E = [e1 * e1, 2 * e1 * e0, e0 * e0]
+    WE = [
+        w2 * E[0],
+        w2 * E[1] + w1 * E[0],
+        w2 * E[2] + w1 * E[1] + w0 * E[0],
+        w1 * E[2] + w0 * E[1],
+        w0 * E[2],
+    ]
+    q = [C * N2[i] - 2.0 * C * cb * ND[i] + WE[i] for i in range(5)]
+    return np.stack(np.broadcast_arrays(*q), axis=-1) / np.asarray(-C)[..., None]
+
+
+def _fischler_bolles_depths(y: F64, X: F64) -> F64:
+    """Depth candidates (3, 4, N) from the seed's quartic; roots by companion matrix."""
+    n = y.shape[2]
+    A = _dot(X[1] - X[2], X[1] - X[2])
+    B = _dot(X[2] - X[0], X[2] - X[0])
+    C = _dot(X[0] - X[1], X[0] - X[1])
+    ca, cb, cg = _dot(y[1], y[2]), _dot(y[2], y[0]), _dot(y[0], y[1])
+    coef = fischler_bolles_quartic(A, B, C, ca, cb, cg)
+    good = np.all(np.isfinite(coef), axis=1) & (
+        np.abs(coef[:, 0]) > 1e-12 * np.abs(coef).max(axis=1)
+    )
+    monic = np.where(good[:, None], coef / np.where(good, coef[:, 0], 1.0)[:, None], 0.0)
+    comp = np.zeros((n, 4, 4))
+    comp[:, 0, :] = -monic[:, 1:]
+    comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
+    ev = np.linalg.eigvals(np.where(good[:, None, None], comp, np.eye(4))).T  # (4, N)
+    real = (np.abs(ev.imag) <= 1e-6 * (1.0 + np.abs(ev.real))) & good
+    u = ev.real
+    mc = monic.T[:, None]  # (5, 1, N)
+    for _ in range(2):  # Newton polish on the quartic
+        f = (((mc[0] * u + mc[1]) * u + mc[2]) * u + mc[3]) * u + mc[4]
+        df = ((4 * mc[0] * u + 3 * mc[1]) * u + 2 * mc[2]) * u + mc[3]
+        u = np.where(df != 0.0, u - f / np.where(df != 0.0, df, 1.0), u)
+    v = ((A - B + C) - 2 * (A - B) * cg * u + (A - B - C) * u * u) / (2 * C * (cb - ca * u))
+    d0 = np.sqrt(C / (1.0 + u * u - 2.0 * u * cg))
+    return np.where(real, np.stack([d0, u * d0, v * d0]), np.nan)
+
+
+# ------------------------------------------------------------------ pose, checks
+
+
+def _frame(a, b, c) -> tuple[F64, F64, F64]:
+    """Orthonormal axes (x, y, z), each (3, ...), of the triangle a, b, c."""
+    x = _unit(b - a)
+    z = _unit(_cross(b - a, c - a))
+    return x, _cross(z, x), z
+
+
+def _pose_from_depths(y: F64, X: F64, lam: F64) -> tuple[F64, F64]:
+    """R (3, 3, ...) and t (3, ...) that carry the object triangle onto λ_i y_i.
+
+    y, X: (3 points, 3 coordinates, ...); lam: (3, ...).
+    """
+    P = lam[:, None] * y  # (3 points, 3 coordinates, ...)
+    Fc = _frame(P[0], P[1], P[2])
+    Fw = _frame(X[0], X[1], X[2])
+    # R = Fc Fwᵀ: R_ij = Σ_k Fc_k[i] Fw_k[j]
+    R = np.empty((3, 3, *lam.shape[1:]))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = Fc[0][i] * Fw[0][j] + Fc[1][i] * Fw[1][j] + Fc[2][i] * Fw[2][j]
+    cX = (X[0] + X[1] + X[2]) / 3.0
+    cP = (P[0] + P[1] + P[2]) / 3.0
+    t = cP - (R[:, 0] * cX[0] + R[:, 1] * cX[1] + R[:, 2] * cX[2])
+    return R, t
+
+
+def _check(y: F64, X: F64, lam: F64, R: F64, t: F64) -> NDArray:
+    """Valid (...): finite, depths > 0 and every point on its ray to RAY_TOL.
+
+    R is built from two orthonormal frames, so it is a proper rotation wherever finite.
+    Shapes: y, X (3, 3, ...), lam (3, ...), R (3, 3, ...), t (3, ...).
+    """
+    valid = np.all(np.isfinite(lam), axis=0) & np.all(lam > 0.0, axis=0)
+    valid &= np.all(np.isfinite(R), axis=(0, 1)) & np.all(np.isfinite(t), axis=0)
+    for i in range(3):
+        Pc = R[:, 0] * X[i, 0] + R[:, 1] * X[i, 1] + R[:, 2] * X[i, 2] + t
+        off = _cross(Pc, y[i])
+        valid &= (Pc[2] > 0.0) & (_dot(off, off) <= RAY_TOL**2 * _dot(Pc, Pc))
+    return valid

@@ -1,0 +1,178 @@
+"""Rigid transforms as 4×4 homogeneous matrices.
+
+Naming: ``T_a_b`` maps points expressed in frame ``b`` into frame ``a``
+(``p_a = T_a_b @ p_b``), so ``T_a_c = T_a_b @ T_b_c``. Translations are in metres,
+angles in radians. Quaternions are (x, y, z, w), unit norm, w ≥ 0.
+
+Every function accepts a single matrix or a stack (..., 4, 4) / (..., 3, 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+F64 = NDArray[np.float64]
+
+
+def make_T(R: ArrayLike, t: ArrayLike) -> F64:
+    """Build T (..., 4, 4) from a rotation R (..., 3, 3) and a translation t (..., 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros((*shape, 4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def inv(T: ArrayLike) -> F64:
+    """Inverse of a rigid transform (..., 4, 4): T_b_a from T_a_b, exact (no general inverse)."""
+    T = np.asarray(T, dtype=np.float64)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return make_T(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def compose(*Ts: ArrayLike) -> F64:
+    """Product T_0 @ T_1 @ … (each (..., 4, 4)); ``compose(T_a_b, T_b_c) == T_a_c``."""
+    if not Ts:
+        return np.eye(4)
+    out = np.asarray(Ts[0], dtype=np.float64)
+    for T in Ts[1:]:
+        out = out @ np.asarray(T, dtype=np.float64)
+    return out
+
+
+def apply(T: ArrayLike, points: ArrayLike) -> F64:
+    """Map points (..., 3) given in frame b through T_a_b (4, 4) into frame a."""
+    T = np.asarray(T, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def skew(v: ArrayLike) -> F64:
+    """Cross-product matrix [v]× (..., 3, 3) of v (..., 3)."""
+    v = np.asarray(v, dtype=np.float64)
+    S = np.zeros((*v.shape[:-1], 3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+def R_from_rotvec(rv: ArrayLike) -> F64:
+    """Rotation (..., 3, 3) from a rotation vector (..., 3) (axis × angle, radians)."""
+    rv = np.asarray(rv, dtype=np.float64)
+    theta = np.linalg.norm(rv, axis=-1)[..., None, None]
+    K = skew(rv)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    # Taylor terms below 1e-8 rad keep full precision where sin(θ)/θ cancels.
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def rotvec_from_R(R: ArrayLike) -> F64:
+    """Rotation vector (..., 3) of a rotation (..., 3, 3); angle in [0, π]."""
+    return _rotvec_from_quat(quat_from_R(R))
+
+
+def T_from_rotvec(rv: ArrayLike, t: ArrayLike) -> F64:
+    """T (..., 4, 4) from a rotation vector (..., 3) and a translation (..., 3)."""
+    return make_T(R_from_rotvec(rv), t)
+
+
+def quat_from_R(R: ArrayLike) -> F64:
+    """Unit quaternion (..., 4) as (x, y, z, w), w ≥ 0, of a rotation (..., 3, 3).
+
+    Shepperd's method: branch on the largest of (w², x², y², z²) so no division by a
+    small number happens.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack([tr, m00, m11, m22], axis=-1)
+    k = np.argmax(cand, axis=-1)
+    q = np.empty((*R.shape[:-2], 4))
+    r21, r12 = R[..., 2, 1], R[..., 1, 2]
+    r02, r20 = R[..., 0, 2], R[..., 2, 0]
+    r10, r01 = R[..., 1, 0], R[..., 0, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s0 = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2.0
+        s1 = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 0.0)) * 2.0
+        s2 = np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 0.0)) * 2.0
+        s3 = np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 0.0)) * 2.0
+        branches = [
+            np.stack([(r21 - r12) / s0, (r02 - r20) / s0, (r10 - r01) / s0, 0.25 * s0], -1),
+            np.stack([0.25 * s1, (r01 + r10) / s1, (r02 + r20) / s1, (r21 - r12) / s1], -1),
+            np.stack([(r01 + r10) / s2, 0.25 * s2, (r12 + r21) / s2, (r02 - r20) / s2], -1),
+            np.stack([(r02 + r20) / s3, (r12 + r21) / s3, 0.25 * s3, (r10 - r01) / s3], -1),
+        ]
+    for i, br in enumerate(branches):
+        q = np.where((k == i)[..., None], br, q)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def R_from_quat(q: ArrayLike) -> F64:
+    """Rotation (..., 3, 3) from a quaternion (..., 4) in (x, y, z, w) order (normalised here)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty((*q.shape[:-1], 3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def _rotvec_from_quat(q: F64) -> F64:
+    v = q[..., :3]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 3])
+    small = s < 1e-12
+    # angle / sin(angle/2) → 2 as the angle → 0.
+    scale = np.where(small, 2.0, angle / np.where(small, 1.0, s))
+    return v * scale[..., None]
+
+
+def rotation_angle(R: ArrayLike) -> F64:
+    """Angle (radians, [0, π]) of a rotation (..., 3, 3), accurate near 0 and near π."""
+    R = np.asarray(R, dtype=np.float64)
+    c = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0
+    w = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+        axis=-1,
+    )
+    s = np.linalg.norm(w, axis=-1) / 2.0
+    return np.arctan2(s, c)
+
+
+def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[F64, F64]:
+    """Distance between two poses of the same frame: (translation m, rotation rad).
+
+    Both inputs (..., 4, 4) map the same child frame into the same parent frame; the
+    rotation error is the angle of R_aᵀ R_b.
+    """
+    T_a = np.asarray(T_a, dtype=np.float64)
+    T_b = np.asarray(T_b, dtype=np.float64)
+    dt = np.linalg.norm(T_a[..., :3, 3] - T_b[..., :3, 3], axis=-1)
+    dR = np.swapaxes(T_a[..., :3, :3], -1, -2) @ T_b[..., :3, :3]
+    return dt, rotation_angle(dR)
+
+
+def is_rotation(R: ArrayLike, tol: float = 1e-6) -> NDArray[np.bool_]:
+    """True where R (..., 3, 3) is finite, orthonormal to ``tol`` and has det +1."""
+    R = np.asarray(R, dtype=np.float64)
+    finite = np.all(np.isfinite(R), axis=(-1, -2))
+    Rs = np.where(finite[..., None, None], R, 0.0)
+    ortho = np.max(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)), axis=(-1, -2)) <= tol
+    return finite & ortho & (np.linalg.det(Rs) > 0.0)
