@@ -87,20 +87,26 @@ def solve_batch(X: ArrayLike, m: ArrayLike, method: str = "default") -> tuple[F6
     # y and Xs are (3 points, 3 coordinates, N), depth candidates (3, 4, N).
     # Results are written in component layout, (3, 3, 4, N) etc., and returned as
     # transposed views: no scatter of (3, 3) blocks and no copy.
-    R = np.zeros((3, 3, 4, n))
-    t = np.zeros((3, 4, n))
-    valid = np.zeros((4, n), dtype=bool)
-    for i in range(0, n, CHUNK):
-        j = min(i + CHUNK, n)
-        _solve_chunk(
-            X if X.ndim == 2 else X[i:j], m[i:j], method, R[..., i:j], t[..., i:j], valid[:, i:j]
-        )
+    if n <= CHUNK:
+        R, t, valid = _solve_chunk(X, m, method)
+    else:
+        R = np.empty((3, 3, 4, n))
+        t = np.empty((3, 4, n))
+        valid = np.empty((4, n), dtype=bool)
+        for i in range(0, n, CHUNK):
+            j = min(i + CHUNK, n)
+            R[..., i:j], t[..., i:j], valid[:, i:j] = _solve_chunk(
+                X if X.ndim == 2 else X[i:j], m[i:j], method
+            )
     return R.transpose(3, 2, 0, 1), t.transpose(2, 1, 0), valid.T
 
 
-def _solve_chunk(X: F64, m: F64, method: str, R: F64, t: F64, valid: NDArray) -> None:
-    """Solve problems m (n, 3, 2) into R (3, 3, 4, n), t (3, 4, n), valid (4, n) (zeroed)."""
+def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
+    """Solve problems m (n, 3, 2): R (3, 3, 4, n), t (3, 4, n), valid (4, n), contiguous."""
     n = m.shape[0]
+    R = np.zeros((3, 3, 4, n))
+    t = np.zeros((3, 4, n))
+    valid = np.zeros((4, n), dtype=bool)
     # One triangle for all problems (the tool mark) stays a single column, broadcast.
     Xs = X[:, :, None] if X.ndim == 2 else np.ascontiguousarray(X.transpose(1, 2, 0))
     with np.errstate(all="ignore"):
@@ -146,8 +152,10 @@ def _solve_chunk(X: F64, m: F64, method: str, R: F64, t: F64, valid: NDArray) ->
     keep = valid[k_idx, i_idx]
     k_idx, i_idx = k_idx[keep], i_idx[keep]
     sel = np.flatnonzero(ok)[keep]
-    R[:, :, k_idx, i_idx] = R_c[:, :, sel]
-    t[:, k_idx, i_idx] = t_c[:, sel]
+    flat = k_idx * n + i_idx  # 1-D indices scatter faster than (k, i) pairs
+    R.reshape(9, 4 * n)[:, flat] = R_c.reshape(9, -1)[:, sel]
+    t.reshape(3, 4 * n)[:, flat] = t_c[:, sel]
+    return R, t, valid
 
 
 # --------------------------------------------------------------------------- helpers
@@ -165,7 +173,7 @@ def _cross(a, b) -> F64:
 
 
 def _unit(a) -> F64:
-    return a / np.sqrt(_dot(a, a))
+    return a * (1.0 / np.sqrt(_dot(a, a)))
 
 
 def _solve_homogeneous_quadratic(A: F64, B: F64, C: F64) -> tuple[F64, F64, F64, F64]:

@@ -119,24 +119,28 @@ def _score(P: Problems, sols: list[list[tuple[np.ndarray, np.ndarray]]]) -> tupl
     return rot, trans, 100.0 * missed / n, invalid, total / n
 
 
-def _cv2_solver(flag: int) -> Callable:
+def _cv2_solver(flag: int) -> tuple[Callable, Callable]:
+    """The timed call (cv2.solveP3P alone) and the conversion of its output to (R, t)."""
     K = np.eye(3)
 
-    def run(X: np.ndarray, m: np.ndarray) -> list:
+    def run(X: np.ndarray, m: np.ndarray):
         try:
-            _, rvecs, tvecs = cv2.solveP3P(X, m, K, None, flags=flag)
+            return cv2.solveP3P(X, m, K, None, flags=flag)
         except cv2.error:
-            return []
+            return 0, (), ()
+
+    def convert(out) -> list:
+        _, rvecs, tvecs = out
         return [(cv2.Rodrigues(r)[0], tv.ravel()) for r, tv in zip(rvecs, tvecs, strict=True)]
 
-    return run
+    return run, convert
 
 
-def _ours(method: str) -> Callable:
+def _ours(method: str) -> tuple[Callable, Callable]:
     def run(X: np.ndarray, m: np.ndarray) -> list:
         return p3p.solve(X, m, method=method)
 
-    return run
+    return run, lambda out: out
 
 
 def run_set(P: Problems, repeats: int = 5) -> list[Row]:
@@ -150,25 +154,21 @@ def run_set(P: Problems, repeats: int = 5) -> list[Row]:
     }
     X = [np.ascontiguousarray(x) for x in P.X]
     m = [np.ascontiguousarray(x) for x in P.m]
-    for name, fn in scalar.items():
+    for name, (fn, convert) in scalar.items():
         times = np.empty(n)
-        sols = []
+        outs = []
         for i in range(n):
             t0 = time.perf_counter_ns()
-            s = fn(X[i], m[i])
+            out = fn(X[i], m[i])
             times[i] = time.perf_counter_ns() - t0
-            sols.append(s)
-        rot, trans, missed, invalid, mean_n = _score(P, sols)
-        rate = None
-        if name.startswith("ours"):
-            method = name.split()[1]
-            rate = _batch_rate(P, method, repeats)
+            outs.append(out)
+        rot, trans, missed, invalid, mean_n = _score(P, [convert(o) for o in outs])
         rows.append(
             Row(
                 name,
                 float(np.median(times) / 1e3),
                 float(np.percentile(times, 99) / 1e3),
-                rate,
+                None,
                 float(np.median(rot)),
                 float(np.percentile(rot, 99)),
                 float(np.median(trans)),

@@ -11,7 +11,7 @@ from tracker.errors import InputError
 
 def _bench(args: argparse.Namespace) -> int:
     if args.what == "p3p":
-        from tracker import bench_p3p
+        from tracker.app import bench_p3p
 
         print(bench_p3p.main(n=args.n, repeats=args.repeats))
     return 0
