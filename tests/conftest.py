@@ -1,5 +1,6 @@
 import os
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
@@ -7,3 +8,14 @@ settings.register_profile(
 )
 settings.register_profile("dev", max_examples=60, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+@pytest.fixture(scope="session")
+def small_recording(tmp_path_factory):
+    """A rendered recording: 30 frames, 320×240, robot poses and ground truth."""
+    from tracker.app import scenes
+
+    out = tmp_path_factory.mktemp("rec") / "small"
+    opt = scenes.RenderOptions(frames=30, fps=60.0, width=320, height=240, noise=1.0)
+    scenes.render_recording(out, opt)
+    return out

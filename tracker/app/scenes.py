@@ -1,0 +1,180 @@
+"""Rendered recordings: the presets behind `tracker render` and the test fixtures.
+
+A preset fixes the camera, the rig (camera beside the robot, mark on the TCP), the
+trajectory and the effects; `render_recording` writes it as ``tracker-recording/1``
+into a temporary directory and moves it into place only when complete.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from tracker import render as rd
+from tracker import trajectory as tj
+from tracker.camera import CameraModel
+from tracker.errors import InputError
+from tracker.transforms import R_from_rotvec, make_T
+
+TRAJECTORIES = ("smooth", "approach", "fronto", "cylinder")
+
+
+def demo_camera(width: int = 640, height: int = 480, distortion: bool = True) -> CameraModel:
+    """The demo camera: f = 800 px at 640×480 (scaled for other sizes), mild barrel."""
+    f = 800.0 * width / 640.0
+    K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    D = np.array([-0.08, 0.02, 0.0, 0.0, 0.0]) if distortion else np.zeros(5)
+    return CameraModel(K=K, D=D, width=width, height=height, name="demo")
+
+
+def demo_rig(seed: int = 0) -> tj.Rig:
+    """Camera 0.65 m from the base mark, looking down 50° onto the base plane; the mark
+    3 cm off the TCP; a robot that reports its TCP with 0.5 mm / 0.1° bias and 0.1 mm /
+    0.02° jitter."""
+    T_cam_base = tj.facing_pose(
+        np.array([[0.0, 0.11, 0.65]]), np.array([0.9]), np.array([0.0]), np.array([0.0]),
+        np.zeros(3),
+    )[0]  # fmt: skip
+    T_base_cam = np.linalg.inv(T_cam_base)
+    T_tcp_tool = make_T(R_from_rotvec([0.0, 0.0, np.pi / 2]), [0.0, 0.0, 0.03])
+    return tj.Rig(
+        T_base_cam, T_tcp_tool,
+        bias_translation=0.0005, bias_rotation=np.radians(0.1),
+        jitter_translation=0.0001, jitter_rotation=np.radians(0.02), seed=seed,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    frames: int = 240
+    fps: float = 60.0
+    width: int = 640
+    height: int = 480
+    trajectory: str = "smooth"
+    seed: int = 0
+    noise: float = 2.0
+    clutter: bool = True
+    base: bool = True
+    distortion: bool = True
+    defocus: float = 0.0
+    motion_blur: float = 0.0  # exposure as a fraction of the frame interval
+    max_tilt_deg: float = 50.0
+    depth: tuple[float, float] = (0.4, 0.6)
+
+
+PRESETS = {
+    "demo": RenderOptions(),
+    "test": RenderOptions(frames=60, fps=60.0),
+    "720p": RenderOptions(width=1280, height=720, frames=120),
+}
+
+
+def tool_poses(opt: RenderOptions) -> np.ndarray:
+    """T_cam_tool (frames, 4, 4) of the chosen trajectory."""
+    n = opt.frames
+    if opt.trajectory == "smooth":
+        return tj.smooth_random(
+            n, opt.fps, seed=opt.seed, depth=opt.depth, lateral=0.15,
+            max_tilt=np.radians(opt.max_tilt_deg),
+        )  # fmt: skip
+    if opt.trajectory == "approach":
+        a = tj.smooth_random(2, 1.0, seed=opt.seed, depth=opt.depth, lateral=0.15)
+        return tj.approach(a[0], a[1], n, opt.fps, time_constant=0.2 * n / opt.fps)
+    if opt.trajectory == "fronto":
+        return tj.fronto_parallel_pass(n, depth=float(np.mean(opt.depth)))
+    if opt.trajectory == "cylinder":
+        return tj.danger_cylinder_pass(n, depth=float(np.mean(opt.depth)))[0]
+    raise InputError(
+        f"render: trajectory: {opt.trajectory!r} unknown (one of {', '.join(TRAJECTORIES)})"
+    )
+
+
+def frames(opt: RenderOptions):
+    """Yield (image, t_ns, T_base_tcp, T_cam_tool) for every frame of ``opt``."""
+    cam = demo_camera(opt.width, opt.height, opt.distortion)
+    rig = demo_rig(opt.seed)
+    T = tool_poses(opt)
+    reports = rig.report(T)
+    times = tj.frame_times_ns(opt.frames, opt.fps)
+    background = rd.clutter(opt.width, opt.height, opt.seed) if opt.clutter else None
+    for i in range(opt.frames):
+        T_end = None
+        if opt.motion_blur > 0:
+            # The exposure covers this fraction of the way to the next frame's pose.
+            T_end = tj.interpolate(T[i], T[min(i + 1, opt.frames - 1)], opt.motion_blur)
+        scene = rd.Scene(
+            cam,
+            T_cam_tool=T[i],
+            T_cam_base=rig.T_cam_base if opt.base else None,
+            background=background,
+            effects=rd.Effects(
+                noise_sigma=opt.noise, defocus_sigma=opt.defocus, seed=opt.seed * 100003 + i
+            ),
+            T_cam_tool_end=T_end,
+        )
+        yield rd.render(scene), int(times[i]), reports[i], T[i]
+
+
+def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: bool = False) -> dict:
+    """Render ``opt`` into the recording ``out``; returns timing figures.
+
+    Written to a sibling temporary directory and renamed into place at the end, so
+    ``out`` is either absent or complete.
+    """
+    from drivers.recording import Marker, RecordingWriter
+
+    out = Path(out)
+    if out.exists() and not force:
+        raise InputError(f"{out}: exists (use --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    cam = demo_camera(opt.width, opt.height, opt.distortion)
+    rig = demo_rig(opt.seed)
+    render_s = 0.0
+    t_start = time.perf_counter()
+    try:
+        writer = RecordingWriter(
+            tmp, cam, marker=Marker(rd.TOOL_TRIANGLE, rd.MARK_BGR),
+            T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool, source="render",
+        )  # fmt: skip
+        with writer:
+            it = frames(opt)
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    image, t_ns, T_tcp, T_true = next(it)
+                except StopIteration:
+                    break
+                render_s += time.perf_counter() - t0
+                while not writer.write(image, t_ns, T_base_tcp=T_tcp, T_cam_tool_true=T_true):
+                    if writer.error is not None:
+                        break
+                    writer.dropped -= 1  # offline: wait for the writer instead of dropping
+                    time.sleep(0.002)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    total = time.perf_counter() - t_start
+    return {
+        "frames": opt.frames,
+        "size": f"{opt.width}×{opt.height}",
+        "render_fps": opt.frames / render_s if render_s > 0 else float("inf"),
+        "total_fps": opt.frames / total,
+        "seconds": total,
+    }
+
+
+def options_from(preset: str, **overrides) -> RenderOptions:
+    if preset not in PRESETS:
+        raise InputError(f"render: preset: {preset!r} unknown (one of {', '.join(PRESETS)})")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return replace(PRESETS[preset], **given)
