@@ -1,0 +1,167 @@
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from drivers.recording import Marker, Recording, RecordingWriter
+from tracker.app.scenes import demo_camera
+from tracker.errors import InputError
+from tracker.transforms import T_from_rotvec
+
+CAM = demo_camera(64, 48)
+
+
+def _write(path, n=5, **kw):
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(n)]
+    poses = [T_from_rotvec([0.1 * i, 0, 0], [0, 0, 0.5 + i * 0.01]) for i in range(n)]
+    with RecordingWriter(
+        path, CAM, marker=Marker(np.eye(3), (1, 2, 3)), T_base_cam=np.eye(4), **kw
+    ) as w:
+        for i in range(n):
+            assert w.write(
+                images[i], 1_000_000 + i * 16_666_667, T_base_tcp=poses[i], T_cam_tool_true=poses[i]
+            )
+    return images, poses
+
+
+def test_round_trip(tmp_path):
+    images, poses = _write(tmp_path / "r")
+    rec = Recording(tmp_path / "r")
+    assert len(rec) == 5 and rec.source == "render"
+    assert rec.camera.width == 64 and np.array_equal(rec.camera.K, CAM.K)
+    assert rec.marker.color_bgr == (1, 2, 3) and np.array_equal(rec.T_base_cam, np.eye(4))
+    assert rec.T_tcp_tool is None
+    for i, (fr, img) in enumerate(rec):
+        assert fr.seq == i and fr.t_ns == 1_000_000 + i * 16_666_667
+        assert np.array_equal(img, images[i])  # lossless
+        assert np.allclose(fr.T_base_tcp, poses[i], atol=0, rtol=0)
+    meta = json.loads((tmp_path / "r" / "recording.json").read_text())
+    assert meta["format"] == "tracker-recording/1" and "created" in meta
+
+
+def test_grey_images_round_trip(tmp_path):
+    with RecordingWriter(tmp_path / "g", CAM) as w:
+        w.write(np.full((48, 64), 7, np.uint8), 10)
+    rec = Recording(tmp_path / "g")
+    assert rec.image(0).shape == (48, 64) and rec.image(0)[0, 0] == 7
+
+
+def test_a_crash_leaves_a_readable_prefix(tmp_path):
+    _write(tmp_path / "r")
+    fp = tmp_path / "r" / "frames.jsonl"
+    data = fp.read_bytes()
+    fp.write_bytes(data[: len(data) - 40])  # the last line cut mid-way
+    assert len(Recording(tmp_path / "r")) == 4
+
+
+def test_writer_drops_instead_of_blocking(tmp_path):
+    w = RecordingWriter(tmp_path / "d", CAM, queue_size=1)
+    img = np.zeros((48, 64, 3), np.uint8)
+    results = [w.write(img, 10 + i) for i in range(200)]
+    w.close()
+    assert w.dropped == results.count(False)
+    assert w.written == results.count(True) == len(Recording(tmp_path / "d"))
+
+
+def test_writer_refuses_time_going_backwards(tmp_path):
+    with RecordingWriter(tmp_path / "b", CAM) as w:
+        w.write(np.zeros((48, 64, 3), np.uint8), 100)
+        with pytest.raises(ValueError, match="increase"):
+            w.write(np.zeros((48, 64, 3), np.uint8), 100)
+
+
+def _edit_line(path, k, **changes):
+    fp = path / "frames.jsonl"
+    lines = fp.read_text().splitlines()
+    obj = json.loads(lines[k])
+    obj.update(changes)
+    lines[k] = json.dumps(obj)
+    fp.write_text("\n".join(lines) + "\n")
+
+
+BAD = {
+    "missing recording.json": (
+        lambda p: (p / "recording.json").unlink(),
+        "recording.json: missing",
+    ),
+    "wrong format tag": (
+        lambda p: (p / "recording.json").write_text(
+            (p / "recording.json").read_text().replace("tracker-recording/1", "tracker-recording/9")
+        ),
+        "format",
+    ),
+    "missing png": (lambda p: (p / "frames" / "000003.png").unlink(), "seq 3"),
+    "corrupt png": (
+        lambda p: (p / "frames" / "000002.png").write_bytes(b"\x89PNG garbage"),
+        "seq 2",
+    ),
+    "timestamps going back": (lambda p: _edit_line(p, 3, t_ns=5), "t_ns"),
+    "matrix of wrong shape": (
+        lambda p: _edit_line(p, 1, T_base_tcp=[[1, 0, 0], [0, 1, 0]]),
+        "T_base_tcp",
+    ),
+    "bad camera": (
+        lambda p: (p / "recording.json").write_text(
+            (p / "recording.json").read_text().replace('"image_width": 64', '"image_width": -1')
+        ),
+        "image_width",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_recordings_give_one_clear_line(tmp_path, case):
+    _write(tmp_path / "r")
+    damage, needle = BAD[case]
+    damage(tmp_path / "r")
+    with pytest.raises(InputError) as e:
+        Recording(tmp_path / "r").check_images()
+    assert needle in str(e.value) and "\n" not in str(e.value)
+    # And through the command line: one line on stderr, exit code 2.
+    p = subprocess.run(
+        [sys.executable, "-m", "tracker.app.cli", "inspect", str(tmp_path / "r"), "--check-images"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 2
+    assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_render_cli_prints_its_cost_and_leaves_nothing_half_written(tmp_path):
+    out = tmp_path / "rec"
+    cmd = [
+        sys.executable,
+        "-m",
+        "tracker.app.cli",
+        "render",
+        "--preset",
+        "test",
+        "--out",
+        str(out),
+        "--frames",
+        "6",
+        "--width",
+        "160",
+        "--height",
+        "120",
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "frames/s" in p.stdout
+    rec = Recording(out)
+    assert len(rec) == 6 and all(f.T_cam_tool_true is not None for f in rec.frames)
+    assert rec.T_base_cam is not None and rec.T_tcp_tool is not None
+    assert [x.name for x in tmp_path.iterdir()] == ["rec"]
+    # Refuses to overwrite without --force, and a bad option leaves nothing behind.
+    assert subprocess.run(cmd, capture_output=True, timeout=60).returncode == 2
+    shutil.rmtree(out)
+    bad = subprocess.run(
+        [*cmd, "--trajectory", "zigzag"], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "trajectory" in bad.stderr
+    assert list(tmp_path.iterdir()) == []

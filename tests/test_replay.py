@@ -1,0 +1,125 @@
+import itertools
+import time
+
+import numpy as np
+import pytest
+
+from drivers.camera import Camera, CameraDisconnected, EndOfStream
+from drivers.recording import Recording
+from drivers.replay import ReplayCamera, ReplayFaults
+
+
+def _drain(cam, latest=False, timeout=1.0):
+    out = []
+    while True:
+        try:
+            f = cam.read_latest(timeout) if latest else cam.read_next(timeout)
+        except EndOfStream:
+            return out
+        if f is not None:
+            out.append((f, time.monotonic_ns()))
+
+
+def test_is_a_camera(small_recording):
+    assert isinstance(ReplayCamera(small_recording), Camera)
+
+
+def test_frames_in_order_with_timestamps_and_robot_poses(small_recording):
+    rec = Recording(small_recording)
+    cam = ReplayCamera(small_recording, speed=0)
+    cam.open()
+    got = [f for f, _ in _drain(cam)]
+    assert [f.seq for f in got] == [r.seq for r in rec.frames]
+    assert [f.t_source_ns for f in got] == [r.t_ns for r in rec.frames]
+    assert all(
+        np.array_equal(f.T_base_tcp, r.T_base_tcp) for f, r in zip(got, rec.frames, strict=True)
+    )
+    assert all(f.T_cam_tool_true is not None for f in got)
+    assert np.array_equal(got[3].image, rec.image(3))
+    assert all(b.t_ns > a.t_ns for a, b in itertools.pairwise(got))
+    assert cam.health().delivered == len(rec)
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_pacing_follows_the_recorded_schedule(small_recording, speed):
+    cam = ReplayCamera(small_recording, speed=speed, preload=True)
+    cam.open()
+    got = _drain(cam)
+    src = np.array([f.t_source_ns for f, _ in got])
+    t = np.array([f.t_ns for f, _ in got])
+    back = np.array([r for _, r in got])
+    expected = (src - src[0]) / speed
+    # Frame stamps follow the schedule, and each read returns when its frame is due.
+    assert np.max(np.abs((t - t[0]) - expected)) < 1e6
+    late = back - t
+    assert np.median(late) < 0.5e6 and np.percentile(late, 90) < 1e6  # loose: a shared VM
+
+
+def test_read_latest_skips_to_the_newest(small_recording):
+    cam = ReplayCamera(small_recording, speed=1.0, preload=True)
+    cam.open()
+    first = cam.read_next(1.0)
+    time.sleep(0.1)  # six frames at 60 fps go by
+    f = cam.read_latest(1.0)
+    assert f.seq - first.seq >= 5
+    assert cam.health().skipped == f.seq - first.seq - 1
+
+
+def test_loop_keeps_seq_increasing(small_recording):
+    cam = ReplayCamera(small_recording, speed=0, loop=True)
+    cam.open()
+    seqs = [cam.read_next(1.0).seq for _ in range(75)]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 75
+
+
+def test_dropped_frames_never_arrive(small_recording):
+    cam = ReplayCamera(small_recording, speed=0, faults=ReplayFaults(drop={3, 4, 10}))
+    cam.open()
+    seqs = [f.seq for f, _ in _drain(cam)]
+    assert not {3, 4, 10} & set(seqs) and len(seqs) == 27
+    assert cam.health().dropped == 3
+
+
+def test_stall_delays_the_stream(small_recording):
+    cam = ReplayCamera(
+        small_recording, speed=1.0, preload=True, faults=ReplayFaults(stall_at=10, stall_s=0.3)
+    )
+    cam.open()
+    got = _drain(cam)
+    gaps = np.diff([f.t_ns for f, _ in got]) / 1e9
+    k = [f.seq for f, _ in got].index(10)
+    assert gaps[k - 1] == pytest.approx(0.3 + 1 / 60, abs=0.01)
+    assert np.all(np.delete(gaps, k - 1) < 0.03)
+
+
+def test_disconnect_then_come_back(small_recording):
+    cam = ReplayCamera(
+        small_recording,
+        speed=1.0,
+        preload=True,
+        faults=ReplayFaults(disconnect_at=5, disconnect_s=0.2),
+    )
+    cam.open()
+    seqs = []
+    with pytest.raises(CameraDisconnected):
+        for _ in range(10):
+            seqs.append(cam.read_next(1.0).seq)
+    assert seqs == [0, 1, 2, 3, 4] and not cam.health().connected
+    with pytest.raises(CameraDisconnected):
+        cam.open()  # still down
+    time.sleep(0.25)
+    cam.open()
+    f = cam.read_next(1.0)
+    h = cam.health()
+    assert h.connected and h.reconnects == 1
+    assert f.seq >= 5 + 10  # what played during the 0.2 s outage is gone
+    assert h.dropped == f.seq - 5
+
+
+def test_timeout_returns_none(small_recording):
+    cam = ReplayCamera(small_recording, speed=0.01)  # 100× slower: next frame 1.7 s away
+    cam.open()
+    cam.read_next(1.0)
+    t0 = time.monotonic()
+    assert cam.read_next(0.05) is None
+    assert 0.04 < time.monotonic() - t0 < 0.2
