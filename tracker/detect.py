@@ -1,0 +1,723 @@
+"""The triangle detector: the seed's scanline edge search, line fits, subpixel vertices.
+
+Seed 001 §4 finds the tool triangle by walking columns from a pixel inside the mark,
+taking the upper and lower boundary of the mark on each column (table 1), splitting the
+two boundary chains into left/right lines and fusing the pair with the most similar
+slopes (table 2); the three lines intersect in the vertices. This module keeps that
+structure and makes it exact and fast:
+
+* **Score.** Each pixel's colour is projected onto the mark's chroma direction (the
+  mark colour minus its grey component): a linear function of the pixel, so on an edge
+  pixel it is linear in the mark's coverage, zero for any neutral colour whatever the
+  light, and scaled — not shifted — by illumination gain. Grey mode uses the intensity.
+* **Acquisition** (no track): a coarse chroma mask at 1/4 resolution finds candidate
+  blobs; each is scanned at full resolution along columns *and* rows (table 1, both
+  axes, so a vertical or horizontal edge is always seen by one of them); each axis's two
+  chains are split at the best breakpoint and the more collinear pair fused (table 2);
+  the axis whose split is cleanest wins. That gives three lines to ±½ px.
+* **Subpixel edges.** Along every scan line crossing an edge, within a few pixels of the
+  current line, the score crosses the level halfway between the plate and the mark
+  (measured beside that edge, so gradients in the light do not bias it); linear
+  interpolation of that crossing is the edge point. Each edge is scanned along the image
+  axis nearer its normal, so near-vertical edges are as exact as horizontal ones. Total
+  least squares with one round of outlier rejection fits each line.
+* **Tracking.** With a previous detection, the lines are predicted (constant velocity of
+  the vertices) and only scan lines near them are read: the cost is set by the mark's
+  size, not the image's.
+
+Coordinates are pixels, OpenCV's convention (pixel centres at integers). Vertices are
+labelled P0 (apex: the vertex opposite the base of the configured geometry), P1, P2 in
+the order that gives a front view of the configured points a positive image orientation.
+A frame gives no detection — not a wrong one — when the mark is partly outside the image,
+occluded, too small, too blurred, or when two candidates are equally good.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+_DEFAULT_POINTS = ((0.0, 0.0, 0.0), (-0.025, 0.04, 0.0), (0.025, 0.04, 0.0))
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Detector settings. Lengths in pixels of the full-resolution image."""
+
+    color_bgr: tuple[int, int, int] = (20, 110, 240)
+    #: "color" (chroma projection), or "grey" for mono cameras.
+    mode: str = "color"
+    #: In grey mode: is the mark darker or brighter than its plate?
+    grey_polarity: str = "dark"
+    #: The mark's three points in the tool frame (m), P0 first; used to label vertices.
+    model_points: tuple[tuple[float, float, float], ...] = _DEFAULT_POINTS
+    #: A pixel is "mark" in the coarse mask when its chroma ratio is above this fraction
+    #: of the mark colour's (acquisition only; the subpixel level is measured).
+    mask_fraction: float = 0.5
+    min_side_px: float = 12.0
+    max_edge_width_px: float = 4.0
+    max_residual_px: float = 0.35
+    min_coverage: float = 0.7
+    #: Scan window half-width around the current line, and vertex keep-out, pixels.
+    window_px: int = 3
+    vertex_clearance_px: float = 2.5
+    border_px: int = 2
+    acquire_scale: int = 4
+    #: A second candidate scoring at least this fraction of the best: ambiguous, none.
+    ambiguity_ratio: float = 0.85
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("color", "grey"):
+            raise ValueError(f"detector mode: {self.mode!r} (use 'color' or 'grey')")
+        if self.grey_polarity not in ("dark", "bright"):
+            raise ValueError(f"detector grey_polarity: {self.grey_polarity!r}")
+        if np.asarray(self.model_points).shape != (3, 3):
+            raise ValueError("detector model_points: expected 3 points (x, y, z)")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One triangle found in one frame.
+
+    vertices: (3, 2) pixels, rows P0 (apex), P1, P2.
+    residuals: (3,) RMS distance of edge points to their line (px), edge i opposite Pi.
+    n_points: (3,) edge points used per edge. edge_width: (3,) 10–90 % width (px).
+    contrast: mark − plate score. score: 0–1. tracked: found from the previous frame's
+    prediction (else full-frame acquisition). label_margin: how much better the chosen
+    labelling fits the configured shape than the next (0 = any labelling fits).
+    """
+
+    vertices: F64
+    residuals: F64
+    n_points: NDArray[np.int64]
+    edge_width: F64
+    contrast: float
+    score: float
+    tracked: bool
+    label_margin: float
+    lines: F64 = field(repr=False)  # (3, 3) a x + b y + c = 0, (a, b) unit, inside > 0
+
+
+# ------------------------------------------------------------------------ geometry
+
+
+def _line_through(p: F64, q: F64, inside: F64) -> F64:
+    """Line (a, b, c), (a, b) unit, through p and q, positive on ``inside``'s side."""
+    d = q - p
+    n = np.array([-d[1], d[0]]) / math.hypot(d[0], d[1])
+    c = -(n @ p)
+    if n @ inside + c < 0:
+        n, c = -n, -c
+    return np.array([n[0], n[1], c])
+
+
+def lines_from_vertices(v: F64) -> F64:
+    """Edge lines (3, 3) of a triangle (3, 2): line i is opposite vertex i."""
+    return np.stack([_line_through(v[(i + 1) % 3], v[(i + 2) % 3], v[i]) for i in range(3)])
+
+
+def vertices_from_lines(L: F64) -> F64:
+    """Vertex i (3, 2) = intersection of lines j, k ≠ i (NaN where they are parallel)."""
+    A, B = L[[1, 2, 0]], L[[2, 0, 1]]
+    x = A[:, 1] * B[:, 2] - A[:, 2] * B[:, 1]
+    y = A[:, 2] * B[:, 0] - A[:, 0] * B[:, 2]
+    z = A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.stack([x / z, y / z], axis=1)
+
+
+_LEVEL_T = np.linspace(0.25, 0.75, 7)[None, :]
+_OFFS = {w: np.arange(-w, w + 1) for w in range(1, 9)}
+_EDGE_IDS = np.arange(3)[:, None]
+
+
+def _lines_from(v):
+    """Three (a, b, c) lines of a triangle given as three (x, y); line i opposite vertex i,
+    (a, b) unit, positive inside. None if degenerate."""
+    out = []
+    for i in range(3):
+        p, q, r = v[(i + 1) % 3], v[(i + 2) % 3], v[i]
+        dx, dy = q[0] - p[0], q[1] - p[1]
+        n = math.hypot(dx, dy)
+        if not n > 0:
+            return None
+        a, b = -dy / n, dx / n
+        c = -(a * p[0] + b * p[1])
+        if a * r[0] + b * r[1] + c < 0:
+            a, b, c = -a, -b, -c
+        out.append((a, b, c))
+    return out
+
+
+def _vertices_from(L):
+    """Three (x, y) vertices from three lines; None if two are parallel."""
+    out = []
+    for i in range(3):
+        a1, b1, c1 = L[(i + 1) % 3]
+        a2, b2, c2 = L[(i + 2) % 3]
+        z = a1 * b2 - b1 * a2
+        if abs(z) < 1e-12:
+            return None
+        out.append(((b1 * c2 - c1 * b2) / z, (c1 * a2 - a1 * c2) / z))
+    return out
+
+
+def _signed_area(v: F64) -> float:
+    a, b = v[1] - v[0], v[2] - v[0]
+    return 0.5 * float(a[0] * b[1] - a[1] * b[0])
+
+
+def _tls(x: F64, y: F64, w: F64 | None = None) -> tuple[F64, float]:
+    """Total least squares line (a, b, c) through points, and the RMS residual."""
+    if w is None:
+        w = np.ones_like(x)
+    sw = w.sum()
+    mx, my = (w * x).sum() / sw, (w * y).sum() / sw
+    dx, dy = x - mx, y - my
+    sxx, syy, sxy = (w * dx * dx).sum(), (w * dy * dy).sum(), (w * dx * dy).sum()
+    # Normal = eigenvector of the smaller eigenvalue of the scatter matrix.
+    theta = 0.5 * math.atan2(2 * sxy, sxx - syy)  # direction of the line
+    a, b = -math.sin(theta), math.cos(theta)
+    lam = max(0.0, 0.5 * (sxx + syy) - math.hypot(0.5 * (sxx - syy), sxy))
+    return np.array([a, b, -(a * mx + b * my)]), math.sqrt(lam / sw)
+
+
+def _sums(x: F64, y: F64, e: NDArray, keep: NDArray | None = None):
+    """Per-line sums (n, Σx, Σy, Σx², Σy², Σxy), each (3,), via one matrix product."""
+    onehot = e[None, :] == _EDGE_IDS
+    if keep is not None:
+        onehot = onehot & keep
+    S = onehot.astype(np.float64) @ np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], 1)
+    return S.T
+
+
+def _tls_from_sums(n, sx, sy, sxx, syy, sxy):
+    """TLS lines (3, 3) and RMS residuals (3,) from per-line sums (each (3,))."""
+    lines, rms = [], []
+    for c, x, y, xx, yy, xy in zip(n.tolist(), sx.tolist(), sy.tolist(), sxx.tolist(),
+                                    syy.tolist(), sxy.tolist(), strict=True):  # fmt: skip
+        if c <= 0:
+            return None, None
+        mx, my = x / c, y / c
+        vxx, vyy, vxy = xx / c - mx * mx, yy / c - my * my, xy / c - mx * my
+        theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)  # direction of the line
+        a, b = -math.sin(theta), math.cos(theta)
+        lam = 0.5 * (vxx + vyy) - math.hypot(0.5 * (vxx - vyy), vxy)
+        lines.append((a, b, -(a * mx + b * my)))
+        rms.append(math.sqrt(max(lam, 0.0)))
+    return np.array(lines), np.array(rms)
+
+
+def _fit_three(x, y, e, n_lines, L_ref, slope, contrast):
+    """Fit lines 0, 1, 2 to their points (edge ids e) with one round of outlier rejection.
+
+    Returns (three (a, b, c) lines oriented like L_ref, stats) or None.
+    """
+    n = np.bincount(e, minlength=3)
+    if np.any(n < np.maximum(4, 0.3 * n_lines)):
+        return None
+    lines, rms = _tls_from_sums(*_sums(x, y, e))
+    if lines is None:
+        return None
+    res = np.abs(lines[e, 0] * x + lines[e, 1] * y + lines[e, 2])
+    keep = res <= np.maximum(3.0 * rms, 0.25)[e]
+    nk = np.bincount(e, keep, 3)
+    if np.any(nk < 4):
+        return None
+    if not keep.all():
+        lines, rms = _tls_from_sums(*_sums(x, y, e, keep))
+        if lines is None:
+            return None
+    out = []
+    for i, (a, b, c) in enumerate(lines.tolist()):
+        if a * L_ref[i][0] + b * L_ref[i][1] < 0:
+            a, b, c = -a, -b, -c
+        out.append((a, b, c))
+    # Edge width from the mean slope at the crossings (10–90 % of a linear ramp).
+    mean_slope = (np.bincount(e, slope * keep, 3) / np.maximum(nk, 1)).tolist()
+    width = np.array(
+        [
+            0.8 * abs(c) / s if s > 0 else math.inf
+            for c, s in zip(contrast.tolist(), mean_slope, strict=True)
+        ]
+    )
+    stats = {"n": nk.astype(np.int64), "rms": rms, "width": width,
+             "coverage": nk / np.maximum(n_lines, 1), "contrast": contrast}  # fmt: skip
+    return out, stats
+
+
+# -------------------------------------------------------------------------- labels
+
+
+class _Labeler:
+    """Orders three image vertices as P0, P1, P2 of the configured geometry."""
+
+    def __init__(self, model_points) -> None:
+        P = np.asarray(model_points, dtype=np.float64)
+        # The mark seen from the front (its +z towards the camera): image x = X, y = −Y.
+        front = np.stack([P[:, 0], -P[:, 1]], axis=1)
+        self.orientation = 1.0 if _signed_area(front) > 0 else -1.0
+        sides = np.array([np.linalg.norm(P[(i + 1) % 3] - P[(i + 2) % 3]) for i in range(3)])
+        self.log_sides = np.log(sides / sides.sum())
+
+    def __call__(self, v: F64) -> tuple[F64, float, bool]:
+        """Labelled vertices, label margin, and whether a mirrored view fits better."""
+        if _signed_area(v) * self.orientation < 0:
+            v = v[[0, 2, 1]]
+        mirror = v[[0, 2, 1]]
+
+        def costs(u: F64) -> list[tuple[float, F64]]:
+            out = []
+            for r in range(3):
+                w = np.roll(u, -r, axis=0)
+                s = np.array([np.linalg.norm(w[(i + 1) % 3] - w[(i + 2) % 3]) for i in range(3)])
+                c = float(np.sum((np.log(s / s.sum()) - self.log_sides) ** 2))
+                out.append((c, w))
+            return sorted(out, key=lambda e: e[0])
+
+        front, back = costs(v), costs(mirror)
+        best, second = front[0], front[1]
+        mirrored = back[0][0] + 1e-3 < best[0] and back[0][0] < 0.25 * best[0]
+        return best[1], second[0] - best[0], mirrored
+
+
+# ------------------------------------------------------------------------ detector
+
+
+class TriangleDetector:
+    """Finds the tool triangle; keeps the last detection to track it in the next frame.
+
+    Not thread-safe: one instance per camera stream.
+    """
+
+    def __init__(self, config: DetectorConfig | None = None) -> None:
+        self.config = cfg = config or DetectorConfig()
+        c = np.asarray(cfg.color_bgr, dtype=np.float64)
+        if cfg.mode == "color":
+            chroma = c - c.mean()
+            norm = np.linalg.norm(chroma)
+            if norm < 20:
+                raise ValueError(f"detector color_bgr {cfg.color_bgr}: too grey for colour mode")
+            self._u = chroma / norm
+            self._mark_ratio = float(self._u @ c / c.sum())
+        else:
+            self._u = np.full(3, (1.0 if cfg.grey_polarity == "bright" else -1.0) / 3.0)
+            self._mark_ratio = 0.0
+        self._u32 = self._u.astype(np.float32).reshape(1, 3)
+        self._label = _Labeler(cfg.model_points)
+        self._last: Detection | None = None
+        self._prev_vertices: F64 | None = None
+        self._last_t: int | None = None
+        self._prev_t: int | None = None
+
+    def reset(self) -> None:
+        self._last = self._prev_vertices = None
+        self._last_t = self._prev_t = None
+
+    # ------------------------------------------------------------------ public
+
+    def detect(self, image: NDArray, t_ns: int | None = None) -> Detection | None:
+        """Detect in one frame (H, W, 3) BGR or (H, W) grey uint8; None if not found.
+
+        Never raises for a bad image: wrong shapes or types give None.
+        """
+        img = self._check(image)
+        if img is None:
+            self.reset()
+            return None
+        det = None
+        if self._last is not None:
+            pred = self._predict(t_ns)
+            det = self._refine(img, pred, tracked=True, labels=None)
+        if det is None:
+            det = self._acquire(img)
+        if det is None:
+            self.reset()
+            return None
+        self._prev_vertices = None if self._last is None else self._last.vertices
+        self._prev_t, self._last_t = self._last_t, t_ns
+        self._last = det
+        return det
+
+    # ---------------------------------------------------------------- internals
+
+    def _check(self, image) -> NDArray | None:
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            return None
+        if image.ndim == 3 and image.shape[2] in (3, 4):
+            img = image[:, :, :3]
+            if self.config.mode == "grey":
+                img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY)
+        elif image.ndim == 2:
+            if self.config.mode == "color":
+                return None  # colour mark, mono image: nothing to find
+            img = image
+        else:
+            return None
+        if min(img.shape[:2]) < 2 * self.config.min_side_px:
+            return None
+        return img
+
+    def _score(self, pix: NDArray) -> F64:
+        """Score of pixels (..., 3) or (...) uint8."""
+        if pix.ndim and pix.shape[-1] == 3 and self.config.mode == "color":
+            return pix @ self._u
+        return pix * (3.0 * self._u[0])
+
+    def _predict(self, t_ns: int | None) -> F64:
+        v = self._last.vertices
+        if self._prev_vertices is None:
+            return v
+        f = 1.0
+        if t_ns is not None and self._last_t is not None and self._prev_t is not None:
+            dt_prev = self._last_t - self._prev_t
+            if dt_prev > 0:
+                f = min(3.0, max(0.0, (t_ns - self._last_t) / dt_prev))
+        return v + f * (v - self._prev_vertices)
+
+    # ------------------------------------------------------------ subpixel fit
+
+    def _refine(self, img, vertices: F64, tracked: bool, labels) -> Detection | None:
+        """Fit the three edges near the triangle ``vertices`` (3, 2); validate.
+
+        The per-edge set-up is plain float arithmetic (three edges do not pay for NumPy's
+        call overhead); NumPy does the pixel reads and the crossings, all edges at once.
+        """
+        cfg = self.config
+        H, W = img.shape[:2]
+        v = [(float(x), float(y)) for x, y in vertices]
+        m = cfg.border_px + cfg.window_px + 1
+        for x, y in v:
+            if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
+                return None  # partly outside the image (or about to be), or not finite
+        L = _lines_from(v)
+        if L is None:
+            return None
+        stats = None
+        for _ in range(3):
+            fit = self._fit_lines(img, L, v)
+            if fit is None:
+                return None
+            L_new, stats = fit
+            v_new = _vertices_from(L_new)
+            if v_new is None:
+                return None
+            moved = max(
+                max(abs(p[0] - q[0]), abs(p[1] - q[1])) for p, q in zip(v, v_new, strict=True)
+            )
+            L, v = L_new, v_new
+            # The crossings do not depend on where the window sits as long as it holds
+            # the edge: another pass only helps when the lines moved by a pixel or more.
+            if moved < 1.0:
+                break
+        return self._validate(np.array(v), np.array(L), stats, tracked, H, W)
+
+    def _fit_lines(self, img, L, v):
+        """Edge points of all three edges in one vectorised pass, then one TLS per edge.
+
+        Each edge is read along the scan lines (columns or rows, whichever is nearer its
+        normal) that cross it away from the vertices, in a window of ±w px around the
+        current line; the plate and mark levels are read 3.5 px either side of it.
+        L: three (a, b, c) lines, inside positive; v: three (x, y) vertices.
+        """
+        cfg = self.config
+        H, W = img.shape[:2]
+        w = cfg.window_px
+        sides = [
+            math.hypot(v[(i + 2) % 3][0] - v[(i + 1) % 3][0], v[(i + 2) % 3][1] - v[(i + 1) % 3][1])
+            for i in range(3)
+        ]
+        area2 = abs(
+            (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0])
+        )
+        off_in = min(3.5, 0.6 * area2 / sum(sides))
+        setup = []  # per edge: vertical, start, count, a, b, c, inward, cos
+        lv_px, lv_nx = np.empty((3, 4)), np.empty(3)
+        for i in range(3):
+            a, b, c = L[i]
+            p, q = v[(i + 1) % 3], v[(i + 2) % 3]
+            lv_px[i] = (p[0], q[0] - p[0], p[1], q[1] - p[1])
+            vertical = abs(b) >= abs(a)  # edge more horizontal than vertical: scan columns
+            lo, hi = (p[0], q[0]) if vertical else (p[1], q[1])
+            if lo > hi:
+                lo, hi = hi, lo
+            # Keep the window off the neighbouring edges: near a vertex of interior angle
+            # φ they are within w px of this edge for (w + 1) / sin φ px along it.
+            ux, uy = (q[0] - p[0]) / sides[i], (q[1] - p[1]) / sides[i]
+            clear = cfg.vertex_clearance_px
+            for j in ((i + 1) % 3, (i + 2) % 3):
+                ox, oy = v[j][0] - v[i][0], v[j][1] - v[i][1]
+                sin_phi = abs(ux * oy - uy * ox) / math.hypot(ox, oy)
+                clear = max(clear, (w + 1) / max(sin_phi, 0.2))
+            clear *= (hi - lo) / sides[i]
+            start, stop = math.ceil(lo + clear), math.floor(hi - clear)
+            if stop - start < 2:
+                return None
+            inward = (1.0 if b > 0 else -1.0) if vertical else (1.0 if a > 0 else -1.0)
+            setup.append(
+                (vertical, start, stop - start + 1, a, b, c, inward, abs(b) if vertical else abs(a))
+            )
+        # Level samples: 7 points along each edge's middle half, off_in in and 3.5 px out.
+        ab = np.array([(e[3], e[4]) for e in setup])
+        t = _LEVEL_T
+        mx = lv_px[:, 0:1] + t * lv_px[:, 1:2]
+        my = lv_px[:, 2:3] + t * lv_px[:, 3:4]
+        dx = np.concatenate([off_in * ab[:, 0:1] + 0 * t, -3.5 * ab[:, 0:1] + 0 * t], axis=1)
+        dy = np.concatenate([off_in * ab[:, 1:2] + 0 * t, -3.5 * ab[:, 1:2] + 0 * t], axis=1)
+        ix = np.rint(np.concatenate([mx, mx], axis=1) + dx).astype(np.int64)
+        iy = np.rint(np.concatenate([my, my], axis=1) + dy).astype(np.int64)
+        # Scan lines of all three edges, one row per scan line.
+        counts = [e[2] for e in setup]
+        n = sum(counts)
+        k = np.empty(n)
+        A = np.empty(n)
+        B = np.empty(n)
+        C = np.empty(n)
+        vert = np.empty(n, dtype=bool)
+        o = 0
+        for vertical, start, cnt, a, b, c, _, _ in setup:
+            k[o : o + cnt] = np.arange(start, start + cnt)
+            # position along the scan = −(A k + C) / B: y(x) for columns, x(y) for rows
+            A[o : o + cnt], B[o : o + cnt], C[o : o + cnt] = (a, b, c) if vertical else (b, a, c)
+            vert[o : o + cnt] = vertical
+            o += cnt
+        base = np.rint(-(A * k + C) / B)
+        pos = base[:, None] + _OFFS[w]
+        limit = np.where(vert, H, W)[:, None]
+        if (
+            pos.min() < 0
+            or np.any(pos >= limit)
+            or ix.min() < 0
+            or iy.min() < 0
+            or ix.max() >= W
+            or iy.max() >= H
+        ):
+            return None
+        kk_ = k[:, None]
+        idx = np.where(vert[:, None], pos * W + kk_, kk_ * W + pos).astype(np.int64)
+        allidx = np.concatenate([(iy * W + ix).ravel(), idx.ravel()])
+        sc = self._score(img.reshape(H * W, -1)[allidx].squeeze())
+        lv = sc[:42].reshape(3, 2, 7).mean(axis=2)
+        s_in, s_out = lv[:, 0], lv[:, 1]
+        contrast = s_in - s_out
+        if 0.0 in contrast.tolist():
+            return None
+        level = 0.5 * (s_in + s_out)
+        edge_of = np.repeat(np.arange(3), counts)
+        sign = np.array([e[6] for e in setup]) * np.sign(contrast)
+        d = (sc[42:].reshape(n, -1) - level[edge_of, None]) * sign[edge_of, None]
+        # First crossing from outside (d < 0) to inside (d ≥ 0) along each scan line.
+        cross = (d[:, :-1] < 0) & (d[:, 1:] >= 0)
+        rows = np.nonzero(cross.any(axis=1))[0]
+        j = np.argmax(cross[rows], axis=1)
+        d0, d1 = d[rows, j], d[rows, j + 1]
+        along = pos[rows, j] + d0 / (d0 - d1)  # position along the scan line
+        at = k[rows]  # the scan line's own coordinate
+        vr = vert[rows]
+        x = np.where(vr, at, along)
+        y = np.where(vr, along, at)
+        e = edge_of[rows]
+        cos_r = np.array([s_[7] for s_ in setup])[e]
+        slope = (d1 - d0) / np.maximum(cos_r, 1e-6)
+        return _fit_three(x, y, e, np.asarray(counts), L, slope, contrast)
+
+    def _validate(self, v: F64, L: F64, stats: dict, tracked: bool, H: int, W: int):
+        """Reject what is not a clean, whole, sharp triangle; label; score."""
+        cfg = self.config
+        m = cfg.border_px
+        if (
+            v[:, 0].min() < m
+            or v[:, 1].min() < m
+            or v[:, 0].max() > W - 1 - m
+            or v[:, 1].max() > H - 1 - m
+        ):
+            return None
+        (x0, y0), (x1, y1), (x2, y2) = v.tolist()
+        sides = (
+            math.hypot(x2 - x1, y2 - y1),
+            math.hypot(x0 - x2, y0 - y2),
+            math.hypot(x1 - x0, y1 - y0),
+        )
+        coverage, rms, width = (
+            stats["coverage"].tolist(),
+            stats["rms"].tolist(),
+            stats["width"].tolist(),
+        )
+        contrast = stats["contrast"].tolist()
+        if (
+            min(sides) < cfg.min_side_px
+            or min(coverage) < cfg.min_coverage  # part of an edge missing: occluded, cut
+            or max(rms) > cfg.max_residual_px
+            or max(width) > cfg.max_edge_width_px  # blurred beyond use
+            or min(contrast) <= 0
+            or min(contrast) < 0.5 * max(contrast)
+        ):
+            return None
+        if tracked:
+            margin = self._last.label_margin if self._last is not None else math.inf
+        else:
+            labelled, margin, mirrored = self._label(v)
+            if mirrored:
+                return None
+            order = [int(np.argmin(np.linalg.norm(v - p, axis=1))) for p in labelled]
+            L = L[order]
+            v = labelled
+            stats = {
+                k: (val[order] if isinstance(val, np.ndarray) else val) for k, val in stats.items()
+            }
+        score = (
+            max(0.0, min(1.0, min(coverage)))
+            * math.exp(-max(rms) / 0.2)
+            * math.exp(-max(0.0, max(width) - 1.5) / 3.0)
+        )
+        return Detection(
+            vertices=v, residuals=stats["rms"], n_points=stats["n"], edge_width=stats["width"],
+            contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
+            label_margin=float(margin), lines=L,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ acquisition
+
+    def _mask(self, img) -> NDArray[np.uint8]:
+        """Coarse mark mask: chroma ratio above a fraction of the mark's (gain-free)."""
+        if self.config.mode == "color":
+            w = self._u - self.config.mask_fraction * self._mark_ratio
+            s = cv2.transform(img.astype(np.float32), w.astype(np.float32).reshape(1, 3))
+            return (s > 0).astype(np.uint8)
+        g = img.astype(np.float32)
+        thr, m = cv2.threshold(
+            np.clip(g, 0, 255).astype(np.uint8), 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU
+        )
+        return (1 - m).astype(np.uint8) if self.config.grey_polarity == "dark" else m
+
+    def _acquire(self, img) -> Detection | None:
+        cfg = self.config
+        H, W = img.shape[:2]
+        s = cfg.acquire_scale
+        small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_AREA)
+        mask = self._mask(small)
+        n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        min_area = 0.5 * (cfg.min_side_px / s) ** 2 * 0.43
+        cands = []
+        for k in range(1, n):
+            x, y, w, h, area = st[k]
+            if area < min_area or w < 2 or h < 2:
+                continue
+            if x == 0 or y == 0 or x + w >= small.shape[1] or y + h >= small.shape[0]:
+                continue  # touches the border: partly outside
+            fill = area / float(w * h)
+            if fill < 0.2 or fill > 0.75:
+                continue  # a triangle fills 1/2 of its box (1/4 … 3/4 with rotation)
+            cands.append((area, (x * s, y * s, (x + w) * s, (y + h) * s)))
+        cands.sort(key=lambda c: -c[0])
+        found = []
+        for _, box in cands[:6]:
+            v0 = self._scan_triangle(img, box)
+            if v0 is None:
+                continue
+            det = self._refine(img, v0, tracked=False, labels=None)
+            if det is not None:
+                found.append(det)
+        if not found:
+            return None
+        found.sort(key=lambda d: -d.score)
+        if len(found) > 1 and found[1].score >= cfg.ambiguity_ratio * found[0].score:
+            return None  # two equally good triangles: refuse to guess
+        return found[0]
+
+    def _scan_triangle(self, img, box) -> F64 | None:
+        """Table 1 + table 2 on the full-resolution mask in ``box``: three vertices ±½ px."""
+        H, W = img.shape[:2]
+        pad = self.config.acquire_scale + 2
+        x0, y0 = max(0, box[0] - pad), max(0, box[1] - pad)
+        x1, y1 = min(W, box[2] + pad), min(H, box[3] + pad)
+        mask = self._mask(img[y0:y1, x0:x1]).astype(bool)
+        # Keep the largest blob only (the candidate), as the seed's walk from one pixel does.
+        n, lab, st, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        if n < 2:
+            return None
+        k = 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))
+        mask = lab == k
+        best = None
+        for transpose in (False, True):
+            m = mask.T if transpose else mask
+            res = _chains_to_lines(m, self.config.min_side_px / 4)
+            if res is None:
+                continue
+            lines, quality = res
+            if best is None or quality > best[1]:
+                best = (lines, quality, transpose)
+        if best is None:
+            return None
+        lines, _, transpose = best
+        if transpose:  # swap back x and y: a x + b y + c → b x + a y + c (in m's frame)
+            lines = lines[:, [1, 0, 2]]
+        v = vertices_from_lines(lines)
+        if not np.all(np.isfinite(v)):
+            return None
+        v += np.array([x0, y0], dtype=np.float64)
+        if abs(_signed_area(v)) < 0.25 * self.config.min_side_px**2:
+            return None
+        return v
+
+
+def _chains_to_lines(m: NDArray[np.bool_], min_len: float):
+    """Seed tables 1–2 on a mask: per column the upper and lower boundary (U, D), each
+    chain split at its best breakpoint, the more collinear chain fused. Returns three
+    lines (in the mask's x = column, y = row frame) and a quality (angle of the split)."""
+    cols = np.nonzero(m.any(axis=0))[0]
+    if cols.size < 6:
+        return None
+    sub = m[:, cols]
+    top = np.argmax(sub, axis=0)
+    bottom = sub.shape[0] - 1 - np.argmax(sub[::-1], axis=0)
+    run = bottom - top + 1
+    ok = run >= min_len  # MIN_LEN: columns near a vertex are too short to trust
+    if ok.sum() < 6:
+        return None
+    x = cols[ok].astype(np.float64)
+    U = top[ok] - 0.5  # boundary between the last outside and first inside pixel
+    D = bottom[ok] + 0.5
+    splits = []
+    for chain in (U, D):
+        k, two, one = _best_split(x, chain)
+        if k is None:
+            return None
+        splits.append((k, two, one))
+    # Table 2, step 5–6: fuse the chain whose two halves have the most similar slopes.
+    ang = []
+    for k, (la, lb), _ in splits:
+        cosang = abs(la[0] * lb[0] + la[1] * lb[1])
+        ang.append(math.acos(min(1.0, cosang)))
+    fuse = int(np.argmin(ang))
+    other = 1 - fuse
+    lines = [splits[fuse][2], *splits[other][1]]
+    return np.stack(lines), ang[other] - ang[fuse]
+
+
+def _best_split(x: F64, y: F64):
+    """Breakpoint k minimising the summed TLS residual of lines through [:k] and [k:]."""
+    n = x.size
+    if n < 6:
+        return None, None, None
+    cs = [np.concatenate([[0.0], np.cumsum(v)]) for v in (np.ones(n), x, y, x * x, x * y, y * y)]
+
+    def resid(lo, hi):
+        c, sx, sy, sxx, sxy, syy = (q[hi] - q[lo] for q in cs)
+        mx, my = sx / c, sy / c
+        vxx, vxy, vyy = sxx - c * mx * mx, sxy - c * mx * my, syy - c * my * my
+        return 0.5 * (vxx + vyy) - np.sqrt(0.25 * (vxx - vyy) ** 2 + vxy**2)
+
+    ks = np.arange(3, n - 2)
+    total = resid(np.zeros_like(ks), ks) + resid(ks, np.full_like(ks, n))
+    k = int(ks[np.argmin(total)])
+    left, _ = _tls(x[:k], y[:k])
+    right, _ = _tls(x[k:], y[k:])
+    whole, _ = _tls(x, y)
+    return k, (left, right), whole
