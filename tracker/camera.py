@@ -15,9 +15,10 @@ from numpy.typing import ArrayLike, NDArray
 
 F64 = NDArray[np.float64]
 
-# Fixed-point undistortion in OpenCV converges linearly; these criteria reach machine
-# precision for any lens a checkerboard calibration would accept.
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+# Fixed-point undistortion in OpenCV converges linearly. Stopping at a step of 1e-12
+# leaves ~1e-15 of error (measured, k1 = −0.31 over the whole image); an unreachable
+# 1e-14 would run all 100 iterations, 4–8× slower.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
 @dataclass(frozen=True)

@@ -71,6 +71,8 @@ class DetectorConfig:
     acquire_scale: int = 4
     #: A second candidate scoring at least this fraction of the best: ambiguous, none.
     ambiguity_ratio: float = 0.85
+    #: The plate beside the three edges must be this uniform (darkest / brightest).
+    plate_consistency: float = 0.75
 
     def __post_init__(self) -> None:
         if self.mode not in ("color", "grey"):
@@ -102,6 +104,9 @@ class Detection:
     tracked: bool
     label_margin: float
     lines: F64 = field(repr=False)  # (3, 3) a x + b y + c = 0, (a, b) unit, inside > 0
+    #: (3, 2) undistorted normalised coordinates (x/z, y/z) of the vertices, when the
+    #: detector has a camera model; P3P takes these.
+    normalized: F64 | None = None
 
 
 # ------------------------------------------------------------------------ geometry
@@ -296,8 +301,13 @@ class TriangleDetector:
     Not thread-safe: one instance per camera stream.
     """
 
-    def __init__(self, config: DetectorConfig | None = None) -> None:
+    def __init__(self, config: DetectorConfig | None = None, camera=None) -> None:
+        """camera: a :class:`tracker.camera.CameraModel`; with lens distortion, edge points
+        are undistorted before the line fits (edges are straight only in the undistorted
+        image) and detections carry normalised vertex coordinates."""
         self.config = cfg = config or DetectorConfig()
+        self.camera = camera
+        self._lens = camera is not None and camera.has_distortion
         c = np.asarray(cfg.color_bgr, dtype=np.float64)
         if cfg.mode == "color":
             chroma = c - c.mean()
@@ -349,6 +359,8 @@ class TriangleDetector:
 
     def _check(self, image) -> NDArray | None:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            return None
+        if image.ndim not in (2, 3) or min(image.shape[:2]) < 2 * self.config.min_side_px:
             return None
         if image.ndim == 3 and image.shape[2] in (3, 4):
             img = image[:, :, :3]
@@ -404,19 +416,65 @@ class TriangleDetector:
             fit = self._fit_lines(img, L, v)
             if fit is None:
                 return None
-            L_new, stats = fit
-            v_new = _vertices_from(L_new)
+            L_fit, stats = fit  # in undistorted pixels when there is a lens model
+            v_new = _vertices_from(L_fit)
             if v_new is None:
                 return None
+            if self._lens:
+                v_new = self._distort(v_new)
             moved = max(
                 max(abs(p[0] - q[0]), abs(p[1] - q[1])) for p, q in zip(v, v_new, strict=True)
             )
-            L, v = L_new, v_new
+            v = v_new
+            L = L_fit if not self._lens else _lines_from(v)  # scan windows follow the chords
+            if L is None:
+                return None
             # The crossings do not depend on where the window sits as long as it holds
             # the edge: another pass only helps when the lines moved by a pixel or more.
             if moved < 1.0:
                 break
-        return self._validate(np.array(v), np.array(L), stats, tracked, H, W)
+        if not self._corners_ok(img, v, stats):
+            return None
+        return self._validate(np.array(v), np.array(L_fit), stats, tracked, H, W)
+
+    def _corners_ok(self, img, v, stats) -> bool:
+        """Each corner of the fitted triangle must really be there: mark just inside it,
+        plate just beyond it. An occluder that cuts a corner leaves three good lines
+        (two edges and its own) but an empty corner."""
+        H, W = img.shape[:2]
+        cx, cy = (v[0][0] + v[1][0] + v[2][0]) / 3.0, (v[0][1] + v[1][1] + v[2][1]) / 3.0
+        level, contrast = stats["level"].mean(), stats["contrast"].mean()
+        pts = []
+        for i in range(3):
+            px, py = v[i]
+            dx, dy = cx - px, cy - py
+            dist = math.hypot(dx, dy)
+            # Half the interior angle at this vertex, from the two adjacent edges.
+            a = v[(i + 1) % 3][0] - px, v[(i + 1) % 3][1] - py
+            b = v[(i + 2) % 3][0] - px, v[(i + 2) % 3][1] - py
+            cosang = (a[0] * b[0] + a[1] * b[1]) / (math.hypot(*a) * math.hypot(*b))
+            half = 0.5 * math.acos(max(-1.0, min(1.0, cosang)))
+            depth = min(2.0 / max(math.sin(half), 0.1), 0.45 * dist)  # 2 px off both edges
+            for t in (depth, -3.0):  # inside the corner, then beyond it
+                qx, qy = round(px + t * dx / dist), round(py + t * dy / dist)
+                if not (0 <= qx < W and 0 <= qy < H):
+                    return False
+                pts.append((qy, qx))
+        r, c = zip(*pts, strict=True)
+        s = (self._score(img[list(r), list(c)]) - level) / contrast
+        inside, beyond = s[0::2], s[1::2]
+        return bool(inside.min() > 0.25 and beyond.max() < -0.25)
+
+    def _ideal(self, x: F64, y: F64) -> tuple[F64, F64]:
+        """Distorted pixels → undistorted pixels (same K, no lens distortion)."""
+        K = self.camera.K
+        xn = self.camera.undistort(np.stack([x, y], axis=1))
+        return K[0, 0] * xn[:, 0] + K[0, 2], K[1, 1] * xn[:, 1] + K[1, 2]
+
+    def _distort(self, v):
+        K = self.camera.K
+        xn = [((x - K[0, 2]) / K[0, 0], (y - K[1, 2]) / K[1, 1]) for x, y in v]
+        return [tuple(p) for p in self.camera.normalized_to_pixels(np.array(xn)).tolist()]
 
     def _fit_lines(self, img, L, v):
         """Edge points of all three edges in one vectorised pass, then one TLS per edge.
@@ -502,8 +560,16 @@ class TriangleDetector:
         kk_ = k[:, None]
         idx = np.where(vert[:, None], pos * W + kk_, kk_ * W + pos).astype(np.int64)
         allidx = np.concatenate([(iy * W + ix).ravel(), idx.ravel()])
-        sc = self._score(img.reshape(H * W, -1)[allidx].squeeze())
+        pix = img.reshape(H * W, -1)[allidx].squeeze()
+        sc = self._score(pix)
         lv = sc[:42].reshape(3, 2, 7).mean(axis=2)
+        # Brightness of the plate beside each edge: the same plate all round, unless one
+        # "edge" is really an occluder's.
+        plate = (
+            (pix[:42].sum(axis=1) if pix.ndim == 2 else pix[:42])
+            .reshape(3, 2, 7)[:, 1]
+            .mean(axis=1)
+        )
         s_in, s_out = lv[:, 0], lv[:, 1]
         contrast = s_in - s_out
         if 0.0 in contrast.tolist():
@@ -525,7 +591,13 @@ class TriangleDetector:
         e = edge_of[rows]
         cos_r = np.array([s_[7] for s_ in setup])[e]
         slope = (d1 - d0) / np.maximum(cos_r, 1e-6)
-        return _fit_three(x, y, e, np.asarray(counts), L, slope, contrast)
+        if self._lens:
+            x, y = self._ideal(x, y)
+        fit = _fit_three(x, y, e, np.asarray(counts), L, slope, contrast)
+        if fit is not None:
+            fit[1]["level"] = level
+            fit[1]["plate"] = plate
+        return fit
 
     def _validate(self, v: F64, L: F64, stats: dict, tracked: bool, H: int, W: int):
         """Reject what is not a clean, whole, sharp triangle; label; score."""
@@ -559,6 +631,9 @@ class TriangleDetector:
             or min(contrast) < 0.5 * max(contrast)
         ):
             return None
+        plate = stats["plate"].tolist()
+        if min(plate) < cfg.plate_consistency * max(plate):
+            return None  # something other than the plate beside one of the edges
         if tracked:
             margin = self._last.label_margin if self._last is not None else math.inf
         else:
@@ -576,10 +651,11 @@ class TriangleDetector:
             * math.exp(-max(rms) / 0.2)
             * math.exp(-max(0.0, max(width) - 1.5) / 3.0)
         )
+        normalized = self.camera.undistort(v) if self.camera is not None else None
         return Detection(
             vertices=v, residuals=stats["rms"], n_points=stats["n"], edge_width=stats["width"],
             contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
-            label_margin=float(margin), lines=L,
+            label_margin=float(margin), lines=L, normalized=normalized,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ acquisition

@@ -83,6 +83,29 @@ class Checkerboard:
 
 
 @dataclass(frozen=True)
+class ArucoMark:
+    """An ArUco marker of ``side`` m (black border included) centred on its frame's
+    origin, on a white plate ``margin`` wider; corners (OpenCV's order: top-left,
+    top-right, bottom-right, bottom-left as seen from the front) at (∓s/2, ±s/2)."""
+
+    dictionary: int = cv2.aruco.DICT_4X4_50
+    marker_id: int = 0
+    side: float = 0.05
+    margin: float = 0.012
+
+    def corners(self) -> F64:
+        h = self.side / 2
+        return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+    def bits(self) -> NDArray[np.bool_]:
+        """Cells (n, n), True = black, border included; row 0 is the top (+y)."""
+        d = cv2.aruco.getPredefinedDictionary(self.dictionary)
+        n = d.markerSize + 2
+        img = cv2.aruco.generateImageMarker(d, self.marker_id, n)
+        return img < 128
+
+
+@dataclass(frozen=True)
 class Effects:
     """Image degradations, all off by default. Lengths in pixels, ``gradient`` is the
     relative brightness change across the image width along ``gradient_angle`` (rad)."""
@@ -113,6 +136,8 @@ class Scene:
     background: NDArray[np.uint8] | None = None
     #: Motion blur: the tool pose at the end of the exposure (start is T_cam_tool).
     T_cam_tool_end: F64 | None = None
+    #: Draw this ArUco marker at T_cam_tool instead of the triangle (for comparisons).
+    aruco: ArucoMark | None = None
 
 
 # ----------------------------------------------------------------------------- rays
@@ -213,6 +238,27 @@ def _board_labeler(board: Checkerboard) -> tuple[Labeler, F64]:
         return out
 
     return label, outline
+
+
+def _aruco_labeler(mark: ArucoMark) -> tuple[Labeler, F64]:
+    """Labels 1 = white (plate and white cells), 2 = black cells."""
+    bits = mark.bits()
+    n = bits.shape[0]
+    h = mark.side / 2
+    cell = mark.side / n
+    plate = _box(mark.corners(), mark.margin)
+
+    def label(x: F64, y: F64) -> NDArray[np.int8]:
+        out = _convex_inside(plate, x, y).astype(np.int8)
+        col = np.floor((x + h) / cell).astype(np.int64)
+        row = np.floor((h - y) / cell).astype(np.int64)
+        inside = (col >= 0) & (col < n) & (row >= 0) & (row < n)
+        black = np.zeros(x.shape, dtype=bool)
+        black[inside] = bits[row[inside], col[inside]]
+        out[black] = 2
+        return out
+
+    return label, plate
 
 
 def _draw_plane(
@@ -344,6 +390,13 @@ def clutter(width: int, height: int, seed: int = 0, shapes: int = 40) -> NDArray
 
 
 def _tool_layer(img: F64, scene: Scene, T: F64, rng: np.random.Generator) -> None:
+    if scene.aruco is not None:
+        label, plate = _aruco_labeler(scene.aruco)
+        _draw_plane(
+            img, scene.camera, T, label, plate, [(240, 240, 240), (20, 20, 20)], rng,
+            scene.aruco.corners()[:, :2], fine_labels=(1, 2),
+        )  # fmt: skip
+        return
     label, plate = _mark_on_plate(scene.tool.points, scene.tool.margin)
     _draw_plane(
         img, scene.camera, T, label, plate,

@@ -13,7 +13,11 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "p3p":
         from tracker.app import bench_p3p
 
-        print(bench_p3p.main(n=args.n, repeats=args.repeats))
+        print(bench_p3p.main(n=args.n or 20000, repeats=args.repeats))
+    elif args.what == "detect":
+        from tracker.app import bench_detect
+
+        print(bench_detect.main(n=args.n or 200))
     return 0
 
 
@@ -59,8 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks that print a table")
-    bench.add_argument("what", choices=["p3p"], help="what to benchmark")
-    bench.add_argument("--n", type=int, default=20000, help="problems per set (default 20000)")
+    bench.add_argument("what", choices=["p3p", "detect"], help="what to benchmark")
+    bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
     bench.set_defaults(func=_bench)
 
