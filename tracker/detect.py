@@ -344,7 +344,7 @@ class TriangleDetector:
         det = None
         if self._last is not None:
             pred = self._predict(t_ns)
-            det = self._refine(img, pred, tracked=True, labels=None)
+            det = self._refine(img, pred, tracked=True)
         if det is None:
             det = self._acquire(img)
         if det is None:
@@ -395,7 +395,7 @@ class TriangleDetector:
 
     # ------------------------------------------------------------ subpixel fit
 
-    def _refine(self, img, vertices: F64, tracked: bool, labels) -> Detection | None:
+    def _refine(self, img, vertices: F64, tracked: bool) -> Detection | None:
         """Fit the three edges near the triangle ``vertices`` (3, 2); validate.
 
         The per-edge set-up is plain float arithmetic (three edges do not pay for NumPy's
@@ -496,7 +496,7 @@ class TriangleDetector:
         )
         off_in = min(3.5, 0.6 * area2 / sum(sides))
         setup = []  # per edge: vertical, start, count, a, b, c, inward, cos
-        lv_px, lv_nx = np.empty((3, 4)), np.empty(3)
+        lv_px = np.empty((3, 4))
         for i in range(3):
             a, b, c = L[i]
             p, q = v[(i + 1) % 3], v[(i + 2) % 3]
@@ -667,7 +667,7 @@ class TriangleDetector:
             s = cv2.transform(img.astype(np.float32), w.astype(np.float32).reshape(1, 3))
             return (s > 0).astype(np.uint8)
         g = img.astype(np.float32)
-        thr, m = cv2.threshold(
+        _, m = cv2.threshold(
             np.clip(g, 0, 255).astype(np.uint8), 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU
         )
         return (1 - m).astype(np.uint8) if self.config.grey_polarity == "dark" else m
@@ -678,7 +678,7 @@ class TriangleDetector:
         s = cfg.acquire_scale
         small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_AREA)
         mask = self._mask(small)
-        n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        n, _, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         min_area = 0.5 * (cfg.min_side_px / s) ** 2 * 0.43
         cands = []
         for k in range(1, n):
@@ -697,7 +697,7 @@ class TriangleDetector:
             v0 = self._scan_triangle(img, box)
             if v0 is None:
                 continue
-            det = self._refine(img, v0, tracked=False, labels=None)
+            det = self._refine(img, v0, tracked=False)
             if det is not None:
                 found.append(det)
         if not found:
@@ -768,7 +768,7 @@ def _chains_to_lines(m: NDArray[np.bool_], min_len: float):
         splits.append((k, two, one))
     # Table 2, step 5–6: fuse the chain whose two halves have the most similar slopes.
     ang = []
-    for k, (la, lb), _ in splits:
+    for _, (la, lb), _ in splits:
         cosang = abs(la[0] * lb[0] + la[1] * lb[1])
         ang.append(math.acos(min(1.0, cosang)))
     fuse = int(np.argmin(ang))
