@@ -112,21 +112,6 @@ class Detection:
 # ------------------------------------------------------------------------ geometry
 
 
-def _line_through(p: F64, q: F64, inside: F64) -> F64:
-    """Line (a, b, c), (a, b) unit, through p and q, positive on ``inside``'s side."""
-    d = q - p
-    n = np.array([-d[1], d[0]]) / math.hypot(d[0], d[1])
-    c = -(n @ p)
-    if n @ inside + c < 0:
-        n, c = -n, -c
-    return np.array([n[0], n[1], c])
-
-
-def lines_from_vertices(v: F64) -> F64:
-    """Edge lines (3, 3) of a triangle (3, 2): line i is opposite vertex i."""
-    return np.stack([_line_through(v[(i + 1) % 3], v[(i + 2) % 3], v[i]) for i in range(3)])
-
-
 def vertices_from_lines(L: F64) -> F64:
     """Vertex i (3, 2) = intersection of lines j, k ≠ i (NaN where they are parallel)."""
     A, B = L[[1, 2, 0]], L[[2, 0, 1]]
@@ -308,6 +293,10 @@ class TriangleDetector:
         self.config = cfg = config or DetectorConfig()
         self.camera = camera
         self._lens = camera is not None and camera.has_distortion
+        if camera is not None:
+            K = camera.K
+            self._kk = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+            self._dd = tuple(float(d) for d in camera.D)
         c = np.asarray(cfg.color_bgr, dtype=np.float64)
         if cfg.mode == "color":
             chroma = c - c.mean()
@@ -417,11 +406,10 @@ class TriangleDetector:
             if fit is None:
                 return None
             L_fit, stats = fit  # in undistorted pixels when there is a lens model
-            v_new = _vertices_from(L_fit)
-            if v_new is None:
+            v_ideal = _vertices_from(L_fit)
+            if v_ideal is None:
                 return None
-            if self._lens:
-                v_new = self._distort(v_new)
+            v_new = self._distort(v_ideal) if self._lens else v_ideal
             moved = max(
                 max(abs(p[0] - q[0]), abs(p[1] - q[1])) for p, q in zip(v, v_new, strict=True)
             )
@@ -435,7 +423,11 @@ class TriangleDetector:
                 break
         if not self._corners_ok(img, v, stats):
             return None
-        return self._validate(np.array(v), np.array(L_fit), stats, tracked, H, W)
+        normalized = None
+        if self.camera is not None:
+            fx, fy, cx, cy = self._kk
+            normalized = np.array([((x - cx) / fx, (y - cy) / fy) for x, y in v_ideal])
+        return self._validate(np.array(v), np.array(L_fit), stats, tracked, H, W, normalized)
 
     def _corners_ok(self, img, v, stats) -> bool:
         """Each corner of the fitted triangle must really be there: mark just inside it,
@@ -467,14 +459,23 @@ class TriangleDetector:
 
     def _ideal(self, x: F64, y: F64) -> tuple[F64, F64]:
         """Distorted pixels → undistorted pixels (same K, no lens distortion)."""
-        K = self.camera.K
-        xn = self.camera.undistort(np.stack([x, y], axis=1))
-        return K[0, 0] * xn[:, 0] + K[0, 2], K[1, 1] * xn[:, 1] + K[1, 2]
+        fx, fy, cx, cy = self._kk
+        xn = self.camera.undistort(np.stack([x, y], axis=1), iterations=15)
+        return fx * xn[:, 0] + cx, fy * xn[:, 1] + cy
 
     def _distort(self, v):
-        K = self.camera.K
-        xn = [((x - K[0, 2]) / K[0, 0], (y - K[1, 2]) / K[1, 1]) for x, y in v]
-        return [tuple(p) for p in self.camera.normalized_to_pixels(np.array(xn)).tolist()]
+        """Undistorted pixels → distorted pixels for a few points, in plain floats."""
+        fx, fy, cx, cy = self._kk
+        k1, k2, p1, p2, k3 = self._dd
+        out = []
+        for x, y in v:
+            x, y = (x - cx) / fx, (y - cy) / fy
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            out.append((fx * xd + cx, fy * yd + cy))
+        return out
 
     def _fit_lines(self, img, L, v):
         """Edge points of all three edges in one vectorised pass, then one TLS per edge.
@@ -599,7 +600,7 @@ class TriangleDetector:
             fit[1]["plate"] = plate
         return fit
 
-    def _validate(self, v: F64, L: F64, stats: dict, tracked: bool, H: int, W: int):
+    def _validate(self, v: F64, L: F64, stats: dict, tracked: bool, H: int, W: int, normalized):
         """Reject what is not a clean, whole, sharp triangle; label; score."""
         cfg = self.config
         m = cfg.border_px
@@ -643,6 +644,8 @@ class TriangleDetector:
             order = [int(np.argmin(np.linalg.norm(v - p, axis=1))) for p in labelled]
             L = L[order]
             v = labelled
+            if normalized is not None:
+                normalized = normalized[order]
             stats = {
                 k: (val[order] if isinstance(val, np.ndarray) else val) for k, val in stats.items()
             }
@@ -651,7 +654,6 @@ class TriangleDetector:
             * math.exp(-max(rms) / 0.2)
             * math.exp(-max(0.0, max(width) - 1.5) / 3.0)
         )
-        normalized = self.camera.undistort(v) if self.camera is not None else None
         return Detection(
             vertices=v, residuals=stats["rms"], n_points=stats["n"], edge_width=stats["width"],
             contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
