@@ -35,7 +35,7 @@ occluded, too small, too blurred, or when two candidates are equally good.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -318,6 +318,26 @@ class TriangleDetector:
     def reset(self) -> None:
         self._last = self._prev_vertices = None
         self._last_t = self._prev_t = None
+
+    def relabel(self, shift: int) -> None:
+        """Rotate the tracked labels by ``shift`` (new Pi = old P(i + shift)): when the
+        pose stage finds, from a prior, that the acquisition labelled the mark wrongly."""
+        if self._last is None or shift % 3 == 0:
+            return
+        order = [(i + shift) % 3 for i in range(3)]
+        d = self._last
+        self._last = replace(
+            d,
+            vertices=d.vertices[order],
+            residuals=d.residuals[order],
+            n_points=d.n_points[order],
+            edge_width=d.edge_width[order],
+            lines=d.lines[order],
+            normalized=None if d.normalized is None else d.normalized[order],
+            label_margin=math.inf,
+        )
+        if self._prev_vertices is not None:
+            self._prev_vertices = self._prev_vertices[order]
 
     # ------------------------------------------------------------------ public
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 
@@ -59,6 +60,53 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    import signal
+
+    from tracker.app import config as cfgmod
+    from tracker.app.service import Daemon, Log
+
+    cfg = cfgmod.load(args.config)
+    daemon = Daemon(cfg, Log(cfg.log_level))
+
+    def stop(signum, _frame) -> None:
+        daemon.log("info", "signal", signal=signal.Signals(signum).name)
+        daemon.stop()
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    return daemon.run()
+
+
+def _subscribe(args: argparse.Namespace) -> int:
+    from tracker.client import TrackerClient
+
+    n = 0
+    with TrackerClient(connect=args.connect, key_prefix=args.prefix) as c:
+        try:
+            for msg in c.messages(args.key or f"{args.prefix}/*/pose", timeout=args.timeout):
+                print(json.dumps(msg), flush=True)
+                n += 1
+                if args.count and n >= args.count:
+                    break
+        except KeyboardInterrupt:
+            pass
+    if args.count and n < args.count:
+        print(
+            f"tracker subscribe: {n} of {args.count} messages before the timeout", file=sys.stderr
+        )
+        return 1
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from tracker.app.offline import replay_recording
+
+    summary = replay_recording(args.recording, args.config, args.out, args.prior)
+    print(summary)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -90,11 +138,42 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("recording")
     inspect.add_argument("--check-images", action="store_true", help="decode every PNG")
     inspect.set_defaults(func=_inspect)
+
+    run = sub.add_parser("run", help="the daemon: camera → pose → Zenoh")
+    run.add_argument("--config", required=True, help="TOML config (see config/default.toml)")
+    run.set_defaults(func=_run)
+
+    subp = sub.add_parser("subscribe", help="print the poses a daemon publishes, as JSON lines")
+    subp.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="Zenoh endpoint (repeatable; default tcp/127.0.0.1:7447)",
+    )
+    subp.add_argument("--key", help="key expression (default <prefix>/*/pose)")
+    subp.add_argument("--prefix", default="tracker")
+    subp.add_argument("--count", type=int, default=0, help="stop after N messages")
+    subp.add_argument("--timeout", type=float, default=None, help="give up after S s of silence")
+    subp.set_defaults(func=_subscribe)
+
+    rep = sub.add_parser("replay", help="run the pipeline over a recording, as fast as possible")
+    rep.add_argument("recording")
+    rep.add_argument("--config", help="TOML config for marker/detector settings")
+    rep.add_argument("--out", help="write one tracker.pose/1 object per frame (JSON lines)")
+    rep.add_argument(
+        "--prior",
+        choices=["robot", "none"],
+        default="robot",
+        help="use the recorded robot pose as the prior (default) or not",
+    )
+    rep.set_defaults(func=_replay)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "connect", "absent") is None:
+        args.connect = ["tcp/127.0.0.1:7447"]
     try:
         return args.func(args)
     except InputError as e:

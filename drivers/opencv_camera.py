@@ -1,0 +1,133 @@
+"""OpenCV capture (V4L2 devices, video files, GStreamer/FFmpeg URLs) as a camera.
+
+A thread reads frames as fast as the device delivers them and keeps only the newest,
+stamped with ``time.monotonic_ns()`` when ``read()`` returned (OpenCV exposes no
+reliable device timestamp across backends). ``read_latest`` hands out that newest frame;
+``read_next`` the next one in order, as long as the reader keeps up.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import cv2
+
+from drivers.camera import CameraDisconnected, CameraHealth, EndOfStream, Frame
+
+
+class OpenCVCamera:
+    """Camera protocol over ``cv2.VideoCapture``."""
+
+    def __init__(
+        self,
+        device: int | str = 0,
+        width: int = 0,
+        height: int = 0,
+        fps: float = 0.0,
+        fourcc: str = "",
+    ) -> None:
+        self.device, self.width, self.height, self.fps, self.fourcc = (
+            device,
+            width,
+            height,
+            fps,
+            fourcc,
+        )
+        self._cap: cv2.VideoCapture | None = None
+        self._thread: threading.Thread | None = None
+        self._cond = threading.Condition()
+        self._frame: Frame | None = None
+        self._taken = -1
+        self._seq = 0
+        self._running = False
+        self._failed: str | None = None
+        self._eos = False
+        self._health = CameraHealth()
+        self._is_file = isinstance(device, str) and not device.startswith(
+            ("/dev/", "rtsp:", "http")
+        )
+
+    def open(self) -> None:
+        self.close()
+        cap = cv2.VideoCapture(self.device)
+        if not cap.isOpened():
+            self._health.last_error = f"cannot open {self.device!r}"
+            raise CameraDisconnected(f"opencv: cannot open {self.device!r}")
+        if self.fourcc:
+            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*self.fourcc))
+        if self.width:
+            cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
+        if self.height:
+            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
+        if self.fps:
+            cap.set(cv2.CAP_PROP_FPS, self.fps)
+        self._cap, self._failed, self._eos, self._running = cap, None, False, True
+        if self._health.delivered or self._health.last_error:
+            self._health.reconnects += 1
+        self._health.connected = True
+        self._thread = threading.Thread(target=self._run, name="opencv-capture", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        period = 1.0 / self.fps if (self._is_file and self.fps) else 0.0
+        next_t = time.monotonic()
+        while self._running:
+            ok, img = self._cap.read()
+            t = time.monotonic_ns()
+            with self._cond:
+                if not ok:
+                    if self._is_file:
+                        self._eos = True
+                    else:
+                        self._failed = "read failed (device gone?)"
+                    self._cond.notify_all()
+                    return
+                if self._frame is not None and self._frame.seq > self._taken:
+                    self._health.skipped += 1
+                self._frame = Frame(seq=self._seq, t_ns=t, image=img)
+                self._seq += 1
+                self._cond.notify_all()
+            if period:  # a file plays at its nominal rate, like a camera would
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def _read(self, timeout: float) -> Frame | None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if self._frame is not None and self._frame.seq > self._taken:
+                    f = self._frame
+                    self._taken = f.seq
+                    self._health.delivered += 1
+                    return f
+                if self._eos:
+                    raise EndOfStream("opencv: end of file")
+                if self._failed is not None or self._cap is None:
+                    self._health.connected = False
+                    self._health.last_error = self._failed
+                    raise CameraDisconnected(f"opencv: {self._failed or 'not open'}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    def read_latest(self, timeout: float) -> Frame | None:
+        return self._read(timeout)
+
+    def read_next(self, timeout: float) -> Frame | None:
+        # The thread keeps one frame: "next" is the newest not yet read.
+        return self._read(timeout)
+
+    def close(self) -> None:
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+        self._health.connected = False
+
+    def health(self) -> CameraHealth:
+        return self._health

@@ -1,0 +1,200 @@
+"""The daemon as a subprocess, real Zenoh sessions on 127.0.0.1, one port per test."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tracker.client import TrackerClient
+from tracker.schema import validate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_config(tmp_path, recording, port, **over) -> Path:
+    sections = {
+        "camera": f'name = "{over.get("name", "testcam")}"\ndriver = "replay"',
+        "camera.replay": f'path = "{recording}"\nspeed = 1.0\nloop = true',
+        "marker": "points = [[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]]\n"
+        "color_bgr = [20, 110, 240]",
+        "zenoh": f'mode = "peer"\nlisten = ["tcp/127.0.0.1:{port}"]',
+        "daemon": "status_interval_s = 0.5",
+    }
+    sections.update(over.get("sections", {}))
+    text = "\n".join(f"[{k}]\n{v}\n" for k, v in sections.items() if v is not None)
+    text += over.get("extra", "")
+    p = tmp_path / "tracker.toml"
+    p.write_text(text)
+    return p
+
+
+def start(config: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(config)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def wait_started(proc, timeout=15.0):
+    deadline = time.monotonic() + timeout
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if '"tracker started"' in line:
+            # keep draining stderr so the daemon never blocks on a full pipe
+            threading.Thread(
+                target=lambda: [lines.append(x) for x in proc.stderr], daemon=True
+            ).start()
+            return lines
+    raise AssertionError("daemon did not start: " + "".join(lines))
+
+
+@pytest.fixture
+def daemon(tmp_path, small_recording):
+    port = free_port()
+    proc = start(write_config(tmp_path, small_recording, port))
+    logs = wait_started(proc)
+    yield proc, port, logs
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(timeout=5)
+    proc.stderr.close()
+
+
+def test_poses_reach_a_subscriber_with_the_documented_schema(daemon):
+    _, port, _ = daemon
+    with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+        msgs = []
+        for m in c.messages("tracker/testcam/pose", timeout=5.0):
+            msgs.append(m)
+            if len(msgs) >= 20:
+                break
+        assert len(msgs) >= 20
+        for m in msgs:
+            assert validate(m) == [], validate(m)
+            assert m["camera"] == "testcam"
+            assert m["t_publish_ns"] >= m["t_capture_ns"]
+        assert [m["seq"] for m in msgs] == sorted(m["seq"] for m in msgs)
+        ok = [m for m in msgs if m["status"] in ("ok", "degraded")]
+        assert ok and all(m["frame"] == "base" and len(m["quaternion_xyzw"]) == 4 for m in ok)
+        latest = c.latest("testcam")
+        assert latest is not None and latest.seq >= msgs[0]["seq"]
+        cal = c.calibration("testcam")
+        assert cal["camera_info"]["image_width"] == 320 and cal["T_base_cam"] is not None
+        status = next(c.messages("tracker/testcam/status", timeout=3.0))
+        assert status["fps"] > 0 and "drops" in status
+
+
+def test_sigterm_stops_cleanly_within_a_second(daemon):
+    proc, _, _ = daemon
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=5) == 0
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_liveliness_token_goes_when_the_daemon_is_killed(daemon):
+    proc, port, _ = daemon
+    events = []
+    with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+        sub = c.session.liveliness().declare_subscriber(
+            "tracker/testcam/alive",
+            lambda s: events.append((str(s.kind), time.monotonic())),
+            history=True,
+        )
+        deadline = time.monotonic() + 5
+        while not events and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert events and "PUT" in events[0][0]
+        t_kill = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        while len(events) < 2 and time.monotonic() < t_kill + 5:
+            time.sleep(0.02)
+        sub.undeclare()
+    assert len(events) >= 2 and "DELETE" in events[-1][0]
+    assert events[-1][1] - t_kill < 2.0
+
+
+BAD = {
+    "unknown key": (
+        {"sections": {"marker": 'color_bgr = [20, 110, 240]\ncolour = "red"'}},
+        "marker.colour",
+    ),
+    "wrong type": (
+        {"sections": {"daemon": 'status_interval_s = "often"'}},
+        "daemon.status_interval_s",
+    ),
+    "missing file": (
+        {"sections": {"camera.replay": 'path = "/nonexistent/rec"'}},
+        "camera.replay.path",
+    ),
+    "impossible value": (
+        {"sections": {"camera.replay": 'path = "REC"\nspeed = -2.0'}},
+        "camera.replay.speed",
+    ),
+    "bad driver": ({"sections": {"camera": 'name = "x"\ndriver = "firewire"'}}, "camera.driver"),
+    "bad endpoint": ({"sections": {"zenoh": 'listen = ["localhost"]'}}, "zenoh.listen"),
+    "bad matrix": (
+        {"extra": '[extrinsics]\nsource = "inline"\nT_base_cam = [[1, 0], [0, 1]]\n'},
+        "extrinsics.T_base_cam",
+    ),
+    "unknown section": ({"extra": "[camra]\nname = 'x'\n"}, "camra"),
+    "grey colour in colour mode": (
+        {"sections": {"marker": "color_bgr = [100, 100, 100]"}},
+        "marker.color_bgr",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_configs_exit_2_naming_the_key(tmp_path, small_recording, case):
+    over, key = BAD[case]
+    for k, v in over.get("sections", {}).items():
+        over["sections"][k] = v.replace("REC", str(small_recording))
+    cfg = write_config(tmp_path, small_recording, free_port(), **over)
+    p = subprocess.run(
+        [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(cfg)],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    assert key in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_shipped_configs_validate():
+    from tracker.app import config
+
+    if not (ROOT / "var" / "demo" / "recording.json").exists():
+        subprocess.run([str(ROOT / "scripts" / "make_demo_recording")], check=True, timeout=120)
+    for f in sorted((ROOT / "config").glob("*.toml")):
+        cfg = config.load(f)
+        assert cfg.camera.name
+
+
+def test_subscribe_command_prints_json_lines(daemon):
+    _, port, _ = daemon
+    p = subprocess.run(
+        [sys.executable, "-m", "tracker.app.cli", "subscribe", "--connect", f"tcp/127.0.0.1:{port}",
+         "--count", "3", "--timeout", "5"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.strip().splitlines()
+    assert len(lines) == 3 and all(json.loads(x)["schema"] == "tracker.pose/1" for x in lines)

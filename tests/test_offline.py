@@ -1,0 +1,91 @@
+"""`tracker replay`: accuracy through the whole pipeline on rendered recordings."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from drivers.recording import Recording
+from tracker.app import scenes
+from tracker.transforms import pose_error, rotation_angle
+
+
+@pytest.fixture(scope="module")
+def trajectory(tmp_path_factory):
+    out = tmp_path_factory.mktemp("traj") / "smooth"
+    scenes.render_recording(out, scenes.RenderOptions(frames=90, fps=60.0, seed=3))
+    return out
+
+
+def _replay(rec, tmp_path, prior):
+    out = tmp_path / f"poses-{prior}.jsonl"
+    p = subprocess.run(
+        [sys.executable, "-m", "tracker.app.cli", "replay", str(rec), "--out", str(out),
+         "--prior", prior],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return [json.loads(x) for x in out.read_text().splitlines()], p.stdout
+
+
+def test_with_the_robot_prior_every_branch_is_right(trajectory, tmp_path):
+    msgs, summary = _replay(trajectory, tmp_path, "robot")
+    rec = Recording(trajectory)
+    assert len(msgs) == len(rec)
+    pos = []
+    for m, fr in zip(msgs, rec.frames, strict=True):
+        assert m["status"] in ("ok", "degraded"), m["seq"]
+        T = np.array(m["T_cam_tool"])
+        dt, dr = pose_error(T, fr.T_cam_tool_true)
+        assert dr < np.radians(2.0), m["seq"]  # the right branch, not its mirror
+        pos.append(dt)
+        # T_base_tool is T_base_cam @ T_cam_tool, as the conventions say.
+        assert np.allclose(np.array(m["T_base_tool"]), rec.T_base_cam @ T, atol=1e-12)
+    assert np.median(pos) < 1e-3
+    assert "branch correct: 100.0 %" in summary
+
+
+def test_without_a_prior_nothing_is_chosen_silently(trajectory, tmp_path):
+    msgs, _ = _replay(trajectory, tmp_path, "none")
+    rec = Recording(trajectory)
+    for m, fr in zip(msgs, rec.frames, strict=True):
+        assert m["status"] in ("ambiguous", "lost"), m["seq"]
+        assert m["T_cam_tool"] is None
+        if m["status"] == "ambiguous":
+            # Every candidate is published, and the truth is among them.
+            errs = [
+                rotation_angle(np.array(c)[:3, :3].T @ fr.T_cam_tool_true[:3, :3])
+                for c in m["candidates"]
+            ]
+            assert len(m["candidates"]) >= 2 and min(errs) < np.radians(2.0)
+
+
+def test_danger_cylinder_pass_is_flagged(tmp_path):
+    from tracker.render import TOOL_TRIANGLE
+    from tracker.singularity import cylinder_distance
+
+    out = tmp_path / "cyl"
+    scenes.render_recording(
+        out, scenes.RenderOptions(frames=40, trajectory="cylinder", seed=2, base=False)
+    )
+    msgs, summary = _replay(out, tmp_path, "robot")
+    rec = Recording(out)
+    near = far_ok = far = 0
+    for m, fr in zip(msgs, rec.frames, strict=True):
+        T = fr.T_cam_tool_true
+        s = cylinder_distance(TOOL_TRIANGLE @ T[:3, :3].T + T[:3, 3])
+        if abs(s) < 0.1:
+            near += 1
+            assert m["status"] in ("degraded", "ambiguous"), (m["seq"], s, m["status"])
+        elif abs(s) > 0.5:
+            far += 1
+            far_ok += m["status"] == "ok"
+        if m["T_cam_tool"] is not None:  # whatever is chosen is the right branch
+            dr = rotation_angle(np.array(m["T_cam_tool"])[:3, :3].T @ T[:3, :3])
+            assert dr < np.radians(8.0), m["seq"]
+            if m["status"] == "ok":  # and what is called ok is accurate
+                assert dr < np.radians(2.5), (m["seq"], np.degrees(dr))
+    assert near >= 3 and far >= 10 and far_ok >= 0.8 * far
+    assert "wrong but ok: 0" in summary

@@ -1,0 +1,223 @@
+"""Frame → tool pose: detection, every P3P solution, an honest choice, quality.
+
+For each frame: the detector's three vertices (undistorted, normalised), every P3P pose
+of the configured triangle for them — for each cyclic labelling when the labels are not
+known from tracking — then the choice, in this order:
+
+1. **prior**: the robot's reported TCP pose mapped into the camera,
+   ``T_cam_tool_prior = inv(T_base_cam) @ T_base_tcp @ T_tcp_tool``. The candidate
+   nearest to it is taken when it is within the gates and clearly nearer than the next.
+   When a prior exists it alone decides: if no candidate passes, nothing is taken (the
+   robot and the camera disagree, or two branches sit equally near it — not something
+   for continuity to paper over);
+2. **continuity**: the same test against the last accepted pose, if recent;
+3. otherwise **ambiguous**: every candidate is published, none is chosen.
+
+Poses: ``T_cam_tool`` (4×4, tool → camera) and, with the extrinsics,
+``T_base_tool = T_base_cam @ T_cam_tool`` (= inv(T_cam_base) @ T_cam_tool). Status:
+``ok``, ``degraded`` (chosen, but near the danger cylinder, two solutions about to merge,
+or a weak detection), ``ambiguous``, ``lost`` (no detection).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tracker import p3p, singularity
+from tracker.camera import CameraModel
+from tracker.detect import Detection, DetectorConfig, TriangleDetector
+from tracker.transforms import inv, make_T, rotation_angle
+
+F64 = NDArray[np.float64]
+
+STATUSES = ("ok", "degraded", "ambiguous", "lost")
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Gates of the choice. A candidate is "near" a reference pose when
+    rot/rot_gate + trans/trans_gate ≤ 1; it is taken only if the next candidate is at
+    least ``decisive`` times farther."""
+
+    prior_rot_gate: float = math.radians(12.0)
+    prior_trans_gate: float = 0.03
+    continuity_rot_gate: float = math.radians(8.0)
+    continuity_trans_gate: float = 0.02
+    continuity_max_age_s: float = 0.25
+    decisive: float = 3.0
+    #: Drop solutions that show the mark's back (an opaque plate is never seen so).
+    front_only: bool = True
+    #: Degraded below these.
+    #: (0.15 for the estimated s, so that a true s within ±0.1 is not called ok: the
+    #: estimate itself is least certain there.)
+    min_cylinder_distance: float = 0.15
+    min_score: float = 0.3
+    min_gap_rotation: float = math.radians(3.0)
+
+
+@dataclass
+class PoseResult:
+    """What one frame gave. Matrices are 4×4; quality as in singularity.PoseQuality."""
+
+    seq: int
+    t_capture_ns: int
+    status: str
+    T_cam_tool: F64 | None = None
+    T_base_tool: F64 | None = None
+    vertices_px: F64 | None = None
+    candidates: list[F64] = field(default_factory=list)
+    quality: dict = field(default_factory=dict)
+    selected_by: str | None = None  # "prior" | "continuity"
+    stage_ns: dict = field(default_factory=dict)
+    #: Every candidate, chosen or not (for evaluation; published only when ambiguous).
+    all_candidates: list[F64] = field(default_factory=list)
+
+
+@dataclass
+class _Candidate:
+    T: F64
+    shift: int  # cyclic relabelling of the detector's vertices that produced it
+
+
+class Pipeline:
+    """Stateful per camera stream (tracking and continuity). Arrays in, results out."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        model_points: F64,
+        detector: DetectorConfig | None = None,
+        selection: SelectionConfig | None = None,
+        T_base_cam: F64 | None = None,
+        T_tcp_tool: F64 | None = None,
+    ) -> None:
+        self.camera = camera
+        self.X = np.asarray(model_points, dtype=np.float64)
+        if self.X.shape != (3, 3):
+            raise ValueError(f"pipeline: model_points must be (3, 3), got {self.X.shape}")
+        self.detector = TriangleDetector(detector, camera=camera)
+        self.sel = selection or SelectionConfig()
+        self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
+        self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
+        self.T_tcp_tool = None if T_tcp_tool is None else np.asarray(T_tcp_tool, dtype=np.float64)
+        self._last_T: F64 | None = None
+        self._last_t: int | None = None
+
+    def reset(self) -> None:
+        self.detector.reset()
+        self._last_T = self._last_t = None
+
+    # ------------------------------------------------------------------ public
+
+    def prior_from_robot(self, T_base_tcp: F64 | None) -> F64 | None:
+        """T_cam_tool predicted by the robot's TCP report, when the rig is calibrated."""
+        if T_base_tcp is None or self.T_cam_base is None or self.T_tcp_tool is None:
+            return None
+        return self.T_cam_base @ np.asarray(T_base_tcp, dtype=np.float64) @ self.T_tcp_tool
+
+    def process(
+        self, image: NDArray, t_ns: int, seq: int, T_base_tcp: F64 | None = None
+    ) -> PoseResult:
+        """One frame (H, W[, 3]) uint8 captured at t_ns (monotonic ns)."""
+        t0 = time.perf_counter_ns()
+        det = self.detector.detect(image, t_ns)
+        t1 = time.perf_counter_ns()
+        res = PoseResult(seq=seq, t_capture_ns=int(t_ns), status="lost")
+        if det is None:
+            res.stage_ns = {"detect": t1 - t0}
+            return res
+        cands = self._candidates(det)
+        t2 = time.perf_counter_ns()
+        res.vertices_px = det.vertices
+        res.all_candidates = [c.T for c in cands]
+        if not cands:  # a detection no pose explains (degenerate, or only back views)
+            res.quality = {"detector_score": det.score, "n_candidates": 0}
+            res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1}
+            return res
+        prior = self.prior_from_robot(T_base_tcp)
+        reference = prior if prior is not None else self._last_T
+        chosen, how = self._select(cands, prior, t_ns)
+        if chosen is None:
+            res.status = "ambiguous"
+            res.candidates = [c.T for c in cands]
+            res.quality = {"n_candidates": len(cands), "detector_score": det.score}
+        else:
+            if chosen.shift:
+                self.detector.relabel(chosen.shift)
+                res.vertices_px = det.vertices[[(i + chosen.shift) % 3 for i in range(3)]]
+            self._last_T, self._last_t = chosen.T, int(t_ns)
+            res.T_cam_tool = chosen.T
+            res.selected_by = how
+            if self.T_base_cam is not None:
+                res.T_base_tool = self.T_base_cam @ chosen.T
+            others = [
+                (c.T[:3, :3], c.T[:3, 3])
+                for c in cands
+                if c is not chosen and c.shift == chosen.shift
+            ]
+            q = singularity.analyze(self.X, chosen.T[:3, :3], chosen.T[:3, 3], others)
+            # Near the cylinder the estimate itself is least certain, and so is the
+            # distance computed from it: ask the reference pose (prior or last) too.
+            s_ref = singularity.cylinder_distance(self.X @ reference[:3, :3].T + reference[:3, 3])
+            res.quality = {
+                **q.as_dict(),
+                "cylinder_distance_reference": s_ref,
+                "reprojection_rms_px": float(np.sqrt(np.mean(det.residuals**2))),
+                "detector_score": det.score,
+                "selected_by": how,
+            }
+            degraded = (
+                min(abs(q.cylinder_distance), abs(s_ref)) < self.sel.min_cylinder_distance
+                or det.score < self.sel.min_score
+                or q.gap_rotation < self.sel.min_gap_rotation
+            )
+            res.status = "degraded" if degraded else "ok"
+        res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1, "select": time.perf_counter_ns() - t2}
+        return res
+
+    # ------------------------------------------------------------------ internals
+
+    def _candidates(self, det: Detection) -> list[_Candidate]:
+        m = det.normalized if det.normalized is not None else self.camera.undistort(det.vertices)
+        # Tracked labels are known; an acquisition's are only the detector's best guess.
+        shifts = (0,) if det.tracked else (0, 1, 2)
+        out = []
+        for s in shifts:
+            ms = m[[(i + s) % 3 for i in range(3)]]
+            for R, t in p3p.solve(self.X, ms):
+                if self.sel.front_only:
+                    centre = R @ self.X.mean(axis=0) + t
+                    if R[:, 2] @ centre >= 0:  # the mark's +z must face the camera
+                        continue
+                out.append(_Candidate(make_T(R, t), s))
+        return out
+
+    def _select(self, cands: list[_Candidate], prior: F64 | None, t_ns: int):
+        sel = self.sel
+        if not cands:
+            return None, None
+        if prior is not None:
+            return self._nearest(cands, prior, sel.prior_rot_gate, sel.prior_trans_gate), "prior"
+        if self._last_T is None or (t_ns - self._last_t) / 1e9 > sel.continuity_max_age_s:
+            return None, None
+        c = self._nearest(cands, self._last_T, sel.continuity_rot_gate, sel.continuity_trans_gate)
+        return c, "continuity"
+
+    def _nearest(self, cands: list[_Candidate], ref: F64, rot_gate: float, trans_gate: float):
+        d = []
+        for c in cands:
+            rot = float(rotation_angle(ref[:3, :3].T @ c.T[:3, :3]))
+            trans = float(np.linalg.norm(ref[:3, 3] - c.T[:3, 3]))
+            d.append(rot / rot_gate + trans / trans_gate)
+        order = np.argsort(d)
+        best = d[order[0]]
+        if best > 1.0:
+            return None
+        if len(d) > 1 and d[order[1]] < self.sel.decisive * best:
+            return None  # two candidates about as near: not decidable from this reference
+        return cands[order[0]]
