@@ -1,10 +1,10 @@
-# Slim runtime image of the tracker. Not built on the development machines (no Docker
-# engine there); kept plain so it is correct by reading.
+# Slim runtime image of the tracker daemon. Not built on the development machines (no
+# Docker engine there); kept plain so it is correct by reading.
 #   docker build -t marker-tracker .
-#   docker run --rm --network host -v $PWD/config:/config marker-tracker run --config /config/default.toml
+#   docker run --rm --network host -v "$PWD/config:/config" marker-tracker
 FROM python:3.11-slim
 
-# OpenCV headless still needs glib at run time.
+# OpenCV headless needs glib at run time; nothing else from the system.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libglib2.0-0 \
     && rm -rf /var/lib/apt/lists/*
@@ -13,10 +13,12 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY tracker ./tracker
 COPY drivers ./drivers
-COPY config ./config
-RUN pip install --no-cache-dir '.[all]'
+COPY config /config
+RUN pip install --no-cache-dir '.[all]' && useradd --create-home tracker
+USER tracker
 
-# Zenoh peer/router endpoint of the daemon.
+# Zenoh endpoint of the daemon (set zenoh.listen to tcp/0.0.0.0:7447 in the mounted config
+# to reach it from outside the container without --network host).
 EXPOSE 7447/tcp
 ENTRYPOINT ["tracker"]
-CMD ["--help"]
+CMD ["run", "--config", "/config/default.toml"]

@@ -320,7 +320,7 @@ class RecordingWriter:
                 self._lines.write(json.dumps(rec, separators=(",", ":")) + "\n")
                 self._lines.flush()
                 self.written += 1
-            except BaseException as e:
+            except BaseException as e:  # reported through .error and close()
                 self.error = e
 
     def close(self) -> None:

@@ -24,7 +24,9 @@ import numpy as np
 from drivers.camera import CameraDisconnected, CameraHealth, EndOfStream, Frame
 from drivers.recording import Recording
 
-_SPIN_S = 0.0005  # sleep until this close to a deadline, then spin: sub-ms pacing
+# Sleep until this close to a deadline, then poll with sleep(0) — which releases the GIL,
+# so a paced replay never starves the thread that processes its frames.
+_SPIN_S = 0.0002
 
 
 @dataclass
@@ -43,8 +45,7 @@ def _sleep_until(deadline_ns: int) -> None:
         left = (deadline_ns - time.monotonic_ns()) / 1e9
         if left <= 0:
             return
-        if left > _SPIN_S:
-            time.sleep(left - _SPIN_S)
+        time.sleep(left - _SPIN_S if left > _SPIN_S else 0)
 
 
 class ReplayCamera:

@@ -19,6 +19,10 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.app import bench_detect
 
         print(bench_detect.main(n=args.n or 200))
+    elif args.what == "pipeline":
+        from tracker.app import bench_pipeline
+
+        print(bench_pipeline.main(fps=args.fps, seconds=args.seconds))
     return 0
 
 
@@ -111,7 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks that print a table")
-    bench.add_argument("what", choices=["p3p", "detect"], help="what to benchmark")
+    bench.add_argument("what", choices=["p3p", "detect", "pipeline"], help="what to benchmark")
+    bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
+    bench.add_argument("--seconds", type=float, default=3.0, help="pipeline: duration")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
     bench.set_defaults(func=_bench)

@@ -61,6 +61,9 @@ class Stats:
     drops: int = 0
     bad_frames: int = 0
     latency_ns: list = field(default_factory=list)
+    #: Per-frame stage times (ns): detect, p3p, select, encode, publish; for benchmarks.
+    stages: list = field(default_factory=list)
+    keep_stages: bool = False
 
 
 def build_camera(cfg: Config):
@@ -165,7 +168,7 @@ class Daemon:
                     opened = False
                 self._stop.wait(backoff)
                 backoff = min(2.0 * backoff, 2.0)
-            except Exception as e:
+            except Exception as e:  # the capture loop must survive anything
                 self.log("error", "capture error", error=repr(e))
                 self._stop.wait(backoff)
                 backoff = min(2.0 * backoff, 2.0)
@@ -213,12 +216,21 @@ class Daemon:
         try:
             prior = frame.T_base_tcp if use_recorded_prior else None
             res = self.pipeline.process(frame.image, frame.t_ns, frame.seq, prior)
-            payload = encode(pose_message(res, self.cfg.camera.name, time.monotonic_ns()))
-        except Exception as e:
+            t_enc = time.monotonic_ns()
+            payload = encode(pose_message(res, self.cfg.camera.name, t_enc))
+        except Exception as e:  # a bad frame must not stop the daemon
             s.bad_frames += 1
             self.log("warning", "bad frame skipped", seq=getattr(frame, "seq", None), error=repr(e))
             return
+        t_pub = time.monotonic_ns()
         self.pub.publish_pose(payload)
+        if s.keep_stages:
+            done = time.monotonic_ns()
+            work = sum(res.stage_ns.values())
+            s.stages.append(
+                {**res.stage_ns, "encode": t_pub - t_enc, "publish": done - t_pub,
+                 "wait": t_enc - frame.t_ns - work}
+            )  # fmt: skip
         s.frames += 1
         s.by_status[res.status] += 1
         s.detected += res.status != "lost"

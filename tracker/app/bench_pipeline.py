@@ -1,0 +1,118 @@
+"""`tracker bench pipeline`: capture → pose on a subscriber in another process.
+
+A rendered recording is replayed at a fixed rate through the daemon's real path
+(capture thread, one-frame mailbox, pipeline, JSON, Zenoh publisher) inside this process;
+a subscriber in a separate process stamps each sample on arrival with the same
+monotonic clock. Latency is receipt − ``t_capture_ns`` (when the replay camera made the
+frame available). Prints the latency distribution, per-stage times, achieved rate and
+drops (mailbox drops, frames never received).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tracker.app import scenes
+from tracker.app.config import load
+
+_SUBSCRIBER = textwrap.dedent(
+    """
+    import json, sys, time
+    from tracker.client import TrackerClient
+    port, n_expected, timeout = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+    with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+        sub = c.session.declare_subscriber("tracker/bench/pose", lambda s: out.append(
+            (time.monotonic_ns(), s.payload.to_bytes())))
+        out = []
+        print("ready", flush=True)
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end and len(out) < n_expected:
+            time.sleep(0.01)
+        sub.undeclare()
+    for t, b in out:
+        m = json.loads(b)
+        print(json.dumps([m["seq"], m["t_capture_ns"], m["t_publish_ns"], t]))
+    """
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _row(name: str, v: np.ndarray, digits: int) -> str:
+    f = f"{{:9.{digits}f}}"
+    return f"{name:28s} " + " ".join(
+        f.format(x) for x in (np.median(v), np.percentile(v, 99), v.max())
+    )
+
+
+def main(fps: float = 200.0, seconds: float = 3.0) -> str:
+    from tracker.app.service import Daemon, Log
+
+    n = int(fps * seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "rec"
+        scenes.render_recording(rec, scenes.RenderOptions(frames=n, fps=fps, seed=5))
+        port = _free_port()
+        cfg_path = Path(tmp) / "bench.toml"
+        cfg_path.write_text(
+            f'[camera]\nname = "bench"\ndriver = "replay"\n[camera.replay]\npath = "{rec}"\n'
+            f"speed = 1.0\nloop = false\n[marker]\ncolor_bgr = [20, 110, 240]\n"
+            f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n[daemon]\nstatus_interval_s = 100\n'
+            f'log_level = "warning"\n'
+        )
+        cfg = load(cfg_path)
+        sub = subprocess.Popen(
+            [sys.executable, "-c", _SUBSCRIBER, str(port), str(n), str(seconds + 20)],
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        daemon = Daemon(cfg, Log("warning"))
+        daemon.stats.keep_stages = True
+        # The subscriber connects to the daemon's listener: wait until it is there.
+        assert sub.stdout.readline().strip() == "ready"
+        deadline = time.monotonic() + 10
+        while not daemon.pub.has_subscribers() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t0 = time.monotonic()
+        th = threading.Thread(target=daemon.run)
+        th.start()
+        th.join()
+        elapsed = time.monotonic() - t0
+        out, _ = sub.communicate(timeout=60)
+    rows = [json.loads(x) for x in out.splitlines() if x.startswith("[")]
+    lat = np.array([r[3] - r[1] for r in rows]) / 1e6
+    pub = np.array([r[2] - r[1] for r in rows]) / 1e6
+    st = daemon.stats
+    stages = {
+        k: np.array([s.get(k, 0) for s in st.stages]) / 1e3
+        for k in ("wait", "detect", "p3p", "select", "encode", "publish")
+    }
+    received = len(rows)
+    lines = [
+        f"pipeline, replay at {fps:.0f} fps for {seconds:.0f} s ({n} frames 640×480), daemon "
+        "in this process, subscriber in another, Zenoh peer on 127.0.0.1",
+        f"{'':28s} {'p50':>9s} {'p99':>9s} {'max':>9s}",
+        _row("capture → subscriber, ms", lat, 3),
+        _row("capture → publish, ms", pub, 3),
+    ]
+    lines += [_row(f"  stage {k}, µs", v, 1) for k, v in stages.items() if v.size]
+    lines.append(
+        f"achieved {st.frames / elapsed:.1f} frames/s processed; published "
+        f"{daemon.pub.published}, received {received}; mailbox drops {st.drops}, camera skipped "
+        f"{daemon.camera.health().skipped}, lost on the way {daemon.pub.published - received}; "
+        f"status {st.by_status}"
+    )
+    return "\n".join(lines)
