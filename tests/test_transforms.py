@@ -79,3 +79,9 @@ def test_batched_shapes():
     assert R.shape == (5, 7, 3, 3)
     assert tf.quat_from_R(R).shape == (5, 7, 4)
     assert np.all(tf.is_rotation(R))
+
+
+@given(rotvec)
+def test_scalar_quaternion_matches_vectorised(rv):
+    R = tf.R_from_rotvec(rv)
+    assert np.allclose(tf.quat_xyzw(R), tf.quat_from_R(R), atol=1e-12)

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from tracker import p3p, singularity
 from tracker.camera import CameraModel
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
-from tracker.transforms import inv, make_T, rotation_angle
+from tracker.transforms import inv, make_T
 
 F64 = NDArray[np.float64]
 
@@ -163,7 +163,7 @@ class Pipeline:
             q = singularity.analyze(self.X, chosen.T[:3, :3], chosen.T[:3, 3], others)
             # Near the cylinder the estimate itself is least certain, and so is the
             # distance computed from it: ask the reference pose (prior or last) too.
-            s_ref = singularity.cylinder_distance(self.X @ reference[:3, :3].T + reference[:3, 3])
+            s_ref = singularity.cylinder_distance_of(self.X, reference)
             res.quality = {
                 **q.as_dict(),
                 "cylinder_distance_reference": s_ref,
@@ -210,9 +210,10 @@ class Pipeline:
 
     def _nearest(self, cands: list[_Candidate], ref: F64, rot_gate: float, trans_gate: float):
         d = []
+        Rr, tr = ref[:3, :3].tolist(), ref[:3, 3].tolist()
         for c in cands:
-            rot = float(rotation_angle(ref[:3, :3].T @ c.T[:3, :3]))
-            trans = float(np.linalg.norm(ref[:3, 3] - c.T[:3, 3]))
+            rot = singularity.angle_between(Rr, c.T[:3, :3].tolist())
+            trans = math.dist(tr, c.T[:3, 3].tolist())
             d.append(rot / rot_gate + trans / trans_gate)
         order = np.argsort(d)
         best = d[order[0]]

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.transforms import quat_from_R
+from tracker.transforms import quat_xyzw
 
 SCHEMA = "tracker.pose/1"
 
@@ -50,7 +50,7 @@ def pose_message(result: Any, camera: str, t_publish_ns: int) -> dict:
         "T_cam_tool": _m(result.T_cam_tool),
         "T_base_tool": _m(result.T_base_tool),
         "position": None if T is None else np.asarray(T)[:3, 3].tolist(),
-        "quaternion_xyzw": None if T is None else quat_from_R(np.asarray(T)[:3, :3]).tolist(),
+        "quaternion_xyzw": None if T is None else quat_xyzw(np.asarray(T)[:3, :3]),
         "frame": frame,
         "vertices_px": _m(result.vertices_px),
         "candidates": [_m(c) for c in result.candidates],

@@ -26,12 +26,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from tracker.transforms import rotation_angle
 
 F64 = NDArray[np.float64]
 _SHAPE_NORM = 36.0 / math.sqrt(3.0)
@@ -52,10 +50,14 @@ class PoseQuality:
 
     def as_dict(self) -> dict[str, float | int | None]:
         """JSON-ready mapping; infinities (no other solution) become None."""
-        return {
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in asdict(self).items()
-        }
+        out = {}
+        for f in _FIELDS:
+            v = getattr(self, f)
+            out[f] = None if isinstance(v, float) and not math.isfinite(v) else v
+        return out
+
+
+_FIELDS = tuple(f.name for f in fields(PoseQuality))
 
 
 def circumcircle(P: ArrayLike) -> tuple[F64, float, F64]:
@@ -76,13 +78,8 @@ def circumcircle(P: ArrayLike) -> tuple[F64, float, F64]:
 
 def cylinder_distance(P_cam: ArrayLike) -> float:
     """Signed, normalised distance s of the optical centre (origin) from the danger
-    cylinder of the three points P_cam (3, 3), camera frame (metres)."""
-    centre, rho, n = circumcircle(P_cam)
-    if not math.isfinite(rho):
-        return 0.0  # collinear: every viewpoint is singular
-    d = -centre
-    radial = d - (d @ n) * n
-    return (float(np.linalg.norm(radial)) - rho) / rho
+    cylinder of the three points P_cam (3, 3), camera frame (metres); 0 if collinear."""
+    return _cylinder3(np.asarray(P_cam, dtype=np.float64).tolist())
 
 
 def interaction_matrix(P_cam: ArrayLike, length: float = 1.0) -> F64:
@@ -103,20 +100,22 @@ def interaction_matrix(P_cam: ArrayLike, length: float = 1.0) -> F64:
 
 def depth_jacobian_kappa(P_cam: ArrayLike) -> float:
     """|det J| / ∏‖rows‖ of the Jacobian of the distance equations in the depths."""
-    P = np.asarray(P_cam, dtype=np.float64)
-    lam = np.linalg.norm(P, axis=1)
-    y = P / lam[:, None]
-    c12, c13, c23 = y[0] @ y[1], y[0] @ y[2], y[1] @ y[2]
-    l1, l2, l3 = lam
-    J = np.array(
-        [
-            [l1 - c12 * l2, l2 - c12 * l1, 0.0],
-            [l1 - c13 * l3, 0.0, l3 - c13 * l1],
-            [0.0, l2 - c23 * l3, l3 - c23 * l2],
-        ]
+    P = np.asarray(P_cam, dtype=np.float64).tolist()
+    lam = [math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) for p in P]
+    if not min(lam) > 0:
+        return 0.0
+    y = [[c / n for c in p] for p, n in zip(P, lam, strict=True)]
+    c12, c13, c23 = (
+        sum(a * b for a, b in zip(y[i], y[j], strict=True)) for i, j in ((0, 1), (0, 2), (1, 2))
     )
-    norms = np.prod(np.linalg.norm(J, axis=1))
-    return float(abs(np.linalg.det(J)) / norms) if norms > 0 else 0.0
+    l1, l2, l3 = lam
+    J = [[l1 - c12 * l2, l2 - c12 * l1, 0.0], [l1 - c13 * l3, 0.0, l3 - c13 * l1],
+         [0.0, l2 - c23 * l3, l3 - c23 * l2]]  # fmt: skip
+    det = (J[0][0] * (J[1][1] * J[2][2] - J[1][2] * J[2][1])
+           - J[0][1] * (J[1][0] * J[2][2] - J[1][2] * J[2][0])
+           + J[0][2] * (J[1][0] * J[2][1] - J[1][1] * J[2][0]))  # fmt: skip
+    norms = math.prod(math.sqrt(sum(v * v for v in row)) for row in J)
+    return abs(det) / norms if norms > 0 else 0.0
 
 
 def triangle_shape(m: ArrayLike) -> float:
@@ -128,6 +127,51 @@ def triangle_shape(m: ArrayLike) -> float:
     return float(_SHAPE_NORM * area / (per * per)) if per > 0 else 0.0
 
 
+def _circle3(P):
+    """Circumcentre, radius and unit normal of three points given as lists (plain floats)."""
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = P
+    ax, ay, az = x1 - x0, y1 - y0, z1 - z0
+    bx, by, bz = x2 - x0, y2 - y0, z2 - z0
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    nn = nx * nx + ny * ny + nz * nz
+    if not nn > 0.0 or not math.isfinite(nn):
+        return None
+    aa, bb = ax * ax + ay * ay + az * az, bx * bx + by * by + bz * bz
+    # c = (n × a |b|² + b × n |a|²) / (2 |n|²)
+    cx = ((ny * az - nz * ay) * bb + (by * nz - bz * ny) * aa) / (2 * nn)
+    cy = ((nz * ax - nx * az) * bb + (bz * nx - bx * nz) * aa) / (2 * nn)
+    cz = ((nx * ay - ny * ax) * bb + (bx * ny - by * nx) * aa) / (2 * nn)
+    rho = math.sqrt(cx * cx + cy * cy + cz * cz)
+    s = 1.0 / math.sqrt(nn)
+    return (x0 + cx, y0 + cy, z0 + cz), rho, (nx * s, ny * s, nz * s)
+
+
+def _cylinder3(P) -> float:
+    c = _circle3(P)
+    if c is None:
+        return 0.0
+    (cx, cy, cz), rho, (nx, ny, nz) = c
+    dn = -(cx * nx + cy * ny + cz * nz)
+    rx, ry, rz = -cx - dn * nx, -cy - dn * ny, -cz - dn * nz
+    return (math.sqrt(rx * rx + ry * ry + rz * rz) - rho) / rho
+
+
+def cylinder_distance_of(X: ArrayLike, T_cam_obj: ArrayLike) -> float:
+    """cylinder_distance of points X (3, 3) placed by T_cam_obj (4, 4) (plain floats)."""
+    T = np.asarray(T_cam_obj, dtype=np.float64).tolist()
+    P = [
+        [sum(T[i][k] * p[k] for k in range(3)) + T[i][3] for i in range(3)]
+        for p in np.asarray(X).tolist()
+    ]
+    return _cylinder3(P)
+
+
+def angle_between(Ra, Rb) -> float:
+    """Rotation angle of Raᵀ Rb for 3×3 nested lists (trace formula; gaps, not tiny angles)."""
+    tr = sum(Ra[k][i] * Rb[k][i] for i in range(3) for k in range(3))
+    return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
+
+
 def analyze(
     X: ArrayLike,
     R: ArrayLike,
@@ -137,29 +181,39 @@ def analyze(
     """Quality record of the pose (R, t) (tool → camera) of the tool points X (3, 3).
 
     others: the other P3P solutions of the same problem (not including (R, t)).
+    Plain float arithmetic for three points; NumPy only for the 6×6 SVD.
     """
-    X = np.asarray(X, dtype=np.float64)
-    R = np.asarray(R, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)
-    P = X @ R.T + t
-    _, rho, _ = circumcircle(P)
-    if math.isfinite(rho) and np.all(P[:, 2] > 0):
-        sv = np.linalg.svd(interaction_matrix(P, rho), compute_uv=False)
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-        min_sv = float(sv[-1] / sv[0])
+    Xl = np.asarray(X, dtype=np.float64).tolist()
+    Rl = np.asarray(R, dtype=np.float64).tolist()
+    tl = np.asarray(t, dtype=np.float64).ravel().tolist()
+    P = [[sum(Rl[i][k] * p[k] for k in range(3)) + tl[i] for i in range(3)] for p in Xl]
+    circle = _circle3(P)
+    front = all(p[2] > 0 for p in P)
+    if circle is not None and front:
+        sv = np.linalg.svd(interaction_matrix(P, circle[1]), compute_uv=False).tolist()
+        cond = sv[0] / sv[-1] if sv[-1] > 0 else math.inf
+        min_sv = sv[-1] / sv[0]
+        s = _cylinder3(P)
     else:
-        cond, min_sv = math.inf, 0.0
-    m = P[:, :2] / P[:, 2:3]
+        cond, min_sv, s = math.inf, 0.0, 0.0
+    kappa = depth_jacobian_kappa(P)
+    if front:
+        m = np.array([[p[0] / p[2], p[1] / p[2]] for p in P])
+        shape = triangle_shape(m)
+    else:
+        shape = 0.0
     gap_r = gap_t = math.inf
     for Ro, to in others:
-        gap_r = min(gap_r, float(rotation_angle(R.T @ np.asarray(Ro))))
-        gap_t = min(gap_t, float(np.linalg.norm(np.asarray(to) - t)))
+        Rol = np.asarray(Ro, dtype=np.float64).tolist()
+        tol = np.asarray(to, dtype=np.float64).ravel().tolist()
+        gap_r = min(gap_r, angle_between(Rl, Rol))
+        gap_t = min(gap_t, math.dist(tl, tol))
     return PoseQuality(
-        cylinder_distance=cylinder_distance(P),
+        cylinder_distance=s,
         interaction_cond=cond,
         interaction_min_sv=min_sv,
-        jacobian_kappa=depth_jacobian_kappa(P),
-        collinearity=triangle_shape(m),
+        jacobian_kappa=kappa,
+        collinearity=shape,
         gap_rotation=gap_r,
         gap_translation=gap_t,
         n_solutions=1 + len(others),
