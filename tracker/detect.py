@@ -293,6 +293,7 @@ class TriangleDetector:
         self.config = cfg = config or DetectorConfig()
         self.camera = camera
         self._lens = camera is not None and camera.has_distortion
+        self._map: F64 | None = None
         if camera is not None:
             K = camera.K
             self._kk = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
@@ -383,6 +384,8 @@ class TriangleDetector:
             return None
         if min(img.shape[:2]) < 2 * self.config.min_side_px:
             return None
+        if self.camera is not None and img.shape[:2] != (self.camera.height, self.camera.width):
+            return None  # not the image this camera model describes
         return img
 
     def _score(self, pix: NDArray) -> F64:
@@ -477,11 +480,20 @@ class TriangleDetector:
         inside, beyond = s[0::2], s[1::2]
         return bool(inside.min() > 0.25 and beyond.max() < -0.25)
 
-    def _ideal(self, x: F64, y: F64) -> tuple[F64, F64]:
-        """Distorted pixels → undistorted pixels (same K, no lens distortion)."""
-        fx, fy, cx, cy = self._kk
-        xn = self.camera.undistort(np.stack([x, y], axis=1), iterations=15)
-        return fx * xn[:, 0] + cx, fy * xn[:, 1] + cy
+    def _ideal_map(self, H: int, W: int) -> F64:
+        """Undistorted pixel position (H·W, 2) of every pixel centre, computed once.
+
+        Linear interpolation between neighbouring centres is within 2e-4 px of the
+        exact undistortion even at the corners of a k1 = −0.35 lens (its second
+        derivative is below 1.3e-3 px/px² there), so edge points use it instead of an
+        iterative undistortion per frame.
+        """
+        if self._map is None or self._map.shape[0] != H * W:
+            fx, fy, cx, cy = self._kk
+            v, u = np.mgrid[0:H, 0:W]
+            xn = self.camera.undistort(np.stack([u, v], axis=-1).reshape(-1, 2).astype(np.float64))
+            self._map = np.stack([fx * xn[:, 0] + cx, fy * xn[:, 1] + cy], axis=1)
+        return self._map
 
     def _distort(self, v):
         """Undistorted pixels → distorted pixels for a few points, in plain floats."""
@@ -604,16 +616,26 @@ class TriangleDetector:
         rows = np.nonzero(cross.any(axis=1))[0]
         j = np.argmax(cross[rows], axis=1)
         d0, d1 = d[rows, j], d[rows, j + 1]
-        along = pos[rows, j] + d0 / (d0 - d1)  # position along the scan line
-        at = k[rows]  # the scan line's own coordinate
-        vr = vert[rows]
-        x = np.where(vr, at, along)
-        y = np.where(vr, along, at)
+        frac = d0 / (d0 - d1)
         e = edge_of[rows]
         cos_r = np.array([s_[7] for s_ in setup])[e]
         slope = (d1 - d0) / np.maximum(cos_r, 1e-6)
         if self._lens:
-            x, y = self._ideal(x, y)
+            # Undistort by the dense map: each point lies between two pixel centres on
+            # its scan line, so one linear interpolation along that line is enough.
+            i0 = idx[rows, j]
+            step = np.where(vert[rows], W, 1)
+            m = self._ideal_map(H, W)
+            p0, p1 = m[i0], m[i0 + step]
+            f = frac[:, None]
+            ideal = p0 + f * (p1 - p0)
+            x, y = ideal[:, 0], ideal[:, 1]
+        else:
+            along = pos[rows, j] + frac  # position along the scan line
+            at = k[rows]  # the scan line's own coordinate
+            vr = vert[rows]
+            x = np.where(vr, at, along)
+            y = np.where(vr, along, at)
         fit = _fit_three(x, y, e, np.asarray(counts), L, slope, contrast)
         if fit is not None:
             fit[1]["level"] = level
