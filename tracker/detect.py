@@ -298,6 +298,8 @@ class TriangleDetector:
             K = camera.K
             self._kk = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
             self._dd = tuple(float(d) for d in camera.D)
+            if self._lens:  # build the undistortion map now, not in the first frame
+                self._ideal_map(camera.height, camera.width)
         c = np.asarray(cfg.color_bgr, dtype=np.float64)
         if cfg.mode == "color":
             chroma = c - c.mean()

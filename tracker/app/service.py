@@ -101,6 +101,11 @@ class Daemon:
 
         self.cfg = cfg
         self.log = log or Log(cfg.log_level)
+        if cfg.prior == "robot":
+            # Never run without the prior the config asked for.
+            raise InputError(
+                f"{cfg.path}: prior.source: 'robot' needs the ur-rtde driver, not in this build yet"
+            )
         self.camera, self.model, T_base_cam, T_tcp_tool = build_camera(cfg)
         m = cfg.marker
         self.pipeline = Pipeline(
