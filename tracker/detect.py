@@ -179,12 +179,18 @@ def _tls(x: F64, y: F64, w: F64 | None = None) -> tuple[F64, float]:
 
 
 def _sums(x: F64, y: F64, e: NDArray, keep: NDArray | None = None):
-    """Per-line sums (n, Σx, Σy, Σx², Σy², Σxy), each (3,), via one matrix product."""
-    onehot = e[None, :] == _EDGE_IDS
-    if keep is not None:
-        onehot = onehot & keep
-    S = onehot.astype(np.float64) @ np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], 1)
-    return S.T
+    """Per-line sums (n, Σx, Σy, Σx², Σy², Σxy), each (3,) (bincount: no BLAS)."""
+    w = None if keep is None else keep.astype(np.float64)
+    cols = (None, x, y, x * x, y * y, x * y)
+    out = []
+    for c in cols:
+        weights = w if c is None else (c if w is None else c * w)
+        out.append(
+            np.bincount(e, weights, 3)
+            if weights is not None
+            else np.bincount(e, minlength=3).astype(np.float64)
+        )
+    return out
 
 
 def _tls_from_sums(n, sx, sy, sxx, syy, sxy):
@@ -391,9 +397,13 @@ class TriangleDetector:
         return img
 
     def _score(self, pix: NDArray) -> F64:
-        """Score of pixels (..., 3) or (...) uint8."""
+        """Score of pixels (..., 3) or (...) uint8.
+
+        einsum, not ``@``: a matrix product of this size goes to BLAS, whose worker
+        threads then spin on the cores the tracker needs.
+        """
         if pix.ndim and pix.shape[-1] == 3 and self.config.mode == "color":
-            return pix @ self._u
+            return np.einsum("...c,c->...", pix, self._u)
         return pix * (3.0 * self._u[0])
 
     def _predict(self, t_ns: int | None) -> F64:
