@@ -211,7 +211,7 @@ def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]
     phi = np.arccos(np.clip(1.5 * q / pn * np.sqrt(-3.0 / pn), -1.0, 1.0)) / 3.0
     k = (np.arange(3) * (2.0 * np.pi / 3.0))[:, None]
     x = np.where(one, y1, r * np.cos(phi - k)) - b / 3.0
-    for _ in range(2):  # Newton polish on the monic cubic
+    for _ in range(1):  # Newton polish on the monic cubic
         f = ((x + b) * x + c) * x + d
         df = (3.0 * x + 2.0 * b) * x + c
         x = np.where(df != 0.0, x - f / np.where(df != 0.0, df, 1.0), x)
