@@ -32,7 +32,12 @@ def _unit(a):
     return (a[0] / n, a[1] / n, a[2] / n)
 
 
+# Symmetric 3×3 matrices as their six components (s00, s01, s02, s11, s12, s22). These
+# helpers are plain arithmetic, so they serve floats here and NumPy arrays in p3p.py.
+
+
 def _form(S, a, b):
+    """aᵀ S b."""
     s00, s01, s02, s11, s12, s22 = S
     return (
         a[0] * (s00 * b[0] + s01 * b[1] + s02 * b[2])
@@ -42,6 +47,7 @@ def _form(S, a, b):
 
 
 def _adj(S):
+    """Adjugate."""
     s00, s01, s02, s11, s12, s22 = S
     return (
         s11 * s22 - s12 * s12,
@@ -53,8 +59,35 @@ def _adj(S):
     )
 
 
+def _minors(S):
+    """Sum of the principal 2×2 minors."""
+    s00, s01, s02, s11, s12, s22 = S
+    return s11 * s22 - s12 * s12 + s00 * s22 - s02 * s02 + s00 * s11 - s01 * s01
+
+
 def _inner(P, S):
+    """Σ_ij P_ij S_ij."""
     return P[0] * S[0] + P[3] * S[3] + P[5] * S[5] + 2.0 * (P[1] * S[1] + P[2] * S[2] + P[4] * S[4])
+
+
+def gn_step(l1, l2, l3, c12, c13, c23, a12, a13, a23):
+    """One Gauss–Newton step on the depth equations λi² + λj² − 2 cij λi λj = aij.
+
+    Returns (n1, n2, n3, det): the step is −(n1, n2, n3) / det (Cramer's rule on the
+    halved Jacobian [[j11, j12, 0], [j21, 0, j23], [0, j32, j33]]). Plain arithmetic, so
+    it runs on floats here and on NumPy arrays in p3p.py.
+    """
+    g1 = 0.5 * (l1 * l1 + l2 * l2 - a12) - c12 * l1 * l2
+    g2 = 0.5 * (l1 * l1 + l3 * l3 - a13) - c13 * l1 * l3
+    g3 = 0.5 * (l2 * l2 + l3 * l3 - a23) - c23 * l2 * l3
+    j11, j12 = l1 - c12 * l2, l2 - c12 * l1
+    j21, j23 = l1 - c13 * l3, l3 - c13 * l1
+    j32, j33 = l2 - c23 * l3, l3 - c23 * l2
+    det = -j11 * j23 * j32 - j12 * j21 * j33
+    n1 = -g1 * j23 * j32 - j12 * (g2 * j33 - j23 * g3)
+    n2 = j11 * (g2 * j33 - j23 * g3) - g1 * j21 * j33
+    n3 = -j11 * g2 * j32 - j12 * j21 * g3 + g1 * j21 * j32
+    return n1, n2, n3, det
 
 
 def _quadratic(A, B, C):
@@ -133,7 +166,7 @@ def _solve(X, m):
     best, best_score = None, -math.inf
     for alpha, beta in pencil:
         D = tuple(alpha * D1[i] + beta * D2[i] for i in range(6))
-        minors = D[3] * D[5] - D[4] ** 2 + D[0] * D[5] - D[2] ** 2 + D[0] * D[3] - D[1] ** 2
+        minors = _minors(D)
         tr = D[0] + D[3] + D[5]
         den = tr * tr - 2.0 * minors
         score = -minors / den if den != 0.0 else -math.inf
@@ -166,20 +199,10 @@ def _solve(X, m):
             if l1 <= 0.0 or l2 <= 0.0 or l3 <= 0.0:
                 continue
             for _ in range(GN_STEPS):
-                g1 = 0.5 * (l1 * l1 + l2 * l2 - a12) - c12 * l1 * l2
-                g2 = 0.5 * (l1 * l1 + l3 * l3 - a13) - c13 * l1 * l3
-                g3 = 0.5 * (l2 * l2 + l3 * l3 - a23) - c23 * l2 * l3
-                j11, j12 = l1 - c12 * l2, l2 - c12 * l1
-                j21, j23 = l1 - c13 * l3, l3 - c13 * l1
-                j32, j33 = l2 - c23 * l3, l3 - c23 * l2
-                det = -j11 * j23 * j32 - j12 * j21 * j33
+                n1, n2, n3, det = gn_step(l1, l2, l3, c12, c13, c23, a12, a13, a23)
                 if abs(det) <= 1e-14:
                     break
-                l1, l2, l3 = (
-                    l1 - (-g1 * j23 * j32 - j12 * (g2 * j33 - j23 * g3)) / det,
-                    l2 - (j11 * (g2 * j33 - j23 * g3) - g1 * j21 * j33) / det,
-                    l3 - (-j11 * g2 * j32 - j12 * j21 * g3 + g1 * j21 * j32) / det,
-                )
+                l1, l2, l3 = l1 - n1 / det, l2 - n2 / det, l3 - n3 / det
             depths.append((l1, l2, l3))
 
     root = math.sqrt(scale)

@@ -223,37 +223,10 @@ def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]
 # ------------------------------------------------------------------ Lambda Twist
 
 
-def _sym_adj(S):
-    """Adjugate of symmetric 3×3 matrices given as components (s00, s01, s02, s11, s12, s22)."""
-    s00, s01, s02, s11, s12, s22 = S
-    return (
-        s11 * s22 - s12 * s12,
-        s02 * s12 - s01 * s22,
-        s01 * s12 - s02 * s11,
-        s00 * s22 - s02 * s02,
-        s01 * s02 - s00 * s12,
-        s00 * s11 - s01 * s01,
-    )
-
-
-def _sym_minors(S):
-    """Sum of the principal 2×2 minors of symmetric matrices in component form."""
-    s00, s01, s02, s11, s12, s22 = S
-    return s11 * s22 - s12 * s12 + s00 * s22 - s02 * s02 + s00 * s11 - s01 * s01
-
-
-def _sym_inner(P, S):
-    """Σ_ij P_ij S_ij for symmetric matrices in component form."""
-    return P[0] * S[0] + P[3] * S[3] + P[5] * S[5] + 2.0 * (P[1] * S[1] + P[2] * S[2] + P[4] * S[4])
-
-
-def _sym_form(S, a, b):
-    """aᵀ S b for symmetric S (components) and vectors a, b (3, ...)."""
-    return (
-        a[0] * (S[0] * b[0] + S[1] * b[1] + S[2] * b[2])
-        + a[1] * (S[1] * b[0] + S[3] * b[1] + S[4] * b[2])
-        + a[2] * (S[2] * b[0] + S[4] * b[1] + S[5] * b[2])
-    )
+_sym_adj = _p3p_scalar._adj
+_sym_minors = _p3p_scalar._minors
+_sym_inner = _p3p_scalar._inner
+_sym_form = _p3p_scalar._form
 
 
 def _geometry(y: F64, X: F64) -> tuple[tuple[F64, ...], F64]:
@@ -386,20 +359,10 @@ def _refine_depths(
     """Gauss–Newton on the three depth equations; lam (3, ...), coefficients (...)."""
     l1, l2, l3 = lam
     for _ in range(iterations):
-        # Halved residuals and Jacobian J = [[j11, j12, 0], [j21, 0, j23], [0, j32, j33]].
-        g1 = 0.5 * (l1 * l1 + l2 * l2 - a12) - c12 * l1 * l2
-        g2 = 0.5 * (l1 * l1 + l3 * l3 - a13) - c13 * l1 * l3
-        g3 = 0.5 * (l2 * l2 + l3 * l3 - a23) - c23 * l2 * l3
-        j11, j12 = l1 - c12 * l2, l2 - c12 * l1
-        j21, j23 = l1 - c13 * l3, l3 - c13 * l1
-        j32, j33 = l2 - c23 * l3, l3 - c23 * l2
-        det = -j11 * j23 * j32 - j12 * j21 * j33
+        n1, n2, n3, det = _p3p_scalar.gn_step(l1, l2, l3, c12, c13, c23, a12, a13, a23)
         ok = np.abs(det) > 1e-14
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        # Cramer's rule for J δ = g.
-        l1 = l1 - (-g1 * j23 * j32 - j12 * (g2 * j33 - j23 * g3)) * inv
-        l2 = l2 - (j11 * (g2 * j33 - j23 * g3) - g1 * j21 * j33) * inv
-        l3 = l3 - (-j11 * g2 * j32 - j12 * j21 * g3 + g1 * j21 * j32) * inv
+        l1, l2, l3 = l1 - n1 * inv, l2 - n2 * inv, l3 - n3 * inv
     return np.stack([l1, l2, l3])
 
 

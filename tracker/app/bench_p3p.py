@@ -162,42 +162,24 @@ def run_set(P: Problems, repeats: int = 5) -> list[Row]:
             out = fn(X[i], m[i])
             times[i] = time.perf_counter_ns() - t0
             outs.append(out)
-        rot, trans, missed, invalid, mean_n = _score(P, [convert(o) for o in outs])
-        rows.append(
-            Row(
-                name,
-                float(np.median(times) / 1e3),
-                float(np.percentile(times, 99) / 1e3),
-                None,
-                float(np.median(rot)),
-                float(np.percentile(rot, 99)),
-                float(np.median(trans)),
-                float(np.percentile(trans, 99)),
-                missed,
-                invalid,
-                mean_n,
-            )
-        )
+        us = (float(np.median(times) / 1e3), float(np.percentile(times, 99) / 1e3))
+        rows.append(_row(name, us, None, _score(P, [convert(o) for o in outs])))
     for method in ("lambda", "fischler-bolles"):
         R, t, valid = p3p.solve_batch(P.X, P.m, method=method)
         sols = [[(R[i, k], t[i, k]) for k in range(4) if valid[i, k]] for i in range(n)]
-        rot, trans, missed, invalid, mean_n = _score(P, sols)
-        rows.append(
-            Row(
-                f"ours {method} (batch)",
-                float("nan"),
-                float("nan"),
-                _batch_rate(P, method, repeats),
-                float(np.median(rot)),
-                float(np.percentile(rot, 99)),
-                float(np.median(trans)),
-                float(np.percentile(trans, 99)),
-                missed,
-                invalid,
-                mean_n,
-            )
-        )
+        rate = _batch_rate(P, method, repeats)
+        rows.append(_row(f"ours {method} (batch)", (float("nan"),) * 2, rate, _score(P, sols)))
     return rows
+
+
+def _row(name: str, us: tuple[float, float], rate: float | None, scored: tuple) -> Row:
+    rot, trans, missed, invalid, mean_n = scored
+    return Row(
+        name, us[0], us[1], rate,
+        float(np.median(rot)), float(np.percentile(rot, 99)),
+        float(np.median(trans)), float(np.percentile(trans, 99)),
+        missed, invalid, mean_n,
+    )  # fmt: skip
 
 
 def _batch_rate(P: Problems, method: str, repeats: int) -> float:
