@@ -23,6 +23,7 @@ import numpy as np
 
 from drivers.camera import CameraDisconnected, CameraHealth, EndOfStream, Frame
 from drivers.recording import Recording
+from tracker.errors import InputError
 
 # Sleep until this close to a deadline, then poll with sleep(0) — which releases the GIL,
 # so a paced replay never starves the thread that processes its frames.
@@ -66,9 +67,7 @@ class ReplayCamera:
         self.speed = speed
         self.loop = loop
         self.faults = faults or ReplayFaults()
-        self._cache = (
-            [self.recording.image(i) for i in range(len(self.recording))] if preload else None
-        )
+        self._cache = [self._load(i) for i in range(len(self.recording))] if preload else None
         self._health = CameraHealth()
         self._opened = False
         self._next = 0  # position of the next frame to deliver, counting loops
@@ -77,6 +76,13 @@ class ReplayCamera:
         self._stalled: set[int] = set()
         self._down_until: int | None = None
         self._disconnected_once = False
+
+    def _load(self, i: int):
+        """The decoded image of frame i, or the InputError that says why it cannot be."""
+        try:
+            return self.recording.image(i)
+        except InputError as e:
+            return e
 
     @property
     def camera(self):
@@ -185,10 +191,13 @@ class ReplayCamera:
                 self._health.dropped += 1
                 continue
             image = (
-                self._cache[k % self._n()]
-                if self._cache is not None
-                else self.recording.image(k % self._n())
+                self._cache[k % self._n()] if self._cache is not None else self._load(k % self._n())
             )
+            if isinstance(image, InputError):
+                # A bad frame in the recording is a frame the camera lost: count it, go on.
+                self._health.dropped += 1
+                self._health.last_error = str(image)
+                continue
             _sleep_until(due)
             self._health.skipped += skipped
             self._health.delivered += 1

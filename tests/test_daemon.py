@@ -198,3 +198,29 @@ def test_subscribe_command_prints_json_lines(daemon):
     assert p.returncode == 0, p.stderr
     lines = p.stdout.strip().splitlines()
     assert len(lines) == 3 and all(json.loads(x)["schema"] == "tracker.pose/1" for x in lines)
+
+
+def test_the_daemon_keeps_going_past_a_corrupt_frame(tmp_path, small_recording):
+    import shutil
+
+    rec = tmp_path / "rec"
+    shutil.copytree(small_recording, rec)
+    (rec / "frames" / "000005.png").write_bytes(b"garbage")
+    port = free_port()
+    proc = start(write_config(tmp_path, rec, port))
+    try:
+        wait_started(proc)
+        with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+            seqs = []
+            for m in c.messages("tracker/testcam/pose", timeout=5.0):
+                seqs.append(m["seq"] % 30)
+                if len(seqs) >= 45:  # more than one pass of the 30-frame loop
+                    break
+            assert len(seqs) >= 45 and 5 not in seqs
+            status = next(c.messages("tracker/testcam/status", timeout=3.0))
+            assert status["camera_dropped"] >= 1
+        assert proc.poll() is None  # still running
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
+        proc.stderr.close()

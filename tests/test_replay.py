@@ -124,3 +124,18 @@ def test_timeout_returns_none(small_recording):
     t0 = time.monotonic()
     assert cam.read_next(0.05) is None
     assert 0.04 < time.monotonic() - t0 < 0.2
+
+
+@pytest.mark.parametrize("preload", [False, True])
+def test_a_corrupt_frame_is_dropped_not_fatal(small_recording, tmp_path, preload):
+    import shutil
+
+    rec_dir = tmp_path / "rec"
+    shutil.copytree(small_recording, rec_dir)
+    (rec_dir / "frames" / "000007.png").write_bytes(b"not a png")
+    cam = ReplayCamera(rec_dir, speed=0, preload=preload)
+    cam.open()
+    seqs = [f.seq for f, _ in _drain(cam)]
+    assert 7 not in seqs and len(seqs) == 29
+    h = cam.health()
+    assert h.dropped == 1 and "seq 7" in h.last_error
