@@ -112,19 +112,8 @@ class Detection:
 # ------------------------------------------------------------------------ geometry
 
 
-def vertices_from_lines(L: F64) -> F64:
-    """Vertex i (3, 2) = intersection of lines j, k ≠ i (NaN where they are parallel)."""
-    A, B = L[[1, 2, 0]], L[[2, 0, 1]]
-    x = A[:, 1] * B[:, 2] - A[:, 2] * B[:, 1]
-    y = A[:, 2] * B[:, 0] - A[:, 0] * B[:, 2]
-    z = A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.stack([x / z, y / z], axis=1)
-
-
 _LEVEL_T = np.linspace(0.25, 0.75, 7)[None, :]
 _OFFS = {w: np.arange(-w, w + 1) for w in range(1, 9)}
-_EDGE_IDS = np.arange(3)[:, None]
 
 
 def _lines_from(v):
@@ -163,19 +152,17 @@ def _signed_area(v: F64) -> float:
     return 0.5 * float(a[0] * b[1] - a[1] * b[0])
 
 
-def _tls(x: F64, y: F64, w: F64 | None = None) -> tuple[F64, float]:
+def _tls(x: F64, y: F64) -> tuple[F64, float]:
     """Total least squares line (a, b, c) through points, and the RMS residual."""
-    if w is None:
-        w = np.ones_like(x)
-    sw = w.sum()
-    mx, my = (w * x).sum() / sw, (w * y).sum() / sw
+    n = x.size
+    mx, my = x.mean(), y.mean()
     dx, dy = x - mx, y - my
-    sxx, syy, sxy = (w * dx * dx).sum(), (w * dy * dy).sum(), (w * dx * dy).sum()
+    sxx, syy, sxy = (dx * dx).sum(), (dy * dy).sum(), (dx * dy).sum()
     # Normal = eigenvector of the smaller eigenvalue of the scatter matrix.
     theta = 0.5 * math.atan2(2 * sxy, sxx - syy)  # direction of the line
     a, b = -math.sin(theta), math.cos(theta)
     lam = max(0.0, 0.5 * (sxx + syy) - math.hypot(0.5 * (sxx - syy), sxy))
-    return np.array([a, b, -(a * mx + b * my)]), math.sqrt(lam / sw)
+    return np.array([a, b, -(a * mx + b * my)]), math.sqrt(lam / n)
 
 
 def _sums(x: F64, y: F64, e: NDArray, keep: NDArray | None = None):
@@ -790,10 +777,10 @@ class TriangleDetector:
         lines, _, transpose = best
         if transpose:  # swap back x and y: a x + b y + c → b x + a y + c (in m's frame)
             lines = lines[:, [1, 0, 2]]
-        v = vertices_from_lines(lines)
-        if not np.all(np.isfinite(v)):
+        v = _vertices_from(lines.tolist())
+        if v is None:
             return None
-        v += np.array([x0, y0], dtype=np.float64)
+        v = np.array(v) + np.array([x0, y0], dtype=np.float64)
         if abs(_signed_area(v)) < 0.25 * self.config.min_side_px**2:
             return None
         return v
