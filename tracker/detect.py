@@ -165,19 +165,13 @@ def _tls(x: F64, y: F64) -> tuple[F64, float]:
     return np.array([a, b, -(a * mx + b * my)]), math.sqrt(lam / n)
 
 
-def _sums(x: F64, y: F64, e: NDArray, keep: NDArray | None = None):
-    """Per-line sums (n, Σx, Σy, Σx², Σy², Σxy), each (3,) (bincount: no BLAS)."""
-    w = None if keep is None else keep.astype(np.float64)
-    cols = (None, x, y, x * x, y * y, x * y)
-    out = []
-    for c in cols:
-        weights = w if c is None else (c if w is None else c * w)
-        out.append(
-            np.bincount(e, weights, 3)
-            if weights is not None
-            else np.bincount(e, minlength=3).astype(np.float64)
-        )
-    return out
+def _sums(x: F64, y: F64, starts: NDArray, keep: NDArray | None = None):
+    """Per-line sums (n, Σx, Σy, Σx², Σy², Σxy), each (3,), for points grouped by line
+    (line i's points from starts[i] on): one reduceat, no BLAS."""
+    M = np.stack((np.ones_like(x), x, y, x * x, y * y, x * y))
+    if keep is not None:
+        M *= keep
+    return np.add.reduceat(M, starts, axis=1)
 
 
 def _tls_from_sums(n, sx, sy, sxx, syy, sxy):
@@ -202,19 +196,20 @@ def _fit_three(x, y, e, n_lines, L_ref, slope, contrast):
 
     Returns (three (a, b, c) lines oriented like L_ref, stats) or None.
     """
-    n = np.bincount(e, minlength=3)
-    if np.any(n < np.maximum(4, 0.3 * n_lines)):
+    n = np.bincount(e, minlength=3).tolist()
+    if any(c < max(4, 0.3 * m) for c, m in zip(n, n_lines.tolist(), strict=True)):
         return None
-    lines, rms = _tls_from_sums(*_sums(x, y, e))
+    starts = np.array([0, n[0], n[0] + n[1]])  # e is sorted: each line's points are together
+    lines, rms = _tls_from_sums(*_sums(x, y, starts))
     if lines is None:
         return None
     res = np.abs(lines[e, 0] * x + lines[e, 1] * y + lines[e, 2])
     keep = res <= np.maximum(3.0 * rms, 0.25)[e]
     nk = np.bincount(e, keep, 3)
-    if np.any(nk < 4):
+    if min(nk.tolist()) < 4:
         return None
     if not keep.all():
-        lines, rms = _tls_from_sums(*_sums(x, y, e, keep))
+        lines, rms = _tls_from_sums(*_sums(x, y, starts, keep))
         if lines is None:
             return None
     out = []
@@ -383,14 +378,15 @@ class TriangleDetector:
             return None  # not the image this camera model describes
         return img
 
-    def _score(self, pix: NDArray) -> F64:
+    def _score(self, pix: NDArray) -> NDArray:
         """Score of pixels (..., 3) or (...) uint8.
 
-        einsum, not ``@``: a matrix product of this size goes to BLAS, whose worker
-        threads then spin on the cores the tracker needs.
+        cv2.transform, not ``@``: a matrix product goes to BLAS, whose worker threads
+        then spin on the cores the tracker needs (float32 is ample: 1e-5 px of edge).
         """
         if pix.ndim and pix.shape[-1] == 3 and self.config.mode == "color":
-            return np.einsum("...c,c->...", pix, self._u)
+            flat = pix.reshape(-1, 1, 3).astype(np.float32)
+            return cv2.transform(flat, self._u32).reshape(pix.shape[:-1])
         return pix * (3.0 * self._u[0])
 
     def _predict(self, t_ns: int | None) -> F64:
@@ -457,7 +453,7 @@ class TriangleDetector:
         (two edges and its own) but an empty corner."""
         H, W = img.shape[:2]
         cx, cy = (v[0][0] + v[1][0] + v[2][0]) / 3.0, (v[0][1] + v[1][1] + v[2][1]) / 3.0
-        level, contrast = stats["level"].mean(), stats["contrast"].mean()
+        level, contrast = sum(stats["level"].tolist()) / 3.0, sum(stats["contrast"].tolist()) / 3.0
         pts = []
         for i in range(3):
             px, py = v[i]
@@ -554,47 +550,44 @@ class TriangleDetector:
                 (vertical, start, stop - start + 1, a, b, c, inward, abs(b) if vertical else abs(a))
             )
         # Level samples: 7 points along each edge's middle half, off_in in and 3.5 px out.
+        # lv_px rows: (px, qx − px, py, qy − py); offsets along the inward normal (a, b).
         ab = np.array([(e[3], e[4]) for e in setup])
-        t = _LEVEL_T
-        mx = lv_px[:, 0:1] + t * lv_px[:, 1:2]
-        my = lv_px[:, 2:3] + t * lv_px[:, 3:4]
-        dx = np.concatenate([off_in * ab[:, 0:1] + 0 * t, -3.5 * ab[:, 0:1] + 0 * t], axis=1)
-        dy = np.concatenate([off_in * ab[:, 1:2] + 0 * t, -3.5 * ab[:, 1:2] + 0 * t], axis=1)
-        ix = np.rint(np.concatenate([mx, mx], axis=1) + dx).astype(np.int64)
-        iy = np.rint(np.concatenate([my, my], axis=1) + dy).astype(np.int64)
-        # Scan lines of all three edges, one row per scan line.
+        offs = np.array([off_in, -3.5])[None, :, None]  # (1, in/out, 1)
+        t = _LEVEL_T[:, None, :]  # (1, 1, 7)
+        ix = np.rint(
+            lv_px[:, 0, None, None] + t * lv_px[:, 1, None, None] + offs * ab[:, 0, None, None]
+        )
+        iy = np.rint(
+            lv_px[:, 2, None, None] + t * lv_px[:, 3, None, None] + offs * ab[:, 1, None, None]
+        )
+        if ix.min() < 0 or iy.min() < 0 or ix.max() >= W or iy.max() >= H:
+            return None
+        # Scan lines of all three edges, one row per scan line: pixel (row, col) is read as
+        # flat index pos·mul_pos + k·mul_k (columns: pos is the row; rows: pos is the col).
         counts = [e[2] for e in setup]
         n = sum(counts)
         k = np.empty(n)
-        A = np.empty(n)
-        B = np.empty(n)
-        C = np.empty(n)
-        vert = np.empty(n, dtype=bool)
+        coef = np.empty((5, n))  # A, B, C, mul_pos, mul_k
         o = 0
         for vertical, start, cnt, a, b, c, _, _ in setup:
             k[o : o + cnt] = np.arange(start, start + cnt)
-            # position along the scan = −(A k + C) / B: y(x) for columns, x(y) for rows
-            A[o : o + cnt], B[o : o + cnt], C[o : o + cnt] = (a, b, c) if vertical else (b, a, c)
-            vert[o : o + cnt] = vertical
+            # Position along the scan = −(A k + C) / B: y(x) for columns, x(y) for rows.
+            coef[:, o : o + cnt] = np.array((a, b, c, W, 1.0) if vertical else (b, a, c, 1.0, W))[
+                :, None
+            ]
+            # The window must stay in the image: its ends are at the line's extremes.
+            lim = H if vertical else W
+            A_, B_, C_ = (a, b, c) if vertical else (b, a, c)
+            ends = (-(A_ * start + C_) / B_, -(A_ * (start + cnt - 1) + C_) / B_)
+            if round(min(ends)) - w < 0 or round(max(ends)) + w >= lim:
+                return None
             o += cnt
-        base = np.rint(-(A * k + C) / B)
-        pos = base[:, None] + _OFFS[w]
-        limit = np.where(vert, H, W)[:, None]
-        if (
-            pos.min() < 0
-            or np.any(pos >= limit)
-            or ix.min() < 0
-            or iy.min() < 0
-            or ix.max() >= W
-            or iy.max() >= H
-        ):
-            return None
-        kk_ = k[:, None]
-        idx = np.where(vert[:, None], pos * W + kk_, kk_ * W + pos).astype(np.int64)
-        allidx = np.concatenate([(iy * W + ix).ravel(), idx.ravel()])
-        pix = img.reshape(H * W, -1)[allidx].squeeze()
+        pos = np.rint(-(coef[0] * k + coef[2]) / coef[1])[:, None] + _OFFS[w]
+        idx = (pos * coef[3][:, None] + (k * coef[4])[:, None]).astype(np.int64)
+        allidx = np.concatenate([(iy * W + ix).astype(np.int64).ravel(), idx.ravel()])
+        pix = np.take(img.reshape(H * W, -1), allidx, axis=0).squeeze()
         sc = self._score(pix)
-        lv = sc[:42].reshape(3, 2, 7).mean(axis=2)
+        lv = sc[:42].reshape(3, 2, 7).sum(axis=2) * (1.0 / 7.0)
         # Brightness of the plate beside each edge: the same plate all round, unless one
         # "edge" is really an occluder's.
         plate = (
@@ -608,6 +601,7 @@ class TriangleDetector:
             return None
         level = 0.5 * (s_in + s_out)
         edge_of = np.repeat(np.arange(3), counts)
+        vert = coef[3] != 1.0
         sign = np.array([e[6] for e in setup]) * np.sign(contrast)
         d = (sc[42:].reshape(n, -1) - level[edge_of, None]) * sign[edge_of, None]
         # First crossing from outside (d < 0) to inside (d ≥ 0) along each scan line.
@@ -623,7 +617,7 @@ class TriangleDetector:
             # Undistort by the dense map: each point lies between two pixel centres on
             # its scan line, so one linear interpolation along that line is enough.
             i0 = idx[rows, j]
-            step = np.where(vert[rows], W, 1)
+            step = coef[3][rows].astype(np.int64)  # the next pixel along the scan line
             m = self._ideal_map(H, W)
             p0, p1 = m[i0], m[i0 + step]
             f = frac[:, None]
