@@ -590,11 +590,8 @@ class TriangleDetector:
         lv = sc[:42].reshape(3, 2, 7).sum(axis=2) * (1.0 / 7.0)
         # Brightness of the plate beside each edge: the same plate all round, unless one
         # "edge" is really an occluder's.
-        plate = (
-            (pix[:42].sum(axis=1) if pix.ndim == 2 else pix[:42])
-            .reshape(3, 2, 7)[:, 1]
-            .mean(axis=1)
-        )
+        bright = pix[:42].sum(axis=1) if pix.ndim == 2 else pix[:42]
+        plate = bright.reshape(3, 2, 7)[:, 1].sum(axis=1) * (1.0 / 7.0)
         s_in, s_out = lv[:, 0], lv[:, 1]
         contrast = s_in - s_out
         if 0.0 in contrast.tolist():
