@@ -167,6 +167,8 @@ class Pipeline:
             res.quality = {
                 **q.as_dict(),
                 "cylinder_distance_reference": s_ref,
+                # The pose reprojects the vertices exactly, so the edge points' distance to
+                # the reprojected triangle is their distance to the fitted lines.
                 "reprojection_rms_px": float(np.sqrt(np.mean(det.residuals**2))),
                 "detector_score": det.score,
                 "selected_by": how,
