@@ -15,6 +15,8 @@ _TOL2 = RAY_TOL * RAY_TOL
 #: Gauss–Newton steps on the depths: the closed form is already good to ~1e-8, one
 #: step squares that (measured: a second step changes no result of the benchmark).
 GN_STEPS = 1
+#: Newton steps polishing the cubic's closed-form roots (one: no miss on 60 000 problems).
+CUBIC_NEWTON = 1
 
 
 def _cross(a, b):
@@ -117,7 +119,7 @@ def _cubic_roots(c3, c2, c1, c0):
     roots = []
     for yv in ys:
         x = yv - b / 3.0
-        for _ in range(2):
+        for _ in range(CUBIC_NEWTON):
             df = (3.0 * x + 2.0 * b) * x + c
             if df != 0.0:
                 x -= (((x + b) * x + c) * x + d) / df

@@ -21,7 +21,7 @@ F64 = NDArray[np.float64]
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays inside: identity, not element-wise, equality
 class CameraModel:
     """Intrinsics of one camera.
 
@@ -43,7 +43,9 @@ class CameraModel:
             raise ValueError(f"camera matrix skew K[0,1] = {K[0, 1]}: must be 0 (OpenCV model)")
         D = np.zeros(5)
         d = np.asarray(self.D, dtype=np.float64).ravel()
-        D[: d.size] = d[:5]
+        if d.size > 5:
+            raise ValueError(f"distortion: {d.size} coefficients, plumb-bob has 5 (k1 k2 p1 p2 k3)")
+        D[: d.size] = d
         K.setflags(write=False)
         D.setflags(write=False)
         object.__setattr__(self, "K", K)
@@ -57,6 +59,7 @@ class CameraModel:
 
     @property
     def has_distortion(self) -> bool:
+        """Any non-zero distortion coefficient."""
         return bool(np.any(self.D != 0.0))
 
     def distort(self, xn: ArrayLike) -> F64:
@@ -81,20 +84,16 @@ class CameraModel:
     def project(self, points_cam: ArrayLike) -> F64:
         """Project points (..., 3) in the camera frame (metres, z > 0) to pixels (..., 2).
 
-        Points with z ≤ 0 give non-finite pixels; callers that may see them check z first.
+        z = 0 gives non-finite pixels and z < 0 a mirrored, meaningless one: callers that
+        may see points behind the camera check z first.
         """
         p = np.asarray(points_cam, dtype=np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
             xn = p[..., :2] / p[..., 2:3]
         return self.normalized_to_pixels(xn)
 
-    def undistort(self, pixels: ArrayLike, iterations: int | None = None) -> F64:
-        """Pixels (..., 2) → normalised undistorted coordinates (..., 2) (x/z, y/z).
-
-        iterations: a fixed number of OpenCV's fixed-point steps instead of iterating to
-        machine precision; 15 leave < 1e-9 px at the corners of a k1 = −0.35 lens
-        (measured) and cost less when called every frame.
-        """
+    def undistort(self, pixels: ArrayLike) -> F64:
+        """Pixels (..., 2) → normalised undistorted coordinates (..., 2) (x/z, y/z)."""
         px = np.asarray(pixels, dtype=np.float64)
         shape = px.shape
         if px.size == 0:
@@ -104,9 +103,7 @@ class CameraModel:
             y = (px[..., 1] - K[1, 2]) / K[1, 1]
             x = (px[..., 0] - K[0, 2]) / K[0, 0]
             return np.stack([x, y], axis=-1)
-        crit = (
-            _UNDISTORT_CRITERIA if iterations is None else (cv2.TERM_CRITERIA_COUNT, iterations, 0)
-        )
+        crit = _UNDISTORT_CRITERIA
         out = cv2.undistortPoints(px.reshape(-1, 1, 2), self.K, self.D, criteria=crit)
         return out.reshape(shape).astype(np.float64, copy=False)
 
@@ -115,14 +112,3 @@ class CameraModel:
         xn = self.undistort(pixels)
         r = np.concatenate([xn, np.ones((*xn.shape[:-1], 1))], axis=-1)
         return r / np.linalg.norm(r, axis=-1, keepdims=True)
-
-    def scaled(self, width: int, height: int) -> CameraModel:
-        """The same lens at another resolution (binning/scaling keeps the field of view)."""
-        sx, sy = width / self.width, height / self.height
-        K = self.K.copy()
-        K[0, :] *= sx
-        K[1, :] *= sy
-        # Pixel centres at integers: the continuous image coordinate of pixel i is i + 0.5.
-        K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
-        K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
-        return CameraModel(K=K, D=self.D, width=width, height=height, name=self.name)

@@ -15,19 +15,25 @@ Needs the ``zenoh`` extra (eclipse-zenoh). Poses are ``tracker.pose/1`` messages
 
 from __future__ import annotations
 
-import contextlib
 import json
-import queue
+import threading
+from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tracker.schema import SCHEMA
+from tracker.schema import SCHEMA, validate
+
+if TYPE_CHECKING:
+    import zenoh
 
 
 @dataclass(frozen=True)
 class Pose:
+    """One ``tracker.pose/1`` message, matrices as arrays (see :mod:`tracker.schema`)."""
+
     camera: str
     seq: int
     t_capture_ns: int
@@ -48,6 +54,7 @@ class Pose:
 
     @classmethod
     def from_message(cls, msg: dict) -> Pose:
+        """Parse a message dict; ValueError if it is not ``tracker.pose/1``."""
         if msg.get("schema") != SCHEMA:
             raise ValueError(f"not a {SCHEMA} message: schema {msg.get('schema')!r}")
 
@@ -69,7 +76,7 @@ def session_config(
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
     multicast_scouting: bool = False,
-):
+) -> zenoh.Config:
     """A ``zenoh.Config``: peer/client/router mode, explicit endpoints, no multicast
     scouting unless asked (on one host, or across hosts through zenohd routers)."""
     import zenoh
@@ -94,7 +101,6 @@ class TrackerClient:
     ) -> None:
         import zenoh
 
-        self._zenoh = zenoh
         self.prefix = key_prefix
         self.session = zenoh.open(session_config(mode, (), connect, multicast_scouting))
 
@@ -106,34 +112,47 @@ class TrackerClient:
         return None
 
     def calibration(self, camera: str, timeout: float = 2.0) -> dict | None:
+        """The camera's intrinsics, extrinsics and marker as the daemon serves them."""
         for reply in self.session.get(f"{self.prefix}/{camera}/calibration", timeout=timeout):
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_bytes())
         return None
 
-    def messages(self, key: str, timeout: float | None = None) -> Iterator[dict]:
-        """Raw JSON messages on a key expression (e.g. ``tracker/*/pose``)."""
-        q: queue.Queue = queue.Queue(maxsize=10000)
+    def messages(
+        self, key: str, timeout: float | None = None, backlog: int = 1000
+    ) -> Iterator[dict]:
+        """Raw JSON messages on a key expression (e.g. ``tracker/*/pose``), in order; a
+        consumer more than ``backlog`` behind loses the oldest, never the newest."""
+        buf: deque = deque(maxlen=backlog)
+        cond = threading.Condition()
 
         def on_sample(sample) -> None:
-            with contextlib.suppress(queue.Full, ValueError):  # full: drop; bad JSON: skip
-                q.put_nowait(json.loads(sample.payload.to_bytes()))
+            try:
+                msg = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return  # not JSON: not ours
+            with cond:
+                buf.append(msg)
+                cond.notify()
 
         sub = self.session.declare_subscriber(key, on_sample)
         try:
             while True:
-                try:
-                    yield q.get(timeout=timeout)
-                except queue.Empty:
-                    return
+                with cond:
+                    if not buf and not cond.wait_for(lambda: bool(buf), timeout):
+                        return
+                    msg = buf.popleft()
+                yield msg
         finally:
             sub.undeclare()
 
     def poses(self, camera: str = "*", timeout: float | None = None) -> Iterator[Pose]:
         """Poses of ``camera`` (or all cameras) as they arrive; stops after ``timeout``
-        seconds without one (None: never)."""
+        seconds without one (None: never). Messages that are not ``tracker.pose/1`` are
+        skipped."""
         for msg in self.messages(f"{self.prefix}/{camera}/pose", timeout):
-            yield Pose.from_message(msg)
+            if isinstance(msg, dict) and not validate(msg):
+                yield Pose.from_message(msg)
 
     def close(self) -> None:
         self.session.close()

@@ -41,9 +41,11 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker.marks import TOOL_TRIANGLE, front_orientation
+
 F64 = NDArray[np.float64]
 
-_DEFAULT_POINTS = ((0.0, 0.0, 0.0), (-0.025, 0.04, 0.0), (0.025, 0.04, 0.0))
+_DEFAULT_POINTS = tuple(map(tuple, TOOL_TRIANGLE.tolist()))
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,8 @@ class DetectorConfig:
     grey_polarity: str = "dark"
     #: The mark's three points in the tool frame (m), P0 first; used to label vertices.
     model_points: tuple[tuple[float, float, float], ...] = _DEFAULT_POINTS
+    #: The side the mark is seen from, as a tool-frame direction (its printed face).
+    front: tuple[float, float, float] = (0.0, 0.0, 1.0)
     #: A pixel is "mark" in the coarse mask when its chroma ratio is above this fraction
     #: of the mark colour's (acquisition only; the subpixel level is measured).
     mask_fraction: float = 0.5
@@ -81,6 +85,13 @@ class DetectorConfig:
             raise ValueError(f"detector grey_polarity: {self.grey_polarity!r}")
         if np.asarray(self.model_points).shape != (3, 3):
             raise ValueError("detector model_points: expected 3 points (x, y, z)")
+        front_orientation(self.model_points, self.front)  # raises if not across the plane
+        if not 1 <= self.window_px <= 8:
+            raise ValueError(f"detector window_px: {self.window_px} (1–8)")
+        if not 1 <= self.acquire_scale <= 16:
+            raise ValueError(f"detector acquire_scale: {self.acquire_scale} (1–16)")
+        if not self.min_side_px >= 4:
+            raise ValueError(f"detector min_side_px: {self.min_side_px} (≥ 4)")
 
 
 @dataclass(frozen=True)
@@ -88,7 +99,8 @@ class Detection:
     """One triangle found in one frame.
 
     vertices: (3, 2) pixels, rows P0 (apex), P1, P2.
-    residuals: (3,) RMS distance of edge points to their line (px), edge i opposite Pi.
+    residuals: (3,) RMS distance of edge points to their line (px; undistorted px when the
+    detector has a lens model), edge i opposite Pi.
     n_points: (3,) edge points used per edge. edge_width: (3,) 10–90 % width (px).
     contrast: mark − plate score. score: 0–1. tracked: found from the previous frame's
     prediction (else full-frame acquisition). label_margin: how much better the chosen
@@ -103,7 +115,8 @@ class Detection:
     score: float
     tracked: bool
     label_margin: float
-    lines: F64 = field(repr=False)  # (3, 3) a x + b y + c = 0, (a, b) unit, inside > 0
+    #: (3, 3) a x + b y + c = 0, (a, b) unit, inside > 0 (undistorted px with a lens model)
+    lines: F64 = field(repr=False)
     #: (3, 2) undistorted normalised coordinates (x/z, y/z) of the vertices, when the
     #: detector has a camera model; P3P takes these.
     normalized: F64 | None = None
@@ -236,11 +249,9 @@ def _fit_three(x, y, e, n_lines, L_ref, slope, contrast):
 class _Labeler:
     """Orders three image vertices as P0, P1, P2 of the configured geometry."""
 
-    def __init__(self, model_points) -> None:
+    def __init__(self, model_points, front) -> None:
         P = np.asarray(model_points, dtype=np.float64)
-        # The mark seen from the front (its +z towards the camera): image x = X, y = −Y.
-        front = np.stack([P[:, 0], -P[:, 1]], axis=1)
-        self.orientation = 1.0 if _signed_area(front) > 0 else -1.0
+        self.orientation = front_orientation(P, front)
         sides = np.array([np.linalg.norm(P[(i + 1) % 3] - P[(i + 2) % 3]) for i in range(3)])
         self.log_sides = np.log(sides / sides.sum())
 
@@ -300,7 +311,7 @@ class TriangleDetector:
             self._u = np.full(3, (1.0 if cfg.grey_polarity == "bright" else -1.0) / 3.0)
             self._mark_ratio = 0.0
         self._u32 = self._u.astype(np.float32).reshape(1, 3)
-        self._label = _Labeler(cfg.model_points)
+        self._label = _Labeler(cfg.model_points, cfg.front)
         self._last: Detection | None = None
         self._prev_vertices: F64 | None = None
         self._last_t: int | None = None
@@ -360,7 +371,10 @@ class TriangleDetector:
     def _check(self, image) -> NDArray | None:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
             return None
-        if image.ndim not in (2, 3) or min(image.shape[:2]) < 2 * self.config.min_side_px:
+        cfg = self.config
+        if image.ndim not in (2, 3) or min(image.shape[:2]) < max(
+            2 * cfg.min_side_px, 4 * cfg.acquire_scale
+        ):
             return None
         if image.ndim == 3 and image.shape[2] in (3, 4):
             img = image[:, :, :3]
@@ -371,8 +385,6 @@ class TriangleDetector:
                 return None  # colour mark, mono image: nothing to find
             img = image
         else:
-            return None
-        if min(img.shape[:2]) < 2 * self.config.min_side_px:
             return None
         if self.camera is not None and img.shape[:2] != (self.camera.height, self.camera.width):
             return None  # not the image this camera model describes
@@ -509,7 +521,8 @@ class TriangleDetector:
 
         Each edge is read along the scan lines (columns or rows, whichever is nearer its
         normal) that cross it away from the vertices, in a window of ±w px around the
-        current line; the plate and mark levels are read 3.5 px either side of it.
+        current line; the plate level is read 3.5 px outside it, the mark's up to 3.5 px
+        inside (less on small marks).
         L: three (a, b, c) lines, inside positive; v: three (x, y) vertices.
         """
         cfg = self.config
@@ -594,8 +607,8 @@ class TriangleDetector:
         plate = bright.reshape(3, 2, 7)[:, 1].sum(axis=1) * (1.0 / 7.0)
         s_in, s_out = lv[:, 0], lv[:, 1]
         contrast = s_in - s_out
-        if 0.0 in contrast.tolist():
-            return None
+        if min(contrast.tolist()) <= 0.0:
+            return None  # the mark must score above its plate beside every edge
         level = 0.5 * (s_in + s_out)
         edge_of = np.repeat(np.arange(3), counts)
         vert = coef[3] != 1.0
@@ -700,10 +713,7 @@ class TriangleDetector:
             w = self._u - self.config.mask_fraction * self._mark_ratio
             s = cv2.transform(img.astype(np.float32), w.astype(np.float32).reshape(1, 3))
             return (s > 0).astype(np.uint8)
-        g = img.astype(np.float32)
-        _, m = cv2.threshold(
-            np.clip(g, 0, 255).astype(np.uint8), 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU
-        )
+        _, m = cv2.threshold(img, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         return (1 - m).astype(np.uint8) if self.config.grey_polarity == "dark" else m
 
     def _acquire(self, img) -> Detection | None:

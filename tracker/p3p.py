@@ -31,10 +31,10 @@ from tracker import _p3p_scalar
 F64 = NDArray[np.float64]
 
 METHODS = ("lambda", "fischler-bolles")
-#: Reprojection tolerance of a returned solution: angle between ray and point, radians.
+#: Acceptance of a returned solution. The scalar path checks each point's angle to its
+#: ray (RAY_TOL, radians); the batch path checks the depth equations' residual at unit
+#: scale (RESIDUAL_TOL), which bounds that angle far below RAY_TOL and costs less.
 RAY_TOL = _p3p_scalar.RAY_TOL
-#: Largest residual of the depth equations (unit scale) of a returned solution; it keeps
-#: the reprojection error far below RAY_TOL.
 RESIDUAL_TOL = 1e-7
 #: Two solutions closer than this (relative depth difference) are the same solution.
 DUP_TOL = _p3p_scalar.DUP_TOL
@@ -185,8 +185,9 @@ def _solve_homogeneous_quadratic(A: F64, B: F64, C: F64) -> tuple[F64, F64, F64,
     """
     disc = np.sqrt(np.maximum(B * B - A * C, 0.0))
     k = -(B + np.where(B >= 0.0, disc, -disc))
-    # Roots p/q = k/A and C/k, as directions (k, A) and (C, k). When k = 0 both collapse:
-    # then A·C = B² = 0 and the directions are the axes.
+    # Roots p/q = k/A and C/k, as directions (k, A) and (C, k). k = 0 when B = 0 and the
+    # discriminant was clamped (or A·C = 0): then the axes stand in, and the final
+    # checks reject whatever is not a solution.
     zero = k == 0.0
     p1 = np.where(zero, np.where(A == 0.0, 1.0, 0.0), k)
     q1 = np.where(zero, np.where(A == 0.0, 0.0, 1.0), A)
@@ -211,7 +212,7 @@ def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]
     phi = np.arccos(np.clip(1.5 * q / pn * np.sqrt(-3.0 / pn), -1.0, 1.0)) / 3.0
     k = (np.arange(3) * (2.0 * np.pi / 3.0))[:, None]
     x = np.where(one, y1, r * np.cos(phi - k)) - b / 3.0
-    for _ in range(1):  # Newton polish on the monic cubic
+    for _ in range(_p3p_scalar.CUBIC_NEWTON):  # polish the closed-form roots
         f = ((x + b) * x + c) * x + d
         df = (3.0 * x + 2.0 * b) * x + c
         x = np.where(df != 0.0, x - f / np.where(df != 0.0, df, 1.0), x)
@@ -353,12 +354,10 @@ def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
     return lam
 
 
-def _refine_depths(
-    lam: F64, c12, c13, c23, a12, a13, a23, iterations: int = _p3p_scalar.GN_STEPS
-) -> F64:
+def _refine_depths(lam: F64, c12, c13, c23, a12, a13, a23) -> F64:
     """Gauss–Newton on the three depth equations; lam (3, ...), coefficients (...)."""
     l1, l2, l3 = lam
-    for _ in range(iterations):
+    for _ in range(_p3p_scalar.GN_STEPS):
         n1, n2, n3, det = _p3p_scalar.gn_step(l1, l2, l3, c12, c13, c23, a12, a13, a23)
         ok = np.abs(det) > 1e-14
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)

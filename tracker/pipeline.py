@@ -16,14 +16,15 @@ known from tracking — then the choice, in this order:
 Poses: ``T_cam_tool`` (4×4, tool → camera) and, with the extrinsics,
 ``T_base_tool = T_base_cam @ T_cam_tool`` (= inv(T_cam_base) @ T_cam_tool). Status:
 ``ok``, ``degraded`` (chosen, but near the danger cylinder, two solutions about to merge,
-or a weak detection), ``ambiguous``, ``lost`` (no detection).
+or a weak detection), ``ambiguous``, ``lost`` (no detection, or a detection that no
+front-facing pose explains).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,8 +35,6 @@ from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.transforms import inv, make_T
 
 F64 = NDArray[np.float64]
-
-STATUSES = ("ok", "degraded", "ambiguous", "lost")
 
 
 @dataclass(frozen=True)
@@ -50,7 +49,8 @@ class SelectionConfig:
     continuity_trans_gate: float = 0.02
     continuity_max_age_s: float = 0.25
     decisive: float = 3.0
-    #: Drop solutions that show the mark's back (an opaque plate is never seen so).
+    #: Drop solutions that show the mark's back (an opaque plate is never seen so); the
+    #: front is DetectorConfig.front.
     front_only: bool = True
     #: Degraded below these.
     #: (0.15 for the estimated s, so that a true s within ±0.1 is not called ok: the
@@ -62,7 +62,8 @@ class SelectionConfig:
 
 @dataclass
 class PoseResult:
-    """What one frame gave. Matrices are 4×4; quality as in singularity.PoseQuality."""
+    """What one frame gave. Matrices are 4×4. quality: the singularity.PoseQuality fields
+    plus residual, scores and selection for a chosen pose; counts otherwise."""
 
     seq: int
     t_capture_ns: int
@@ -100,7 +101,13 @@ class Pipeline:
         self.X = np.asarray(model_points, dtype=np.float64)
         if self.X.shape != (3, 3):
             raise ValueError(f"pipeline: model_points must be (3, 3), got {self.X.shape}")
-        self.detector = TriangleDetector(detector, camera=camera)
+        # The detector labels vertices against the same triangle the poses are solved for.
+        det_cfg = replace(
+            detector or DetectorConfig(), model_points=tuple(map(tuple, self.X.tolist()))
+        )
+        self.detector = TriangleDetector(det_cfg, camera=camera)
+        self._front = np.asarray(det_cfg.front, dtype=np.float64)
+        self._centre = self.X.mean(axis=0)
         self.sel = selection or SelectionConfig()
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
@@ -185,17 +192,16 @@ class Pipeline:
     # ------------------------------------------------------------------ internals
 
     def _candidates(self, det: Detection) -> list[_Candidate]:
-        m = det.normalized if det.normalized is not None else self.camera.undistort(det.vertices)
+        m = det.normalized  # the detector has the camera model, so this is always set
         # Tracked labels are known; an acquisition's are only the detector's best guess.
         shifts = (0,) if det.tracked else (0, 1, 2)
         out = []
         for s in shifts:
             ms = m[[(i + s) % 3 for i in range(3)]]
             for R, t in p3p.solve(self.X, ms):
-                if self.sel.front_only:
-                    centre = R @ self.X.mean(axis=0) + t
-                    if R[:, 2] @ centre >= 0:  # the mark's +z must face the camera
-                        continue
+                # The printed face must look at the camera (at the origin).
+                if self.sel.front_only and (R @ self._front) @ (R @ self._centre + t) >= 0:
+                    continue
                 out.append(_Candidate(make_T(R, t), s))
         return out
 

@@ -31,18 +31,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tracker.camera import CameraModel
+from tracker.marks import BASE_MARK_BGR, BASE_RECTANGLE, MARK_BGR, TOOL_TRIANGLE
 
 F64 = NDArray[np.float64]
 
-#: The seed's tool triangle (§5): apex at the origin, base 5 cm, height 4 cm.
-TOOL_TRIANGLE = np.array([[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]])
-#: The seed's base rectangle (§5): 7.8 × 4.3 cm, corners P0..P3, centred on the base frame.
-BASE_RECTANGLE = np.array(
-    [[-0.039, -0.0215, 0.0], [0.039, -0.0215, 0.0], [-0.039, 0.0215, 0.0], [0.039, 0.0215, 0.0]]
-)
-MARK_BGR = (20, 110, 240)  # saturated orange
 PLATE_BGR = (178, 178, 178)  # neutral light grey
-BASE_MARK_BGR = (150, 70, 25)  # dark blue
 BASE_PLATE_BGR = (205, 205, 200)
 SUPERSAMPLE = 16
 

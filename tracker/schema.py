@@ -28,6 +28,7 @@ import numpy as np
 from tracker.transforms import quat_xyzw
 
 SCHEMA = "tracker.pose/1"
+STATUSES = ("ok", "degraded", "ambiguous", "lost")
 
 
 def _m(a: np.ndarray | None) -> list | None:
@@ -59,7 +60,17 @@ def pose_message(result: Any, camera: str, t_publish_ns: int) -> dict:
 
 
 def encode(msg: dict) -> bytes:
+    """Compact JSON bytes (NaN and infinity refused: JSON has none)."""
     return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _is_matrix4(v: Any) -> bool:
+    return (
+        isinstance(v, list)
+        and len(v) == 4
+        and all(isinstance(r, list) and len(r) == 4 for r in v)
+        and all(isinstance(x, int | float) and not isinstance(x, bool) for r in v for x in r)
+    )
 
 
 def validate(msg: Any) -> list[str]:
@@ -76,14 +87,15 @@ def validate(msg: Any) -> list[str]:
         ("t_publish_ns", int),
         ("status", str),
     ):
-        if not isinstance(msg.get(key), kinds):
-            errs.append(f"{key}: {msg.get(key)!r}")
-    if msg.get("status") not in ("ok", "degraded", "ambiguous", "lost"):
+        v = msg.get(key)
+        if not isinstance(v, kinds) or isinstance(v, bool):
+            errs.append(f"{key}: {v!r}")
+    if msg.get("status") not in STATUSES:
         errs.append(f"status: {msg.get('status')!r}")
     for key in ("T_cam_tool", "T_base_tool"):
         v = msg.get(key, "absent")
-        if v is not None and (not isinstance(v, list) or np.array(v).shape != (4, 4)):
-            errs.append(f"{key}: not 4×4 or null")
+        if v is not None and not _is_matrix4(v):
+            errs.append(f"{key}: not 4×4 numbers or null")
     chosen = msg.get("status") in ("ok", "degraded")
     if chosen != (msg.get("T_cam_tool") is not None):
         errs.append("T_cam_tool must be present exactly when status is ok or degraded")

@@ -15,7 +15,8 @@ Measures, all dimensionless:
   multiplied by ρ so the matrix is unitless and invariant to the mark's scale;
   ``min_sv`` is its smallest singular value divided by the largest (= 1 / cond).
 * ``jacobian_kappa``: |det J| / ∏ ‖rows of J‖ for J the Jacobian of the three distance
-  equations in the depths, a cheap online proxy (κ ≈ 0.2 |s| measured, notes/p3p.md).
+  equations in the depths, a cheap online proxy (κ ≈ 0.2 |s|, measured in the project's
+  shared P3P notes; ≈ 0.7 |s| for the seed's mark at 0.3–0.6 m in our tests).
 * ``collinearity``: shape of the image triangle, 36/√3 · area / perimeter², 1 for an
   equilateral triangle, 0 for collinear points.
 * ``gap_rotation`` (rad) / ``gap_translation`` (m): to the nearest other P3P solution;
@@ -146,8 +147,9 @@ def _circle3(P):
     return (x0 + cx, y0 + cy, z0 + cz), rho, (nx * s, ny * s, nz * s)
 
 
-def _cylinder3(P) -> float:
-    c = _circle3(P)
+def _cylinder3(P, c=None) -> float:
+    """cylinder_distance for three points as lists; ``c`` their _circle3 if known."""
+    c = _circle3(P) if c is None else c
     if c is None:
         return 0.0
     (cx, cy, cz), rho, (nx, ny, nz) = c
@@ -166,7 +168,7 @@ def cylinder_distance_of(X: ArrayLike, T_cam_obj: ArrayLike) -> float:
     return _cylinder3(P)
 
 
-def angle_between(Ra, Rb) -> float:
+def angle_between(Ra: Sequence, Rb: Sequence) -> float:
     """Rotation angle of Raᵀ Rb for 3×3 nested lists (trace formula; gaps, not tiny angles)."""
     tr = sum(Ra[k][i] * Rb[k][i] for i in range(3) for k in range(3))
     return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
@@ -193,7 +195,7 @@ def analyze(
         sv = np.linalg.svd(interaction_matrix(P, circle[1]), compute_uv=False).tolist()
         cond = sv[0] / sv[-1] if sv[-1] > 0 else math.inf
         min_sv = sv[-1] / sv[0]
-        s = _cylinder3(P)
+        s = _cylinder3(P, circle)
     else:
         cond, min_sv, s = math.inf, 0.0, 0.0
     kappa = depth_jacobian_kappa(P)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker.marks import TOOL_TRIANGLE
 from tracker.singularity import circumcircle
 from tracker.transforms import R_from_rotvec, inv, make_T, rotvec_from_R
 
@@ -30,7 +31,7 @@ def facing_pose(position: F64, tilt: F64, tilt_dir: F64, spin: F64, anchor: F64)
 
     position: (N, 3) where ``anchor`` (a tool-frame point, e.g. the triangle's centroid)
     sits in the camera frame; tilt: (N,) angle of the mark's normal away from the optical
-    axis (rad); tilt_dir: (N,) direction of that tilt in the image plane (rad);
+    axis (rad), a rotation about the image-plane axis (cos tilt_dir, sin tilt_dir, 0);
     spin: (N,) in-plane rotation (rad).
     """
     n = len(position)
@@ -126,8 +127,6 @@ def danger_cylinder_pass(
 
 
 def _anchor_points(points):
-    from tracker.render import TOOL_TRIANGLE
-
     return TOOL_TRIANGLE if points is None else np.asarray(points, dtype=np.float64)
 
 

@@ -4,7 +4,8 @@ Naming: ``T_a_b`` maps points expressed in frame ``b`` into frame ``a``
 (``p_a = T_a_b @ p_b``), so ``T_a_c = T_a_b @ T_b_c``. Translations are in metres,
 angles in radians. Quaternions are (x, y, z, w), unit norm, w ≥ 0.
 
-Every function accepts a single matrix or a stack (..., 4, 4) / (..., 3, 3).
+Most functions accept a single matrix or a stack (..., 4, 4) / (..., 3, 3); ``apply``
+and ``quat_xyzw`` take one transform / rotation.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def R_from_rotvec(rv: ArrayLike) -> F64:
     K = skew(rv)
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
-    # Taylor terms below 1e-8 rad keep full precision where sin(θ)/θ cancels.
+    # Taylor terms below 1e-8 rad, where (1 − cos θ)/θ² loses every digit to cancellation.
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
     return np.eye(3) + a * K + b * (K @ K)
@@ -118,7 +119,7 @@ def quat_from_R(R: ArrayLike) -> F64:
     return np.where(q[..., 3:4] < 0.0, -q, q)
 
 
-def quat_xyzw(R) -> list[float]:
+def quat_xyzw(R: ArrayLike) -> list[float]:
     """quat_from_R for one rotation, in plain floats (a hot path: one per message)."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=np.float64).tolist()
     tr = m00 + m11 + m22

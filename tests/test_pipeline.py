@@ -1,0 +1,95 @@
+"""The pipeline on rendered frames: labels, fronts and the choice, in process."""
+
+import numpy as np
+import pytest
+
+from tracker import render as rd
+from tracker import trajectory as tj
+from tracker.camera import CameraModel
+from tracker.detect import DetectorConfig
+from tracker.pipeline import Pipeline
+from tracker.schema import validate
+from tracker.transforms import R_from_rotvec, inv, make_T, pose_error
+
+CAM = CameraModel.ideal(800.0, 640, 480)
+
+
+def _frames(points, T_tool_mark=None, n=12):
+    """Frames of the standard mark, with the tool frame optionally elsewhere on it."""
+    T = tj.smooth_random(n, 30.0, seed=6, depth=(0.4, 0.55), lateral=0.1, max_tilt=np.radians(40))
+    for Ti in T:
+        T_cam_tool = Ti if T_tool_mark is None else Ti @ inv(T_tool_mark)
+        img = rd.render(rd.Scene(CAM, T_cam_tool=Ti, effects=rd.Effects(noise_sigma=1.0)))
+        yield img, T_cam_tool
+
+
+@pytest.mark.parametrize("swap", [False, True])
+def test_the_detector_labels_against_the_pipelines_own_points(swap):
+    pts = rd.TOOL_TRIANGLE[[0, 2, 1]] if swap else rd.TOOL_TRIANGLE
+    # The mark faces +z either way; with P1, P2 swapped its front is still +z.
+    pl = Pipeline(CAM, pts)  # no detector config given: it must use pts
+    found = 0
+    for i, (img, T) in enumerate(_frames(pts)):
+        res = pl.process(img, i * 33_000_000, i)
+        errs = [max(pose_error(c, T)) for c in res.all_candidates]
+        found += bool(errs) and min(errs) < 0.01
+    assert found == 12
+
+
+def test_a_mark_off_the_tool_xy_plane_with_its_front_declared():
+    # The same printed triangle, described in a tool frame where it lies in the x–z plane.
+    T_tool_mark = make_T(R_from_rotvec([-np.pi / 2, 0.0, 0.0]), [0.01, 0.0, 0.02])
+    pts = rd.TOOL_TRIANGLE @ T_tool_mark[:3, :3].T + T_tool_mark[:3, 3]
+    front = tuple(T_tool_mark[:3, 2])  # the mark's +z, in the tool frame
+    pl = Pipeline(CAM, pts, DetectorConfig(model_points=tuple(map(tuple, pts)), front=front))
+    found = 0
+    for i, (img, T) in enumerate(_frames(pts, T_tool_mark)):
+        res = pl.process(img, i * 33_000_000, i)
+        errs = [max(pose_error(c, T)) for c in res.all_candidates]
+        found += bool(errs) and min(errs) < 0.01
+    assert found == 12
+    with pytest.raises(ValueError, match="front"):
+        DetectorConfig(model_points=tuple(map(tuple, pts)), front=(0.0, 0.0, 1.0))
+
+
+def test_prior_chooses_and_reports_through_the_schema():
+    T_base_cam = make_T(R_from_rotvec([0.3, -0.2, 0.1]), [0.2, -0.1, 0.9])
+    T_tcp_tool = make_T(R_from_rotvec([0.0, 0.0, 0.5]), [0.0, 0.0, 0.04])
+    pl = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=T_base_cam, T_tcp_tool=T_tcp_tool)
+    from tracker.schema import pose_message
+
+    for i, (img, T) in enumerate(_frames(rd.TOOL_TRIANGLE, n=6)):
+        T_base_tcp = T_base_cam @ T @ inv(T_tcp_tool)
+        res = pl.process(img, i * 33_000_000, i, T_base_tcp)
+        assert res.status in ("ok", "degraded") and res.selected_by == "prior"
+        assert max(pose_error(res.T_cam_tool, T)) < 0.01
+        assert np.allclose(res.T_base_tool, T_base_cam @ res.T_cam_tool)
+        msg = pose_message(res, "cam", 0)
+        assert validate(msg) == []
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"T_cam_tool": [[1, 2], [3]]},  # ragged
+        {"T_cam_tool": [["a"] * 4] * 4},
+        {"seq": True},
+        {"status": "fine"},
+        "not a dict",
+    ],
+)
+def test_schema_validation_reports_and_never_raises(bad):
+    base = {"schema": "tracker.pose/1", "camera": "c", "seq": 1, "t_capture_ns": 1,
+            "t_publish_ns": 2, "status": "lost", "T_cam_tool": None, "T_base_tool": None,
+            "candidates": [], "quality": {}}  # fmt: skip
+    assert validate(base) == []
+    msg = bad if isinstance(bad, str) else {**base, **bad}
+    assert validate(msg)
+
+
+@pytest.mark.parametrize(
+    "field,value", [("window_px", 0), ("window_px", 9), ("acquire_scale", 0), ("min_side_px", 1)]
+)
+def test_impossible_detector_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        DetectorConfig(**{field: value})
