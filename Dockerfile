@@ -1,7 +1,8 @@
 # Slim runtime image of the tracker daemon. Not built on the development machines (no
 # Docker engine there); kept plain so it is correct by reading.
 #   docker build -t marker-tracker .
-#   docker run --rm --network host -v "$PWD/config:/config" marker-tracker
+#   docker run --rm --network host -v "$PWD/config:/config" -v "$PWD/var/demo:/var/demo" marker-tracker
+# (the default config replays var/demo: render it first with ./scripts/make_demo_recording)
 FROM python:3.11-slim
 
 # OpenCV headless needs glib at run time; nothing else from the system.

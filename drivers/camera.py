@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -51,7 +51,6 @@ class CameraHealth:
     skipped: int = 0  # frames a read_latest() jumped over on purpose
     reconnects: int = 0
     last_error: str | None = None
-    extra: dict = field(default_factory=dict)
 
 
 @runtime_checkable

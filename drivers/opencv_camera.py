@@ -8,6 +8,7 @@ reliable device timestamp across backends). ``read_latest`` hands out that newes
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -40,13 +41,13 @@ class OpenCVCamera:
         self._frame: Frame | None = None
         self._taken = -1
         self._seq = 0
-        self._running = False
+        self._quit = threading.Event()
         self._failed: str | None = None
         self._eos = False
         self._health = CameraHealth()
-        self._is_file = isinstance(device, str) and not device.startswith(
-            ("/dev/", "rtsp:", "http")
-        )
+        # A path to an existing regular file plays at its nominal rate and ends; anything
+        # else (a device, a URL, a GStreamer pipeline) is a live source that can drop out.
+        self._is_file = isinstance(device, str) and os.path.isfile(device)
 
     def open(self) -> None:
         self.close()
@@ -62,18 +63,29 @@ class OpenCVCamera:
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
         if self.fps:
             cap.set(cv2.CAP_PROP_FPS, self.fps)
-        self._cap, self._failed, self._eos, self._running = cap, None, False, True
+        self._cap, self._failed, self._eos = cap, None, False
+        self._quit = threading.Event()  # this reader's own stop flag
         if self._health.delivered or self._health.last_error:
             self._health.reconnects += 1
         self._health.connected = True
-        self._thread = threading.Thread(target=self._run, name="opencv-capture", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, args=(cap, self._quit), name="opencv-capture", daemon=True
+        )
         self._thread.start()
 
-    def _run(self) -> None:
+    def _run(self, cap: cv2.VideoCapture, quit_: threading.Event) -> None:
+        # This thread owns its capture and releases it: close() never releases a device
+        # that is inside read().
+        try:
+            self._loop(cap, quit_)
+        finally:
+            cap.release()
+
+    def _loop(self, cap: cv2.VideoCapture, quit_: threading.Event) -> None:
         period = 1.0 / self.fps if (self._is_file and self.fps) else 0.0
         next_t = time.monotonic()
-        while self._running:
-            ok, img = self._cap.read()
+        while not quit_.is_set():
+            ok, img = cap.read()
             t = time.monotonic_ns()
             with self._cond:
                 if not ok:
@@ -120,13 +132,12 @@ class OpenCVCamera:
         return self._read(timeout)
 
     def close(self) -> None:
-        self._running = False
+        """Stop reading; the reader thread releases the device when its read returns."""
+        self._quit.set()
         if self._thread is not None:
-            self._thread.join(timeout=1.0)
+            self._thread.join(timeout=0.5)
             self._thread = None
-        if self._cap is not None:
-            self._cap.release()
-            self._cap = None
+        self._cap = None
         self._health.connected = False
 
     def health(self) -> CameraHealth:

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from tracker import camera_info
 from tracker.camera import CameraModel
 from tracker.errors import InputError
+from tracker.transforms import rigid_problem
 
 FORMAT = "tracker-recording/1"
 
@@ -58,23 +59,13 @@ class Marker:
     color_bgr: tuple[int, int, int]
 
 
-def _matrix(value: Any, where: str, key: str, optional: bool = True) -> NDArray | None:
-    if value is None and optional:
+def _matrix(value: Any, where: str, key: str) -> NDArray | None:
+    if value is None:
         return None
-    try:
-        a = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{where}: {key}: not a 4×4 matrix of numbers") from None
-    if a.shape != (4, 4):
-        raise InputError(
-            f"{where}: {key}: expected 4×4, got {'×'.join(map(str, a.shape)) or 'a scalar'}"
-        )
-    if not np.all(np.isfinite(a)) or not np.allclose(a[3], [0, 0, 0, 1]):
-        raise InputError(f"{where}: {key}: not a rigid transform (last row must be 0 0 0 1)")
-    R = a[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) <= 0:
-        raise InputError(f"{where}: {key}: rotation part is not a rotation")
-    return a
+    problem = rigid_problem(value)
+    if problem is not None:
+        raise InputError(f"{where}: {key}: {problem}")
+    return np.array(value, dtype=np.float64)
 
 
 def _int(value: Any, where: str, key: str) -> int:
@@ -280,9 +271,16 @@ class RecordingWriter:
         seq: int | None = None,
         T_base_tcp: NDArray | None = None,
         T_cam_tool_true: NDArray | None = None,
+        block: bool = False,
     ) -> bool:
-        """Queue one frame; False if it was dropped (queue full or writer failed)."""
+        """Queue one frame; False if it was dropped (queue full or writer failed).
+
+        block: wait for room instead of dropping (offline writers); a writer that has
+        failed raises its error here then.
+        """
         if self.error is not None:
+            if block:
+                raise OSError(f"{self.path}: recording failed: {self.error}") from self.error
             self.dropped += 1
             return False
         seq = self._seq if seq is None else int(seq)
@@ -290,7 +288,17 @@ class RecordingWriter:
             raise ValueError(f"recording: seq and t_ns must increase (seq {seq}, t_ns {t_ns})")
         item = (seq, int(t_ns), image, _mat(T_base_tcp), _mat(T_cam_tool_true))
         try:
-            self._q.put_nowait(item)
+            if block:
+                while self.error is None:
+                    try:
+                        self._q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self.error is not None:
+                    raise OSError(f"{self.path}: recording failed: {self.error}") from self.error
+            else:
+                self._q.put_nowait(item)
         except queue.Full:
             self.dropped += 1
             return False

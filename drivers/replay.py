@@ -84,10 +84,6 @@ class ReplayCamera:
         except InputError as e:
             return e
 
-    @property
-    def camera(self):
-        return self.recording.camera
-
     # ------------------------------------------------------------------ protocol
 
     def open(self) -> None:
@@ -161,7 +157,11 @@ class ReplayCamera:
         if self._down_until is not None or not self._opened:
             raise CameraDisconnected("replay: camera not open")
         deadline = time.monotonic_ns() + int(timeout * 1e9)
+        first = True
         while True:
+            if not first and time.monotonic_ns() > deadline:
+                return None  # e.g. every frame bad in a looped, unpaced replay
+            first = False
             k = self._next
             if self._finished(k):
                 raise EndOfStream("replay: end of recording")

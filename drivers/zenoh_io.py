@@ -62,10 +62,13 @@ class TrackerPublisher:
         if payload is None:
             query.reply_err(b'{"error": "no pose yet"}')
         else:
-            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            # Reply on our own key, so a wildcard query can tell the cameras apart.
+            query.reply(self.keys["latest"], payload, encoding=zenoh.Encoding.APPLICATION_JSON)
 
     def _on_calibration(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, self._calibration, encoding=zenoh.Encoding.APPLICATION_JSON)
+        query.reply(
+            self.keys["calibration"], self._calibration, encoding=zenoh.Encoding.APPLICATION_JSON
+        )
 
     def publish_pose(self, payload: bytes) -> None:
         """Publish one pose message (never blocks: DROP under congestion)."""

@@ -2,6 +2,7 @@
 
 import json
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -41,40 +42,53 @@ def write_config(tmp_path, recording, port, **over) -> Path:
     return p
 
 
-def start(config: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(config)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+class Daemon:
+    """`tracker run` as a subprocess; stderr is drained by a thread into ``lines``."""
 
+    def __init__(self, config: Path) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(config)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        self.lines: queue.Queue = queue.Queue()
+        self._drain = threading.Thread(target=self._read, daemon=True)
+        self._drain.start()
 
-def wait_started(proc, timeout=15.0):
-    deadline = time.monotonic() + timeout
-    lines = []
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        lines.append(line)
-        if '"tracker started"' in line:
-            # keep draining stderr so the daemon never blocks on a full pipe
-            threading.Thread(
-                target=lambda: [lines.append(x) for x in proc.stderr], daemon=True
-            ).start()
-            return lines
-    raise AssertionError("daemon did not start: " + "".join(lines))
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def wait_started(self, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        seen = []
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self.lines.get(timeout=left)
+            except queue.Empty:
+                break
+            if line is None:
+                break
+            seen.append(line)
+            if '"tracker started"' in line:
+                return
+        raise AssertionError("daemon did not start: " + "".join(seen))
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=10)
+        self._drain.join(timeout=5)  # EOF first, then close: no read on a closed pipe
+        self.proc.stderr.close()
 
 
 @pytest.fixture
 def daemon(tmp_path, small_recording):
     port = free_port()
-    proc = start(write_config(tmp_path, small_recording, port))
-    logs = wait_started(proc)
-    yield proc, port, logs
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait(timeout=5)
-    proc.stderr.close()
+    d = Daemon(write_config(tmp_path, small_recording, port))
+    d.wait_started()
+    yield d.proc, port, d
+    d.close()
 
 
 def test_poses_reach_a_subscriber_with_the_documented_schema(daemon):
@@ -101,11 +115,12 @@ def test_poses_reach_a_subscriber_with_the_documented_schema(daemon):
         assert status["fps"] > 0 and "drops" in status
 
 
-def test_sigterm_stops_cleanly_within_a_second(daemon):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_ends_cleanly_within_a_second(daemon, sig):
     proc, _, _ = daemon
     time.sleep(0.3)
     t0 = time.monotonic()
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     assert proc.wait(timeout=5) == 0
     assert time.monotonic() - t0 < 1.0
 
@@ -161,6 +176,28 @@ BAD = {
         {"sections": {"marker": "color_bgr = [100, 100, 100]"}},
         "marker.color_bgr",
     ),
+    "inline matrix that would be ignored": (
+        {
+            "extra": '[extrinsics]\nsource = "recording"\n'
+            "T_tcp_tool = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n"
+        },
+        "extrinsics.T_tcp_tool",
+    ),
+    "prior without extrinsics": (
+        {"extra": '[extrinsics]\nsource = "none"\n[prior]\nsource = "recording"\n'},
+        "prior.source",
+    ),
+    "NaN in a matrix": (
+        {
+            "extra": '[extrinsics]\nsource = "inline"\n'
+            "T_base_cam = [[1, 0, 0, nan], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n"
+        },
+        "extrinsics.T_base_cam",
+    ),
+    "front in the mark's plane": (
+        {"sections": {"marker": "front = [1.0, 0.0, 0.0]"}},
+        "marker.front",
+    ),
 }
 
 
@@ -178,6 +215,24 @@ def test_bad_configs_exit_2_naming_the_key(tmp_path, small_recording, case):
     assert key in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
+def test_unusable_zenoh_endpoint_and_unreadable_config_exit_2(tmp_path, small_recording):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        cfg = write_config(tmp_path, small_recording, busy)
+        p = subprocess.run(
+            [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(cfg)],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+    assert p.returncode == 2 and "zenoh" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    p = subprocess.run(
+        [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(tmp_path)],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert p.returncode == 2 and str(tmp_path) in p.stderr
+
+
 def test_shipped_configs_validate():
     from tracker.app import config
 
@@ -185,7 +240,17 @@ def test_shipped_configs_validate():
         subprocess.run([str(ROOT / "scripts" / "make_demo_recording")], check=True, timeout=120)
     for f in sorted((ROOT / "config").glob("*.toml")):
         cfg = config.load(f)
-        assert cfg.camera.name
+        assert cfg.camera.name and cfg.marker.points
+    # The configs whose drivers are not in this build refuse to start, naming why.
+    for name, key in (
+        ("example-depthai.toml", "camera.driver"),
+        ("example-ur.toml", "prior.source"),
+    ):
+        cmd = [sys.executable, "-m", "tracker.app.cli", "run", "--config"]
+        p = subprocess.run(
+            [*cmd, str(ROOT / "config" / name)], capture_output=True, text=True, timeout=30
+        )
+        assert p.returncode == 2 and key in p.stderr, p.stderr
 
 
 def test_subscribe_command_prints_json_lines(daemon):
@@ -207,9 +272,10 @@ def test_the_daemon_keeps_going_past_a_corrupt_frame(tmp_path, small_recording):
     shutil.copytree(small_recording, rec)
     (rec / "frames" / "000005.png").write_bytes(b"garbage")
     port = free_port()
-    proc = start(write_config(tmp_path, rec, port))
+    d = Daemon(write_config(tmp_path, rec, port))
+    proc = d.proc
     try:
-        wait_started(proc)
+        d.wait_started()
         with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
             seqs = []
             for m in c.messages("tracker/testcam/pose", timeout=5.0):
@@ -221,6 +287,4 @@ def test_the_daemon_keeps_going_past_a_corrupt_frame(tmp_path, small_recording):
             assert status["camera_dropped"] >= 1
         assert proc.poll() is None  # still running
     finally:
-        proc.terminate()
-        proc.wait(timeout=5)
-        proc.stderr.close()
+        d.close()

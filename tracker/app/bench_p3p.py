@@ -19,9 +19,10 @@ import cv2
 import numpy as np
 
 from tracker import p3p
+from tracker.marks import TOOL_TRIANGLE
 from tracker.transforms import R_from_rotvec, rotation_angle
 
-TRIANGLE = np.array([[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]])
+TRIANGLE = TOOL_TRIANGLE
 
 
 @dataclass

@@ -74,13 +74,20 @@ def _run(args: argparse.Namespace) -> int:
     cfg = cfgmod.load(args.config)
     daemon = Daemon(cfg, Log(cfg.log_level))
 
+    got: list[str] = []
+
     def stop(signum, _frame) -> None:
-        daemon.log("info", "signal", signal=signal.Signals(signum).name)
+        # Only set the flag here: the handler interrupts the main thread, which may hold
+        # the log's or the mailbox's lock at that moment.
+        got.append(signal.Signals(signum).name)
         daemon.stop()
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
-    return daemon.run()
+    rc = daemon.run()
+    if got:
+        daemon.log("info", "stopped by signal", signal=got[0])
+    return rc
 
 
 def _subscribe(args: argparse.Namespace) -> int:

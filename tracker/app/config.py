@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.marks import TOOL_FRONT, TOOL_TRIANGLE, front_orientation
+from tracker.transforms import rigid_problem
 
 DRIVERS = ("replay", "opencv", "depthai")
 
@@ -63,6 +65,16 @@ class MarkerConfig:
     mode: str = "color"
     grey_polarity: str = "dark"
     min_side_px: float = 12.0
+    front: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    def detector_config(self):
+        """The DetectorConfig for this mark."""
+        from tracker.detect import DetectorConfig
+
+        return DetectorConfig(
+            color_bgr=self.color_bgr, mode=self.mode, grey_polarity=self.grey_polarity,
+            model_points=self.points, front=self.front, min_side_px=self.min_side_px,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -139,20 +151,10 @@ def _matrix(sec: _Section, key: str) -> np.ndarray | None:
     sec.used.add(key)
     if key not in sec.t:
         return None
-    try:
-        a = np.array(sec.t[key], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise sec.err(key, "expected a 4×4 matrix of numbers") from None
-    if a.shape != (4, 4) or not np.all(np.isfinite(a)):
-        raise sec.err(key, f"expected a 4×4 matrix, got shape {a.shape}")
-    R = a[:3, :3]
-    if (
-        not np.allclose(a[3], [0, 0, 0, 1])
-        or np.abs(R.T @ R - np.eye(3)).max() > 1e-6
-        or np.linalg.det(R) <= 0
-    ):
-        raise sec.err(key, "not a rigid transform (rotation + translation, last row 0 0 0 1)")
-    return a
+    problem = rigid_problem(sec.t[key])
+    if problem is not None:
+        raise sec.err(key, f"not a rigid transform: {problem}")
+    return np.array(sec.t[key], dtype=np.float64)
 
 
 def _between(lo: float, hi: float):
@@ -181,6 +183,8 @@ def load(path: str | Path) -> Config:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{src}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{src}: cannot read ({e.__class__.__name__})") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{src}: not valid TOML ({e})") from None
     root = _Section(src, "config", doc)
@@ -258,9 +262,7 @@ def load(path: str | Path) -> Config:
 
     # [marker]
     ms = section("marker")
-    pts = ms.get(
-        "points", list, list(map(list, ((0.0, 0.0, 0.0), (-0.025, 0.04, 0.0), (0.025, 0.04, 0.0))))
-    )
+    pts = ms.get("points", list, TOOL_TRIANGLE.tolist())
     try:
         P = np.array(pts, dtype=np.float64)
     except (TypeError, ValueError):
@@ -269,6 +271,11 @@ def load(path: str | Path) -> Config:
         raise ms.err("points", f"expected 3 points [x, y, z] in metres, got shape {P.shape}")
     if np.linalg.norm(np.cross(P[1] - P[0], P[2] - P[0])) < 1e-8:
         raise ms.err("points", "the three points are collinear")
+    fr = ms.get("front", list, TOOL_FRONT.tolist())
+    try:
+        front_orientation(P, np.array(fr, dtype=np.float64))
+    except (TypeError, ValueError) as e:
+        raise ms.err("front", f"the printed face's direction in the tool frame: {e}") from None
     col = ms.get(
         "color_bgr", list, [20, 110, 240],
         lambda v: len(v) == 3 and all(isinstance(c, int) and 0 <= c <= 255 for c in v),
@@ -280,6 +287,7 @@ def load(path: str | Path) -> Config:
         mode=ms.get("mode", str, "color", *_one_of("color", "grey")),
         grey_polarity=ms.get("grey_polarity", str, "dark", *_one_of("dark", "bright")),
         min_side_px=float(ms.get("min_side_px", (int, float), 12.0, *_between(4, 1000))),
+        front=tuple(float(x) for x in fr),
     )  # fmt: skip
     if marker.mode == "color":
         c = np.array(marker.color_bgr, dtype=float)
@@ -296,6 +304,9 @@ def load(path: str | Path) -> Config:
         raise es.err("source", 'recording only with camera.driver = "replay"')
     if ext == "inline" and T_base_cam is None:
         raise es.err("T_base_cam", "missing (source is inline)")
+    if ext != "inline" and (T_base_cam is not None or T_tcp_tool is not None):
+        key = "T_base_cam" if T_base_cam is not None else "T_tcp_tool"
+        raise es.err(key, f'given, but source is "{ext}" (set source = "inline" to use it)')
     es.done()
 
     # [prior]
@@ -304,6 +315,10 @@ def load(path: str | Path) -> Config:
     prior = ps.get("source", str, prior_default, *_one_of("recording", "robot", "none"))
     if prior == "recording" and driver != "replay":
         raise ps.err("source", 'recording only with camera.driver = "replay"')
+    if prior != "none" and ext == "none":
+        raise ps.err("source", f'"{prior}" needs the extrinsics (extrinsics.source is "none")')
+    if prior != "none" and ext == "inline" and T_tcp_tool is None:
+        raise ps.err("source", f'"{prior}" needs extrinsics.T_tcp_tool (the mark on the TCP)')
     ps.done()
 
     # [robot] (the UR arm; used when prior.source = "robot")

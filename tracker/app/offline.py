@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.detect import DetectorConfig
+from tracker.errors import InputError
 from tracker.pipeline import Pipeline
 from tracker.schema import encode, pose_message
 from tracker.transforms import pose_error, rotation_angle
@@ -32,11 +33,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
         from tracker.app import config as cfgmod
 
         cfg = cfgmod.load(config)
-        m = cfg.marker
-        points, det = np.array(m.points), DetectorConfig(
-            color_bgr=m.color_bgr, mode=m.mode, grey_polarity=m.grey_polarity,
-            model_points=m.points, min_side_px=m.min_side_px,
-        )  # fmt: skip
+        points, det = np.array(cfg.marker.points), cfg.marker.detector_config()
         name = cfg.camera.name
     else:
         if rec.marker is None:
@@ -47,6 +44,10 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
             points, color = rec.marker.tool_points, rec.marker.color_bgr
         det = DetectorConfig(color_bgr=color, model_points=tuple(map(tuple, points)))
         name = rec.camera.name
+    if prior == "robot" and (rec.T_base_cam is None or rec.T_tcp_tool is None):
+        raise InputError(
+            f"{recording}: --prior robot needs T_base_cam and T_tcp_tool in recording.json"
+        )
     pl = Pipeline(rec.camera, points, det, T_base_cam=rec.T_base_cam, T_tcp_tool=rec.T_tcp_tool)
     sink = None
     if out is not None:

@@ -152,11 +152,8 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
                 except StopIteration:
                     break
                 render_s += time.perf_counter() - t0
-                while not writer.write(image, t_ns, T_base_tcp=T_tcp, T_cam_tool_true=T_true):
-                    if writer.error is not None:
-                        break
-                    writer.dropped -= 1  # offline: wait for the writer instead of dropping
-                    time.sleep(0.002)
+                # Offline: wait for the writer rather than drop a frame.
+                writer.write(image, t_ns, T_base_tcp=T_tcp, T_cam_tool_true=T_true, block=True)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
@@ -174,7 +171,27 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
 
 
 def options_from(preset: str, **overrides) -> RenderOptions:
+    """A preset with command-line overrides (None: keep the preset's), validated."""
     if preset not in PRESETS:
         raise InputError(f"render: preset: {preset!r} unknown (one of {', '.join(PRESETS)})")
     given = {k: v for k, v in overrides.items() if v is not None}
-    return replace(PRESETS[preset], **given)
+    opt = replace(PRESETS[preset], **given)
+    checks = (
+        ("frames", opt.frames >= 1, "at least 1"),
+        ("fps", 0 < opt.fps <= 10000, "0–10000"),
+        ("width", 16 <= opt.width <= 8192, "16–8192"),
+        ("height", 16 <= opt.height <= 8192, "16–8192"),
+        ("noise", 0 <= opt.noise <= 100, "0–100"),
+        ("defocus", 0 <= opt.defocus <= 50, "0–50"),
+        ("motion-blur", 0 <= opt.motion_blur <= 1, "0–1 (exposure / frame interval)"),
+    )
+    for name, ok, what in checks:
+        if not ok:
+            raise InputError(
+                f"render: --{name}: {getattr(opt, name.replace('-', '_'))} (expected {what})"
+            )
+    if opt.trajectory not in TRAJECTORIES:
+        raise InputError(
+            f"render: --trajectory: {opt.trajectory!r} unknown (one of {', '.join(TRAJECTORIES)})"
+        )
+    return opt

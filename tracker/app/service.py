@@ -21,7 +21,6 @@ import numpy as np
 
 from tracker import camera_info
 from tracker.app.config import Config
-from tracker.detect import DetectorConfig
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline
 from tracker.schema import encode, pose_message
@@ -35,7 +34,8 @@ class Log:
     def __init__(self, level: str = "info", stream=None) -> None:
         self.level = _LEVELS[level]
         self.stream = stream or sys.stderr
-        self._lock = threading.Lock()
+        # Re-entrant: a signal handler that logs may interrupt a write in this thread.
+        self._lock = threading.RLock()
 
     def __call__(self, level: str, msg: str, **fields) -> None:
         if _LEVELS[level] < self.level:
@@ -75,10 +75,17 @@ def build_camera(cfg: Config):
         from drivers.replay import ReplayCamera
 
         rec = Recording(c.replay.path)
-        cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=len(rec) <= 2000)
+        # Preload small recordings only (decoded frames are kept): 512 MB at most.
+        size = len(rec) * rec.camera.width * rec.camera.height * 3
+        cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=size <= 512e6)
         model = camera_info.load(c.calibration) if c.calibration else rec.camera
         if cfg.extrinsics_source == "recording":
             T_base_cam, T_tcp_tool = rec.T_base_cam, rec.T_tcp_tool
+            if cfg.prior == "recording" and (T_base_cam is None or T_tcp_tool is None):
+                raise InputError(
+                    f"{cfg.path}: prior.source: the recording {c.replay.path} has no "
+                    "T_base_cam/T_tcp_tool, so its robot poses cannot be a prior"
+                )
         return cam, model, T_base_cam, T_tcp_tool
     model = camera_info.load(c.calibration)
     if c.driver == "opencv":
@@ -109,12 +116,8 @@ class Daemon:
         self.camera, self.model, T_base_cam, T_tcp_tool = build_camera(cfg)
         m = cfg.marker
         self.pipeline = Pipeline(
-            self.model,
-            np.array(m.points),
-            DetectorConfig(color_bgr=m.color_bgr, mode=m.mode, grey_polarity=m.grey_polarity,
-                           model_points=m.points, min_side_px=m.min_side_px),
-            T_base_cam=T_base_cam,
-            T_tcp_tool=T_tcp_tool,
+            self.model, np.array(m.points), m.detector_config(),
+            T_base_cam=T_base_cam, T_tcp_tool=T_tcp_tool,
         )  # fmt: skip
         calibration = {
             "camera_info": camera_info.to_dict(self.model),
@@ -123,15 +126,20 @@ class Daemon:
             "marker": {"points": [list(p) for p in m.points], "color_bgr": list(m.color_bgr)},
         }
         z = cfg.zenoh
-        self.pub = TrackerPublisher(
-            session_config(z.mode, z.listen, z.connect, z.multicast_scouting),
-            cfg.camera.name, calibration, z.key_prefix,
-        )  # fmt: skip
+        try:
+            self.pub = TrackerPublisher(
+                session_config(z.mode, z.listen, z.connect, z.multicast_scouting),
+                cfg.camera.name, calibration, z.key_prefix,
+            )  # fmt: skip
+        except Exception as e:  # zenoh.ZError: endpoint in use, unknown host, ...
+            msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
+            raise InputError(f"{cfg.path}: zenoh: cannot open the session ({msg})") from None
         self.stats = Stats()
         self._cond = threading.Condition()
         self._slot = None
         self._eos = False
         self._stop = threading.Event()
+        self._warned_shape: tuple | None = None
 
     # ------------------------------------------------------------------ capture
 
@@ -218,6 +226,14 @@ class Daemon:
 
     def _process(self, frame, use_recorded_prior: bool) -> None:
         s = self.stats
+        shape = frame.image.shape[:2]
+        if shape != (self.model.height, self.model.width) and shape != self._warned_shape:
+            self._warned_shape = shape
+            self.log(
+                "error", "frame size differs from the calibration: no detection possible",
+                frame=f"{shape[1]}×{shape[0]}",
+                calibration=f"{self.model.width}×{self.model.height}",
+            )  # fmt: skip
         try:
             prior = frame.T_base_tcp if use_recorded_prior else None
             res = self.pipeline.process(frame.image, frame.t_ns, frame.seq, prior)
