@@ -288,3 +288,32 @@ def test_the_daemon_keeps_going_past_a_corrupt_frame(tmp_path, small_recording):
         assert proc.poll() is None  # still running
     finally:
         d.close()
+
+
+def test_an_exception_on_one_frame_is_logged_and_skipped(tmp_path, small_recording):
+    import io
+
+    from tracker.app import config
+    from tracker.app.service import Daemon as InProcess
+    from tracker.app.service import Log
+
+    log = io.StringIO()
+    d = InProcess(
+        config.load(write_config(tmp_path, small_recording, free_port())), Log("info", log)
+    )
+    real = d.pipeline.process
+
+    def flaky(image, t_ns, seq, prior=None):
+        if seq % 30 == 4:
+            raise RuntimeError("simulated failure")
+        return real(image, t_ns, seq, prior)
+
+    d.pipeline.process = flaky
+    th = threading.Thread(target=d.run)
+    th.start()
+    time.sleep(1.2)  # two passes of the 30-frame loop at 60 fps
+    d.stop()
+    th.join(timeout=5)
+    assert not th.is_alive()
+    assert d.stats.bad_frames >= 1 and d.stats.frames >= 40
+    assert "bad frame skipped" in log.getvalue() and "simulated failure" in log.getvalue()
