@@ -184,16 +184,11 @@ def _solve_homogeneous_quadratic(A: F64, B: F64, C: F64) -> tuple[F64, F64, F64,
     so no direction is lost when A or C vanishes.
     """
     disc = np.sqrt(np.maximum(B * B - A * C, 0.0))
-    k = -(B + np.where(B >= 0.0, disc, -disc))
-    # Roots p/q = k/A and C/k, as directions (k, A) and (C, k). k = 0 when B = 0 and the
-    # discriminant was clamped (or A·C = 0): then the axes stand in, and the final
-    # checks reject whatever is not a solution.
-    zero = k == 0.0
-    p1 = np.where(zero, np.where(A == 0.0, 1.0, 0.0), k)
-    q1 = np.where(zero, np.where(A == 0.0, 0.0, 1.0), A)
-    p2 = np.where(zero, np.where(C == 0.0, 0.0, 1.0), C)
-    q2 = np.where(zero, np.where(C == 0.0, 1.0, 0.0), k)
-    return p1, q1, p2, q2
+    k = -(B + np.copysign(disc, B))
+    # Roots p/q = k/A and C/k, as directions (k, A) and (C, k). With k = 0 they are the
+    # axes (up to scale) unless A or C is exactly 0 too: a zero direction, which the final
+    # checks reject (exact zeros come only from constructed, degenerate input).
+    return k, A, C, k
 
 
 def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]:
@@ -205,9 +200,9 @@ def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]
     one = delta > 0.0
     # One real root: Cardano, the larger-magnitude cube root first for stability.
     u = np.cbrt(-q / 2.0 - np.copysign(np.sqrt(np.abs(delta)), q))
-    y1 = np.where(u != 0.0, u - p / (3.0 * np.where(u != 0.0, u, 1.0)), 0.0)
-    # Three real roots (p < 0): the trigonometric form.
-    pn = np.where(p < 0.0, p, -1.0)
+    y1 = u - p / (3.0 * u)  # u = 0 only for a triple root (p = q = 0): lost, not wrong
+    # Three real roots (p < 0): the trigonometric form (p ≥ 0 rows are not used).
+    pn = np.minimum(p, -1e-300)
     r = 2.0 * np.sqrt(-pn / 3.0)
     phi = np.arccos(np.clip(1.5 * q / pn * np.sqrt(-3.0 / pn), -1.0, 1.0)) / 3.0
     k = (np.arange(3) * (2.0 * np.pi / 3.0))[:, None]
@@ -215,7 +210,7 @@ def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]
     for _ in range(_p3p_scalar.CUBIC_NEWTON):  # polish the closed-form roots
         f = ((x + b) * x + c) * x + d
         df = (3.0 * x + 2.0 * b) * x + c
-        x = np.where(df != 0.0, x - f / np.where(df != 0.0, df, 1.0), x)
+        x = x - f / df  # df = 0 exactly: a double root, dropped by the isfinite below
     exists = np.ones(x.shape, dtype=bool)
     exists[1:] = ~one
     return x, exists & np.isfinite(x)
