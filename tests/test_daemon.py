@@ -317,3 +317,54 @@ def test_an_exception_on_one_frame_is_logged_and_skipped(tmp_path, small_recordi
     assert not th.is_alive()
     assert d.stats.bad_frames >= 1 and d.stats.frames >= 40
     assert "bad frame skipped" in log.getvalue() and "simulated failure" in log.getvalue()
+
+
+def _in_process(tmp_path, recording, log):
+    from tracker.app import config
+    from tracker.app.service import Daemon as InProcess
+    from tracker.app.service import Log
+
+    return InProcess(config.load(write_config(tmp_path, recording, free_port())), Log("info", log))
+
+
+def test_a_slow_processor_drops_stale_frames_instead_of_queueing(tmp_path, small_recording):
+    import io
+
+    d = _in_process(tmp_path, small_recording, io.StringIO())
+    real = d.pipeline.process
+
+    def slow(image, t_ns, seq, prior=None):
+        time.sleep(0.04)  # 40 ms per frame against a 60 fps stream
+        return real(image, t_ns, seq, prior)
+
+    d.pipeline.process = slow
+    th = threading.Thread(target=d.run)
+    th.start()
+    time.sleep(1.5)
+    d.stop()
+    th.join(timeout=5)
+    s = d.stats
+    assert s.drops >= 20  # about a third of 90 frames gets processed
+    assert 15 <= s.frames <= 45
+    # Never queued: each processed frame is at most one frame interval + one slow step old.
+    assert max(s.latency_ns) / 1e6 < 1000 / 60 + 40 + 25
+
+
+def test_a_lost_camera_is_reopened_and_the_stream_goes_on(tmp_path, small_recording):
+    import io
+
+    from drivers.replay import ReplayCamera, ReplayFaults
+
+    log = io.StringIO()
+    d = _in_process(tmp_path, small_recording, log)
+    d.camera = ReplayCamera(
+        small_recording, loop=True, faults=ReplayFaults(disconnect_at=10, disconnect_s=0.3)
+    )
+    th = threading.Thread(target=d.run)
+    th.start()
+    time.sleep(1.6)
+    d.stop()
+    th.join(timeout=5)
+    h = d.camera.health()
+    assert h.reconnects == 1 and "camera lost, reconnecting" in log.getvalue()
+    assert d.stats.frames >= 40  # frames before and after the outage
