@@ -165,3 +165,31 @@ def test_render_cli_prints_its_cost_and_leaves_nothing_half_written(tmp_path):
     )
     assert bad.returncode == 2 and "trajectory" in bad.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_record_command_writes_a_camera_as_a_recording(tmp_path, small_recording):
+    cfg = tmp_path / "rec.toml"
+    cfg.write_text(
+        f'[camera]\nname = "r"\ndriver = "replay"\n[camera.replay]\npath = "{small_recording}"\n'
+        "speed = 0\nloop = false\n[marker]\ncolor_bgr = [20, 110, 240]\n"
+    )
+    out = tmp_path / "copy"
+    cmd = [
+        sys.executable,
+        "-m",
+        "tracker.app.cli",
+        "record",
+        "--config",
+        str(cfg),
+        "--out",
+        str(out),
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    src, copy = Recording(small_recording), Recording(out)
+    assert len(copy) == len(src) and copy.source == "replay"
+    assert np.array_equal(copy.image(7), src.image(7))
+    assert np.allclose(copy.frames[7].T_base_tcp, src.frames[7].T_base_tcp)
+    assert np.allclose(copy.T_base_cam, src.T_base_cam)
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr

@@ -111,6 +111,13 @@ def _subscribe(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    from tracker.app.record import record
+
+    print(record(args.config, args.out, args.frames, args.seconds))
+    return 0
+
+
 def _replay(args: argparse.Namespace) -> int:
     from tracker.app.offline import replay_recording
 
@@ -169,6 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
     subp.add_argument("--count", type=int, default=0, help="stop after N messages")
     subp.add_argument("--timeout", type=float, default=None, help="give up after S s of silence")
     subp.set_defaults(func=_subscribe)
+
+    recp = sub.add_parser("record", help="write the configured camera's frames as a recording")
+    recp.add_argument("--config", required=True, help="TOML config (its [camera] is used)")
+    recp.add_argument("--out", required=True, help="recording directory to create")
+    recp.add_argument("--frames", type=int, help="stop after N frames")
+    recp.add_argument("--seconds", type=float, help="stop after S seconds")
+    recp.set_defaults(func=_record)
 
     rep = sub.add_parser("replay", help="run the pipeline over a recording, as fast as possible")
     rep.add_argument("recording")

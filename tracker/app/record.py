@@ -1,0 +1,70 @@
+"""`tracker record`: a camera from a config, written as a ``tracker-recording/1``.
+
+Frames are read as the camera delivers them (``read_next``) and queued to the writer's
+thread; if the disk cannot keep up, frames are dropped and counted, never blocking the
+camera. Stops after ``--frames`` / ``--seconds`` or on SIGINT/SIGTERM; what was written
+is a valid recording either way.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tracker.app.config import load
+from tracker.app.service import build_camera
+from tracker.errors import InputError
+
+
+def record(config: str, out: str, frames: int | None, seconds: float | None) -> str:
+    from drivers.camera import CameraError, EndOfStream
+    from drivers.recording import Marker, RecordingWriter
+
+    cfg = load(config)
+    out_path = Path(out)
+    if out_path.exists():
+        raise InputError(f"{out_path}: exists (choose a new directory)")
+    camera, model, T_base_cam, T_tcp_tool = build_camera(cfg)
+    stop = {"flag": False}
+
+    def on_signal(signum, _frame) -> None:
+        stop["flag"] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    marker = Marker(np.array(cfg.marker.points), cfg.marker.color_bgr)
+    t0 = time.monotonic()
+    n = 0
+    try:
+        camera.open()
+        with RecordingWriter(
+            out_path, model, marker=marker, T_base_cam=T_base_cam, T_tcp_tool=T_tcp_tool,
+            source=cfg.camera.driver,
+        ) as writer:  # fmt: skip
+            while not stop["flag"]:
+                if frames is not None and n >= frames:
+                    break
+                if seconds is not None and time.monotonic() - t0 >= seconds:
+                    break
+                try:
+                    f = camera.read_next(0.2)
+                except EndOfStream:
+                    break
+                except CameraError as e:
+                    raise InputError(f"{cfg.path}: camera: {e}") from None
+                if f is None:
+                    continue
+                writer.write(f.image, f.t_ns, seq=f.seq, T_base_tcp=f.T_base_tcp)
+                n += 1
+        dropped = writer.dropped
+    finally:
+        camera.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    elapsed = time.monotonic() - t0
+    return (
+        f"recorded {n - dropped} frames ({dropped} dropped by the writer) in {elapsed:.1f} s "
+        f"to {out_path}"
+    )
