@@ -66,15 +66,10 @@ def circumcircle(P: ArrayLike) -> tuple[F64, float, F64]:
 
     Collinear points give an infinite radius (and a non-finite centre).
     """
-    P = np.asarray(P, dtype=np.float64)
-    a, b = P[1] - P[0], P[2] - P[0]
-    n = np.cross(a, b)
-    nn = float(n @ n)
-    if nn == 0.0 or not math.isfinite(nn):
+    c = _circle3(np.asarray(P, dtype=np.float64).tolist())
+    if c is None:
         return np.full(3, np.nan), math.inf, np.array([0.0, 0.0, 1.0])
-    # Standard formula for the circumcentre relative to P0.
-    c = (np.cross(n, a) * (b @ b) + np.cross(b, n) * (a @ a)) / (2.0 * nn)
-    return P[0] + c, float(np.linalg.norm(c)), n / math.sqrt(nn)
+    return np.array(c[0]), c[1], np.array(c[2])
 
 
 def cylinder_distance(P_cam: ArrayLike) -> float:

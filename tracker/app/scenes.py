@@ -94,10 +94,8 @@ def tool_poses(opt: RenderOptions) -> np.ndarray:
     )
 
 
-def frames(opt: RenderOptions):
+def frames(opt: RenderOptions, cam: CameraModel, rig: tj.Rig):
     """Yield (image, t_ns, T_base_tcp, T_cam_tool) for every frame of ``opt``."""
-    cam = demo_camera(opt.width, opt.height, opt.distortion)
-    rig = demo_rig(opt.seed)
     T = tool_poses(opt)
     reports = rig.report(T)
     times = tj.frame_times_ns(opt.frames, opt.fps)
@@ -144,7 +142,7 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
             T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool, source="render",
         )  # fmt: skip
         with writer:
-            it = frames(opt)
+            it = frames(opt, cam, rig)
             while True:
                 t0 = time.perf_counter()
                 try:
