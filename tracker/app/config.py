@@ -28,6 +28,9 @@ class ReplayConfig:
     path: Path
     speed: float = 1.0
     loop: bool = True
+    #: Decode every frame at start when the decoded recording fits in this many MB
+    #: (decoding a 640×480 PNG takes several ms: too slow to do per frame at 200 fps).
+    preload_mb: int = 2048
 
 
 @dataclass(frozen=True)
@@ -222,6 +225,7 @@ def load(path: str | Path) -> Config:
             path=rpath,
             speed=float(rs.get("speed", (int, float), 1.0, *_between(0, 1000))),
             loop=rs.get("loop", bool, True),
+            preload_mb=rs.get("preload_mb", int, 2048, *_between(0, 1 << 20)),
         )  # fmt: skip
         rs.done()
     os_ = cs.sub("opencv")

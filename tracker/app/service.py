@@ -75,9 +75,10 @@ def build_camera(cfg: Config):
         from drivers.replay import ReplayCamera
 
         rec = Recording(c.replay.path)
-        # Preload small recordings only (decoded frames are kept): 512 MB at most.
+        # Decoded frames are kept: preload only what fits in the configured budget.
         size = len(rec) * rec.camera.width * rec.camera.height * 3
-        cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=size <= 512e6)
+        preload = size <= c.replay.preload_mb * 2**20
+        cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=preload)
         model = camera_info.load(c.calibration) if c.calibration else rec.camera
         if cfg.extrinsics_source == "recording":
             T_base_cam, T_tcp_tool = rec.T_base_cam, rec.T_tcp_tool
