@@ -116,13 +116,22 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
         y /= np.sqrt(y[:, 0] ** 2 + y[:, 1] ** 2 + y[:, 2] ** 2)[:, None]
         geom, scale = _geometry(y, Xs)
         frame_w = _frame(Xs[0], Xs[1], Xs[2])
-        centre_w = (Xs[0] + Xs[1] + Xs[2]) / 3.0
+        # The object centroid in the object frame's axes: t = centroid_cam − Fc · g.
+        cX = (Xs[0] + Xs[1] + Xs[2]) / 3.0
+        g = tuple(_dot(f, cX) for f in frame_w)
         lam = _lambda_depths(*geom) if method == "lambda" else _fischler_bolles_depths(*geom)
         # Only candidates in front of the camera go on: about 1.7 of the 4 slots, so the
         # rest of the work runs on a compacted list (k, i) of candidate k of problem i.
-        k_idx, i_idx = np.nonzero(np.all(lam > 0.0, axis=0))
-        lam_c = lam[:, k_idx, i_idx]
+        if method == "lambda":  # unscaled: the three depths only need one sign
+            pos, neg = lam > 0.0, lam < 0.0
+            same = (pos[0] & pos[1] & pos[2]) | (neg[0] & neg[1] & neg[2])
+        else:
+            same = np.all(lam > 0.0, axis=0)
+        k_idx, i_idx = np.nonzero(same)
         geom_c = [_take(g, i_idx) for g in geom]
+        lam_c = lam[:, k_idx, i_idx]
+        if method == "lambda":
+            lam_c = _scale_depths(lam_c, *geom_c[:3])
         if method == "lambda":
             lam_c = _refine_depths(lam_c, *geom_c)
         # Depths that satisfy the three distance equations put the triangle, congruent,
@@ -132,7 +141,10 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
         k_idx, i_idx = k_idx[ok], i_idx[ok]
         lam_c = lam_c[:, ok] * _take(scale, i_idx)
         R_c, t_c = _pose_from_depths(
-            y[:, :, i_idx], [_take(a, i_idx) for a in frame_w], _take(centre_w, i_idx), lam_c
+            y[:, :, i_idx],
+            [[_take(c, i_idx) for c in f] for f in frame_w],
+            [_take(c, i_idx) for c in g],
+            lam_c,
         )
         ok = np.all(np.isfinite(R_c), axis=(0, 1)) & np.all(np.isfinite(t_c), axis=0)
     k_idx, i_idx = k_idx[ok], i_idx[ok]
@@ -166,14 +178,14 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _cross(a, b) -> F64:
-    return np.stack(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+def _cross(a, b) -> tuple[F64, F64, F64]:
+    """Cross product of 3-vectors given as components (three arrays, or a (3, ...) array)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _unit(a) -> F64:
-    return a * (1.0 / np.sqrt(_dot(a, a)))
+def _unit(a) -> tuple[F64, F64, F64]:
+    s = 1.0 / np.sqrt(_dot(a, a))
+    return (a[0] * s, a[1] * s, a[2] * s)
 
 
 def _solve_homogeneous_quadratic(A: F64, B: F64, C: F64) -> tuple[F64, F64, F64, F64]:
@@ -309,23 +321,26 @@ def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
     A = _sym_adj(D0)
     d0, d1, d2 = np.abs(A[0]), np.abs(A[3]), np.abs(A[5])
     pick0 = (d0 >= d1) & (d0 >= d2)
-    pick1 = ~pick0 & (d1 >= d2)
+    pick1 = d1 >= d2  # used only where not pick0
     e = _unit(
-        np.where(
-            pick0,
-            np.stack([A[0], A[1], A[2]]),
-            np.where(pick1, np.stack([A[1], A[3], A[4]]), np.stack([A[2], A[4], A[5]])),
+        (
+            np.where(pick0, A[0], np.where(pick1, A[1], A[2])),
+            np.where(pick0, A[1], np.where(pick1, A[3], A[4])),
+            np.where(pick0, A[2], np.where(pick1, A[4], A[5])),
         )
     )
     # Orthonormal basis (u, v) of the plane ⊥ e: cross e with the axis it is least along.
-    ae = np.abs(e)
-    zero = np.zeros(n)
-    u = np.where(
-        (ae[0] <= ae[1]) & (ae[0] <= ae[2]),
-        np.stack([zero, e[2], -e[1]]),  # e × x̂
-        np.where(ae[1] <= ae[2], np.stack([-e[2], zero, e[0]]), np.stack([e[1], -e[0], zero])),
+    ae0, ae1, ae2 = np.abs(e[0]), np.abs(e[1]), np.abs(e[2])
+    ux = (ae0 <= ae1) & (ae0 <= ae2)  # e × x̂ = (0, e2, −e1)
+    uy = ae1 <= ae2  # e × ŷ = (−e2, 0, e0), where not ux; else e × ẑ = (e1, −e0, 0)
+    zero = 0.0
+    u = _unit(
+        (
+            np.where(ux, zero, np.where(uy, -e[2], e[1])),
+            np.where(ux, e[2], np.where(uy, zero, -e[0])),
+            np.where(ux, -e[1], np.where(uy, e[0], zero)),
+        )
     )
-    u = _unit(u)
     v = _cross(e, u)
 
     # The two lines as directions w = p u + q v; each line through e is the plane
@@ -334,19 +349,28 @@ def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
         _sym_form(D0, u, u), _sym_form(D0, u, v), _sym_form(D0, v, v)
     )
     Gee = _sym_form(G, e, e)
-    # Depth scale from a positive-definite quadric: Σ_{i<j} |λi yi − λj yj|² = Σ aij = 1.
-    two = np.full(n, 2.0)
-    S = (two, -c12, -c13, two, -c23, two)
+    # Unscaled: every depth of a valid candidate has the same sign (scale and sign are
+    # fixed later, on the candidates that survive, by the caller's _scale_depths).
     lam = np.empty((3, 4, n))
     for j, (p, q) in enumerate(((p1, q1), (p2, q2))):
-        w = p * u + q * v
+        w = tuple(p * u[i] + q * v[i] for i in range(3))
         s1, t1, s2, t2 = _solve_homogeneous_quadratic(Gee, _sym_form(G, e, w), _sym_form(G, w, w))
         for k, (a, b) in enumerate(((s1, t1), (s2, t2))):
-            d = a * e + b * w
-            d *= np.copysign(1.0 / np.sqrt(_sym_form(S, d, d)), d[0] + d[1] + d[2])
-            lam[:, 2 * j + k] = d
-
+            for i in range(3):
+                np.multiply(a, e[i], out=lam[i, 2 * j + k])
+                lam[i, 2 * j + k] += b * w[i]
     return lam
+
+
+def _scale_depths(d: F64, c12, c13, c23) -> F64:
+    """Directions d (3, M) of depth space scaled onto the solutions' sphere, sign fixed.
+
+    The scale comes from a positive-definite quadric:
+    Σ_{i<j} |λi yi − λj yj|² = Σ aij = 1 at unit scale.
+    """
+    d0, d1, d2 = d
+    q = 2.0 * (d0 * (d0 - c12 * d1 - c13 * d2) + d1 * (d1 - c23 * d2) + d2 * d2)
+    return d * np.copysign(1.0 / np.sqrt(q), d0)
 
 
 def _refine_depths(lam: F64, c12, c13, c23, a12, a13, a23) -> F64:
@@ -420,26 +444,31 @@ def _fischler_bolles_depths(c12, c13, c23, a12, a13, a23) -> F64:
 # ------------------------------------------------------------------ pose, checks
 
 
-def _frame(a, b, c) -> tuple[F64, F64, F64]:
-    """Orthonormal axes (x, y, z), each (3, ...), of the triangle a, b, c."""
-    x = _unit(b - a)
-    z = _unit(_cross(b - a, c - a))
+def _frame(a, b, c) -> tuple[tuple[F64, F64, F64], ...]:
+    """Orthonormal axes (x, y, z) of the triangle a, b, c; each axis as three components."""
+    ab = (b[0] - a[0], b[1] - a[1], b[2] - a[2])
+    ac = (c[0] - a[0], c[1] - a[1], c[2] - a[2])
+    x = _unit(ab)
+    z = _unit(_cross(ab, ac))
     return x, _cross(z, x), z
 
 
-def _pose_from_depths(y: F64, Fw, cX: F64, lam: F64) -> tuple[F64, F64]:
-    """R (3, 3, ...) and t (3, ...) that carry the object triangle onto λ_i y_i.
+def _pose_from_depths(y: F64, Fw, g, lam: F64) -> tuple[F64, F64]:
+    """R (3, 3, M) and t (3, M) that carry the object triangle onto λ_i y_i.
 
-    y: rays (3 points, 3 coordinates, ...); Fw: the object triangle's frame (x, y, z axes,
-    each (3, ...)); cX: its centroid (3, ...); lam: depths (3, ...).
+    y: rays (3 points, 3 coordinates, M); Fw: the object triangle's frame (x, y, z axes,
+    each three components of shape (M,)); g: its centroid in those axes (3 × (M,));
+    lam: depths (3, M).
     """
-    P = lam[:, None] * y  # (3 points, 3 coordinates, ...)
+    P = lam[:, None] * y  # (3 points, 3 coordinates, M)
     Fc = _frame(P[0], P[1], P[2])
     # R = Fc Fwᵀ: R_ij = Σ_k Fc_k[i] Fw_k[j]
-    R = np.empty((3, 3, *lam.shape[1:]))
+    R = np.empty((3, 3, lam.shape[1]))
     for i in range(3):
         for j in range(3):
             R[i, j] = Fc[0][i] * Fw[0][j] + Fc[1][i] * Fw[1][j] + Fc[2][i] * Fw[2][j]
-    cP = (P[0] + P[1] + P[2]) / 3.0
-    t = cP - (R[:, 0] * cX[0] + R[:, 1] * cX[1] + R[:, 2] * cX[2])
+    cP = (P[0] + P[1] + P[2]) * (1.0 / 3.0)
+    t = np.empty((3, lam.shape[1]))
+    for i in range(3):
+        t[i] = cP[i] - (Fc[0][i] * g[0] + Fc[1][i] * g[1] + Fc[2][i] * g[2])
     return R, t
