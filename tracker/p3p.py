@@ -128,45 +128,59 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
         else:
             same = np.all(lam > 0.0, axis=0)
         k_idx, i_idx = np.nonzero(same)
-        geom_c = [_take(g, i_idx) for g in geom]
-        lam_c = lam[:, k_idx, i_idx]
+        flat = k_idx * n + i_idx  # candidate k of problem i sits at k·n + i
+        # np.take gathers rows about twice as fast as fancy indexing.
+        geom_c = tuple(np.take(np.stack(geom), i_idx, axis=1))
+        lam_c = np.take(lam.reshape(3, 4 * n), flat, axis=1)
         if method == "lambda":
-            lam_c = _scale_depths(lam_c, *geom_c[:3])
-        if method == "lambda":
-            lam_c = _refine_depths(lam_c, *geom_c)
+            lam_c = _refine_depths(_scale_depths(lam_c, *geom_c[:3]), *geom_c)
         # Depths that satisfy the three distance equations put the triangle, congruent,
         # on the rays: the aligned pose then reprojects exactly. Checking the equations
         # (at unit scale) is that reprojection check, without building every pose first.
-        ok = np.all(lam_c > 0.0, axis=0) & (_residual(lam_c, *geom_c) <= RESIDUAL_TOL)
-        k_idx, i_idx = k_idx[ok], i_idx[ok]
-        lam_c = lam_c[:, ok] * _take(scale, i_idx)
-        R_c, t_c = _pose_from_depths(
-            y[:, :, i_idx],
-            [[_take(c, i_idx) for c in f] for f in frame_w],
-            [_take(c, i_idx) for c in g],
-            lam_c,
+        # Few candidates fail it, so they are carried along and dropped once, at the end.
+        ok = (
+            (lam_c[0] > 0.0)
+            & (lam_c[1] > 0.0)
+            & (lam_c[2] > 0.0)
+            & (_residual(lam_c, *geom_c) <= RESIDUAL_TOL)
         )
-        ok = np.all(np.isfinite(R_c), axis=(0, 1)) & np.all(np.isfinite(t_c), axis=0)
-    k_idx, i_idx = k_idx[ok], i_idx[ok]
-    # A candidate equal to an earlier valid one of the same problem is a duplicate.
-    depth = np.full((3, 4, n), np.nan)
-    depth[:, k_idx, i_idx] = lam_c[:, ok]
-    valid[k_idx, i_idx] = True
-    for k in range(1, 4):
-        d0, d1, d2 = depth[0, k], depth[1, k], depth[2, k]
-        tol = DUP_TOL * np.maximum(np.maximum(d0, d1), d2)
-        for j in range(k):
-            diff = np.maximum(
-                np.maximum(np.abs(d0 - depth[0, j]), np.abs(d1 - depth[1, j])),
-                np.abs(d2 - depth[2, j]),
-            )
-            valid[k] &= ~((diff <= tol) & valid[j])
-    keep = valid[k_idx, i_idx]
-    k_idx, i_idx = k_idx[keep], i_idx[keep]
-    sel = np.flatnonzero(ok)[keep]
-    flat = k_idx * n + i_idx  # 1-D indices scatter faster than (k, i) pairs
-    R.reshape(9, 4 * n)[:, flat] = R_c.reshape(9, -1)[:, sel]
-    t.reshape(3, 4 * n)[:, flat] = t_c[:, sel]
+        if X.ndim == 2:  # one triangle: its frame and scale broadcast
+            lam_c *= scale
+            Fw, g_c = frame_w, g
+        else:
+            lam_c *= np.take(scale, i_idx)
+            obj = np.take(np.stack([*frame_w[0], *frame_w[1], *frame_w[2], *g]), i_idx, axis=1)
+            Fw, g_c = (obj[0:3], obj[3:6], obj[6:9]), obj[9:12]
+        y_c = np.take(y.reshape(9, n), i_idx, axis=1).reshape(3, 3, -1)
+        R_c, t_c = _pose_from_depths(y_c, Fw, g_c, lam_c)
+        ok &= np.isfinite(R_c.reshape(9, -1)).all(axis=0) & np.isfinite(t_c).all(axis=0)
+    with np.errstate(all="ignore"):  # garbage in unused slots may be inf or NaN
+        # A candidate equal to an earlier valid one of the same problem is a duplicate.
+        # (Slots that are not valid candidates never take part, so their depth is not set.)
+        depth = np.empty((3, 4 * n))
+        for r in range(3):
+            depth[r][flat] = lam_c[r]
+        depth = depth.reshape(3, 4, n)
+        valid.reshape(-1)[flat] = ok
+        for k in range(1, 4):
+            d0, d1, d2 = depth[0, k], depth[1, k], depth[2, k]
+            tol = DUP_TOL * np.maximum(np.maximum(d0, d1), d2)
+            for j in range(k):
+                diff = np.maximum(
+                    np.maximum(np.abs(d0 - depth[0, j]), np.abs(d1 - depth[1, j])),
+                    np.abs(d2 - depth[2, j]),
+                )
+                valid[k] &= ~((diff <= tol) & valid[j])
+    # Every candidate is written; the few that are not valid are zeroed again after.
+    # (row by row: a 2-D fancy assignment is slower).
+    R9, t3, R_c9 = R.reshape(9, 4 * n), t.reshape(3, 4 * n), R_c.reshape(9, -1)
+    drop = flat[~valid.reshape(-1)[flat]]
+    for r in range(9):
+        R9[r][flat] = R_c9[r]
+        R9[r][drop] = 0.0
+    for r in range(3):
+        t3[r][flat] = t_c[r]
+        t3[r][drop] = 0.0
     return R, t, valid
 
 
@@ -251,13 +265,6 @@ def _geometry(y: F64, X: F64) -> tuple[tuple[F64, ...], F64]:
     scale = a12 + a13 + a23
     a = [np.broadcast_to(v, (n,)) for v in (a12 / scale, a13 / scale, a23 / scale)]
     return (c12, c13, c23, *a), np.sqrt(scale)
-
-
-def _take(a: F64, idx: NDArray) -> F64:
-    """a[..., idx], where a last axis of length 1 means "the same for every problem"."""
-    if a.shape[-1] == 1:
-        return np.broadcast_to(a, (*a.shape[:-1], len(idx)))
-    return a[..., idx]
 
 
 def _residual(lam: F64, c12, c13, c23, a12, a13, a23) -> F64:
