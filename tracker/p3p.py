@@ -231,8 +231,14 @@ def _real_cubic_roots(c3: F64, c2: F64, c1: F64, c0: F64) -> tuple[F64, NDArray]
     pn = np.minimum(p, -1e-300)
     r = 2.0 * np.sqrt(-pn / 3.0)
     phi = np.arccos(np.clip(1.5 * q / pn * np.sqrt(-3.0 / pn), -1.0, 1.0)) / 3.0
-    k = (np.arange(3) * (2.0 * np.pi / 3.0))[:, None]
-    x = np.where(one, y1, r * np.cos(phi - k)) - b / 3.0
+    # cos(φ − 2πk/3) for k = 0, 1, 2 from cos φ and sin φ (φ ∈ [0, π/3]: sin φ ≥ 0).
+    cph = np.cos(phi)
+    sph = np.sqrt(np.maximum(1.0 - cph * cph, 0.0)) * (np.sqrt(3.0) / 2.0)
+    x = np.empty((3, *cph.shape))
+    x[0] = np.where(one, y1, r * cph)
+    x[1] = r * (-0.5 * cph + sph)
+    x[2] = r * (-0.5 * cph - sph)
+    x -= b / 3.0
     for _ in range(_p3p_scalar.CUBIC_NEWTON):  # polish the closed-form roots
         f = ((x + b) * x + c) * x + d
         df = (3.0 * x + 2.0 * b) * x + c
@@ -298,8 +304,7 @@ def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
         np.where(flip, k2, k1),
         np.where(flip, det2, det1),
     )
-    alpha = np.where(flip, roots, 1.0)
-    beta = np.where(flip, 1.0, roots)
+    # A root x is (α, β) = (x, 1) when flipped, else (1, x).
 
     # Any real root gives a real line pair through every real solution; numerically take
     # the most clearly indefinite member. For rank 2, the non-zero eigenvalues satisfy
@@ -312,12 +317,20 @@ def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
         + D1[3] * D2[5] + D2[3] * D1[5] - 2.0 * D1[4] * D2[4]
     )  # fmt: skip
     t1, t2 = D1[0] + D1[3] + D1[5], D2[0] + D2[3] + D2[5]
-    minors = alpha * (alpha * m11 + beta * m12) + beta * beta * m22
-    trace = alpha * t1 + beta * t2
-    score = np.where(exists, -minors / (trace * trace - 2.0 * minors), -np.inf)
-    best = np.argmax(np.where(np.isfinite(score), score, -np.inf), axis=0)
-    cols = np.arange(n)
-    alpha, beta = alpha[best, cols], beta[best, cols]
+    # In x: minors = x² ma + x m12 + mb, trace = x ta + tb.
+    ma, mb = np.where(flip, m11, m22), np.where(flip, m22, m11)
+    ta, tb = np.where(flip, t1, t2), np.where(flip, t2, t1)
+    minors = roots * (roots * ma + m12) + mb
+    trace = roots * ta + tb
+    score = -minors / (trace * trace - 2.0 * minors)
+    score = np.where(exists & np.isfinite(score), score, -np.inf)
+    first = score[1] > score[0]
+    x = np.where(
+        score[2] > np.maximum(score[0], score[1]),
+        roots[2],
+        np.where(first, roots[1], roots[0]),
+    )
+    alpha, beta = np.where(flip, x, 1.0), np.where(flip, 1.0, x)
     D0 = tuple(alpha * D1[i] + beta * D2[i] for i in range(6))
     # On the lines, D1 and D2 are proportional; cut with the larger of the two.
     use_d1 = np.abs(beta) >= np.abs(alpha)
