@@ -107,8 +107,10 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
     R = np.zeros((3, 3, 4, n))
     t = np.zeros((3, 4, n))
     valid = np.zeros((4, n), dtype=bool)
-    # One triangle for all problems (the tool mark) stays a single column, broadcast.
-    Xs = X[:, :, None] if X.ndim == 2 else np.ascontiguousarray(X.transpose(1, 2, 0))
+    # One triangle for all problems (the tool mark) stays plain numbers: its side lengths,
+    # frame and centroid enter the arithmetic as scalars (and its zeros drop out).
+    shared = X.ndim == 2
+    Xs = X if shared else np.ascontiguousarray(X.transpose(1, 2, 0))
     with np.errstate(all="ignore"):
         y = np.empty((3, 3, n))
         y[:, :2] = m.transpose(1, 2, 0)
@@ -119,6 +121,9 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
         # The object centroid in the object frame's axes: t = centroid_cam − Fc · g.
         cX = (Xs[0] + Xs[1] + Xs[2]) / 3.0
         g = tuple(_dot(f, cX) for f in frame_w)
+        if shared:
+            frame_w = tuple(tuple(float(c) for c in f) for f in frame_w)
+            g = tuple(float(c) for c in g)
         lam = _lambda_depths(*geom) if method == "lambda" else _fischler_bolles_depths(*geom)
         # Only candidates in front of the camera go on: about 1.7 of the 4 slots, so the
         # rest of the work runs on a compacted list (k, i) of candidate k of problem i.
@@ -130,7 +135,10 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
         k_idx, i_idx = np.nonzero(same)
         flat = k_idx * n + i_idx  # candidate k of problem i sits at k·n + i
         # np.take gathers rows about twice as fast as fancy indexing.
-        geom_c = tuple(np.take(np.stack(geom), i_idx, axis=1))
+        if shared:
+            geom_c = (*np.take(np.stack(geom[:3]), i_idx, axis=1), *geom[3:])
+        else:
+            geom_c = tuple(np.take(np.stack(geom), i_idx, axis=1))
         lam_c = np.take(lam.reshape(3, 4 * n), flat, axis=1)
         if method == "lambda":
             lam_c = _refine_depths(_scale_depths(lam_c, *geom_c[:3]), *geom_c)
@@ -144,7 +152,7 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
             & (lam_c[2] > 0.0)
             & (_residual(lam_c, *geom_c) <= RESIDUAL_TOL)
         )
-        if X.ndim == 2:  # one triangle: its frame and scale broadcast
+        if shared:
             lam_c *= scale
             Fw, g_c = frame_w, g
         else:
@@ -264,12 +272,13 @@ def _geometry(y: F64, X: F64) -> tuple[tuple[F64, ...], F64]:
     so that depths are of order 1 whatever the units, and √Σa to scale depths back.
     The depth equations are λi² + λj² − 2 cij λi λj = aij.
     """
-    n = y.shape[2]
     c12, c13, c23 = _dot(y[0], y[1]), _dot(y[0], y[2]), _dot(y[1], y[2])
     d12, d13, d23 = X[0] - X[1], X[0] - X[2], X[1] - X[2]
     a12, a13, a23 = _dot(d12, d12), _dot(d13, d13), _dot(d23, d23)
     scale = a12 + a13 + a23
-    a = [np.broadcast_to(v, (n,)) for v in (a12 / scale, a13 / scale, a23 / scale)]
+    a = (a12 / scale, a13 / scale, a23 / scale)
+    if X.ndim == 2:  # one triangle (X is (3, 3)): plain floats
+        return (c12, c13, c23, *map(float, a)), float(np.sqrt(scale))
     return (c12, c13, c23, *a), np.sqrt(scale)
 
 
@@ -285,10 +294,10 @@ def _residual(lam: F64, c12, c13, c23, a12, a13, a23) -> F64:
 def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
     """Depth candidates Λ (3, 4, N) at unit scale, unchecked and unrefined."""
     n = c12.shape[0]
+    z = 0.0
 
     # The depth equations λi² + λj² − 2 cij λi λj = aij, with the aij eliminated pairwise,
     # are two homogeneous conics Λᵀ D1 Λ = 0 and Λᵀ D2 Λ = 0 (components 00 01 02 11 12 22).
-    z = np.zeros(n)
     D1 = (a23, -a23 * c12, z, a23 - a12, a12 * c23, -a12)
     D2 = (a23, z, -a23 * c13, -a13, a13 * c23, a23 - a13)
     adj1, adj2 = _sym_adj(D1), _sym_adj(D2)
@@ -341,40 +350,38 @@ def _lambda_depths(c12, c13, c23, a12, a13, a23) -> F64:
     A = _sym_adj(D0)
     d0, d1, d2 = np.abs(A[0]), np.abs(A[3]), np.abs(A[5])
     pick0 = (d0 >= d1) & (d0 >= d2)
-    pick1 = d1 >= d2  # used only where not pick0
-    e = _unit(
-        (
-            np.where(pick0, A[0], np.where(pick1, A[1], A[2])),
-            np.where(pick0, A[1], np.where(pick1, A[3], A[4])),
-            np.where(pick0, A[2], np.where(pick1, A[4], A[5])),
-        )
+    pick1 = ~pick0 & (d1 >= d2)
+    # e need not be unit: every later step is homogeneous in it.
+    e = (
+        np.where(pick0, A[0], np.where(pick1, A[1], A[2])),
+        np.where(pick0, A[1], np.where(pick1, A[3], A[4])),
+        np.where(pick0, A[2], np.where(pick1, A[4], A[5])),
     )
-    # Orthonormal basis (u, v) of the plane ⊥ e: cross e with the axis it is least along.
-    ae0, ae1, ae2 = np.abs(e[0]), np.abs(e[1]), np.abs(e[2])
-    ux = (ae0 <= ae1) & (ae0 <= ae2)  # e × x̂ = (0, e2, −e1)
-    uy = ae1 <= ae2  # e × ŷ = (−e2, 0, e0), where not ux; else e × ẑ = (e1, −e0, 0)
-    zero = 0.0
-    u = _unit(
-        (
-            np.where(ux, zero, np.where(uy, -e[2], e[1])),
-            np.where(ux, e[2], np.where(uy, zero, -e[0])),
-            np.where(ux, -e[1], np.where(uy, e[0], zero)),
-        )
-    )
-    v = _cross(e, u)
-
-    # The two lines as directions w = p u + q v; each line through e is the plane
-    # span(e, w) of depth space, which the conic G cuts in two directions a e + b w.
+    # The lines are cut out of a plane that does not contain e: the coordinate plane of
+    # the two axes e is least along (its largest component is the picked one). On that
+    # plane, w = p û + q v̂ and D0's form is just three of its entries.
+    pick2 = ~(pick0 | pick1)
     p1, q1, p2, q2 = _solve_homogeneous_quadratic(
-        _sym_form(D0, u, u), _sym_form(D0, u, v), _sym_form(D0, v, v)
+        np.where(pick0, D0[3], D0[0]),
+        np.where(pick0, D0[4], np.where(pick1, D0[2], D0[1])),
+        np.where(pick2, D0[3], D0[5]),
     )
-    Gee = _sym_form(G, e, e)
+    Ge = (
+        G[0] * e[0] + G[1] * e[1] + G[2] * e[2],
+        G[1] * e[0] + G[3] * e[1] + G[4] * e[2],
+        G[2] * e[0] + G[4] * e[1] + G[5] * e[2],
+    )
+    Gee = _dot(e, Ge)
     # Unscaled: every depth of a valid candidate has the same sign (scale and sign are
     # fixed later, on the candidates that survive, by the caller's _scale_depths).
     lam = np.empty((3, 4, n))
     for j, (p, q) in enumerate(((p1, q1), (p2, q2))):
-        w = tuple(p * u[i] + q * v[i] for i in range(3))
-        s1, t1, s2, t2 = _solve_homogeneous_quadratic(Gee, _sym_form(G, e, w), _sym_form(G, w, w))
+        w = (
+            np.where(pick0, 0.0, p),
+            np.where(pick0, p, np.where(pick1, 0.0, q)),
+            np.where(pick2, 0.0, q),
+        )
+        s1, t1, s2, t2 = _solve_homogeneous_quadratic(Gee, _dot(w, Ge), _sym_form(G, w, w))
         for k, (a, b) in enumerate(((s1, t1), (s2, t2))):
             for i in range(3):
                 np.multiply(a, e[i], out=lam[i, 2 * j + k])
@@ -486,9 +493,23 @@ def _pose_from_depths(y: F64, Fw, g, lam: F64) -> tuple[F64, F64]:
     R = np.empty((3, 3, lam.shape[1]))
     for i in range(3):
         for j in range(3):
-            R[i, j] = Fc[0][i] * Fw[0][j] + Fc[1][i] * Fw[1][j] + Fc[2][i] * Fw[2][j]
+            R[i, j] = _combination((Fc[0][i], Fc[1][i], Fc[2][i]), (Fw[0][j], Fw[1][j], Fw[2][j]))
     cP = (P[0] + P[1] + P[2]) * (1.0 / 3.0)
     t = np.empty((3, lam.shape[1]))
     for i in range(3):
-        t[i] = cP[i] - (Fc[0][i] * g[0] + Fc[1][i] * g[1] + Fc[2][i] * g[2])
+        t[i] = cP[i] - _combination((Fc[0][i], Fc[1][i], Fc[2][i]), g)
     return R, t
+
+
+def _combination(arrays, coefs):
+    """Σ arrays[k] · coefs[k]; coefficients that are plain 0.0 or ±1.0 cost nothing."""
+    out = None
+    for a, c in zip(arrays, coefs, strict=True):
+        if isinstance(c, float):
+            if c == 0.0:
+                continue
+            term = a if c == 1.0 else -a if c == -1.0 else a * c
+        else:
+            term = a * c
+        out = term if out is None else out + term
+    return np.zeros_like(arrays[0]) if out is None else out

@@ -32,6 +32,13 @@ class Problems:
     m: np.ndarray  # (N, 3, 2) normalised image points
     R: np.ndarray  # (N, 3, 3) true rotation
     t: np.ndarray  # (N, 3) true translation
+    #: Every problem has the same object triangle: the batch solver is given it once, as
+    #: the tracker does for its one mark.
+    one_triangle: bool = False
+
+    @property
+    def X_batch(self) -> np.ndarray:
+        return self.X[0] if self.one_triangle else self.X
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -71,7 +78,7 @@ def triangle_set(n: int, seed: int = 1, f: float = 800.0) -> Problems:
     Pc = np.einsum("nij,pj->npi", R, TRIANGLE) + t[:, None]
     m = Pc[..., :2] / Pc[..., 2:3]
     return Problems(
-        "triangle 5×4 cm, 0.4–0.8 m", np.broadcast_to(TRIANGLE, (n, 3, 3)).copy(), m, R, t
+        "triangle 5×4 cm, 0.4–0.8 m", np.broadcast_to(TRIANGLE, (n, 3, 3)).copy(), m, R, t, True
     )
 
 
@@ -166,7 +173,7 @@ def run_set(P: Problems, repeats: int = 5) -> list[Row]:
         us = (float(np.median(times) / 1e3), float(np.percentile(times, 99) / 1e3))
         rows.append(_row(name, us, None, _score(P, [convert(o) for o in outs])))
     for method in ("lambda", "fischler-bolles"):
-        R, t, valid = p3p.solve_batch(P.X, P.m, method=method)
+        R, t, valid = p3p.solve_batch(P.X_batch, P.m, method=method)
         sols = [[(R[i, k], t[i, k]) for k in range(4) if valid[i, k]] for i in range(n)]
         rate = _batch_rate(P, method, repeats)
         rows.append(_row(f"ours {method} (batch)", (float("nan"),) * 2, rate, _score(P, sols)))
@@ -187,7 +194,7 @@ def _batch_rate(P: Problems, method: str, repeats: int) -> float:
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        p3p.solve_batch(P.X, P.m, method=method)
+        p3p.solve_batch(P.X_batch, P.m, method=method)
         best = min(best, time.perf_counter() - t0)
     return len(P.m) / best
 
@@ -223,7 +230,10 @@ def main(n: int = 20000, repeats: int = 5) -> str:
         rows = run_set(P, repeats)
         out.append(
             format_table(
-                f"P3P, {P.name}, N = {n} (rot rad, t m; batch/s = best of {repeats})", rows
+                f"P3P, {P.name}, N = {n} (rot rad, t m; batch/s = best of {repeats}"
+                + (", one triangle given once to the batch" if P.one_triangle else "")
+                + ")",
+                rows,
             )
         )
         cv2_rate = 1e6 / next(r.us_median for r in rows if r.solver == "cv2 SOLVEPNP_P3P")
