@@ -87,25 +87,23 @@ def solve_batch(X: ArrayLike, m: ArrayLike, method: str = "default") -> tuple[F6
     # y and Xs are (3 points, 3 coordinates, N), depth candidates (3, 4, N).
     # Results are written in component layout, (3, 3, 4, N) etc., and returned as
     # transposed views: no scatter of (3, 3) blocks and no copy.
-    if n <= CHUNK:
-        R, t, valid = _solve_chunk(X, m, method)
-    else:
-        R = np.empty((3, 3, 4, n))
-        t = np.empty((3, 4, n))
-        valid = np.empty((4, n), dtype=bool)
-        for i in range(0, n, CHUNK):
-            j = min(i + CHUNK, n)
-            R[..., i:j], t[..., i:j], valid[:, i:j] = _solve_chunk(
-                X if X.ndim == 2 else X[i:j], m[i:j], method
-            )
+    # Chunks write straight into the output: slot k of problem i is column k·N + i.
+    R = np.zeros((3, 3, 4, n))
+    t = np.zeros((3, 4, n))
+    valid = np.zeros((4, n), dtype=bool)
+    out = (R.reshape(9, 4 * n), t.reshape(3, 4 * n), valid)
+    for i in range(0, n, CHUNK):
+        j = min(i + CHUNK, n)
+        _solve_chunk(X if X.ndim == 2 else X[i:j], m[i:j], method, out, i)
     return R.transpose(3, 2, 0, 1), t.transpose(2, 1, 0), valid.T
 
 
-def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
-    """Solve problems m (n, 3, 2): R (3, 3, 4, n), t (3, 4, n), valid (4, n), contiguous."""
+def _solve_chunk(X: F64, m: F64, method: str, out: tuple, offset: int) -> None:
+    """Solve problems m (n, 3, 2), problems offset … offset + n − 1 of the output
+    out = (R (9, 4N), t (3, 4N), valid (4, N)), whose slots hold zeros and False."""
     n = m.shape[0]
-    R = np.zeros((3, 3, 4, n))
-    t = np.zeros((3, 4, n))
+    R9, t3, valid_out = out
+    n_total = valid_out.shape[1]
     valid = np.zeros((4, n), dtype=bool)
     # One triangle for all problems (the tool mark) stays plain numbers: its side lengths,
     # frame and centroid enter the arithmetic as scalars (and its zeros drop out).
@@ -181,15 +179,19 @@ def _solve_chunk(X: F64, m: F64, method: str) -> tuple[F64, F64, NDArray]:
                 valid[k] &= ~((diff <= tol) & valid[j])
     # Every candidate is written; the few that are not valid are zeroed again after.
     # (row by row: a 2-D fancy assignment is slower).
-    R9, t3, R_c9 = R.reshape(9, 4 * n), t.reshape(3, 4 * n), R_c.reshape(9, -1)
-    drop = flat[~valid.reshape(-1)[flat]]
+    valid_out[:, offset : offset + n] = valid
+    R_c9 = R_c.reshape(9, -1)
+    dst = k_idx * n_total + (i_idx + offset)
+    drop = dst[~valid.reshape(-1)[flat]]
     for r in range(9):
-        R9[r][flat] = R_c9[r]
-        R9[r][drop] = 0.0
+        R9[r][dst] = R_c9[r]
     for r in range(3):
-        t3[r][flat] = t_c[r]
-        t3[r][drop] = 0.0
-    return R, t, valid
+        t3[r][dst] = t_c[r]
+    if drop.size:
+        for r in range(9):
+            R9[r][drop] = 0.0
+        for r in range(3):
+            t3[r][drop] = 0.0
 
 
 # --------------------------------------------------------------------------- helpers
@@ -405,10 +407,12 @@ def _refine_depths(lam: F64, c12, c13, c23, a12, a13, a23) -> F64:
     l1, l2, l3 = lam
     for _ in range(_p3p_scalar.GN_STEPS):
         n1, n2, n3, det = _p3p_scalar.gn_step(l1, l2, l3, c12, c13, c23, a12, a13, a23)
-        ok = np.abs(det) > 1e-14
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        inv = np.zeros_like(det)
+        np.divide(1.0, det, out=inv, where=np.abs(det) > 1e-14)
         l1, l2, l3 = l1 - n1 * inv, l2 - n2 * inv, l3 - n3 * inv
-    return np.stack([l1, l2, l3])
+    out = np.empty((3, *np.shape(l1)))
+    out[0], out[1], out[2] = l1, l2, l3
+    return out
 
 
 # ------------------------------------------------------------- Fischler–Bolles
