@@ -59,9 +59,10 @@ def solve(X: ArrayLike, m: ArrayLike, method: str = "default") -> list[tuple[F64
     return [(R[0, k], t[0, k]) for k in range(4) if valid[0, k]]
 
 
-#: Problems per internal chunk: small enough that every temporary stays in a core's L2
-#: cache (measured 1.5× faster than one pass over 20 000 problems).
-CHUNK = 2048
+#: Problems per internal chunk: small enough that the temporaries stay in a core's L2
+#: cache, large enough to spread NumPy's per-call cost. Measured, interleaved, on 20 000
+#: problems: 2048 → 0.96 M/s, 3072 → 1.04–1.08, 4096 → 1.10–1.13, 5120 → 0.87, 8192 → 0.69.
+CHUNK = 4096
 
 
 def solve_batch(X: ArrayLike, m: ArrayLike, method: str = "default") -> tuple[F64, F64, NDArray]:

@@ -238,9 +238,38 @@ def main(n: int = 20000, repeats: int = 5) -> str:
         )
         cv2_rate = 1e6 / next(r.us_median for r in rows if r.solver == "cv2 SOLVEPNP_P3P")
         ours = next(r.rate_batch for r in rows if r.solver == "ours lambda (batch)")
-        ratios.append(ours / cv2_rate)
+        ratios.append((ours / cv2_rate, *interleaved_ratio(P)))
     out.append(
-        "batched default solver vs cv2 SOLVEPNP_P3P per-call rate: "
-        + ", ".join(f"{r:.1f}×" for r in ratios)
+        "batched default solver vs cv2 SOLVEPNP_P3P per-call rate (this machine's speed drifts "
+        "2–3× within minutes, so the interleaved figure — alternating rounds of each, "
+        f"median of {ROUNDS} — is the one to read):\n"
+        + "\n".join(
+            f"  {name}: from the tables {a:.1f}×; interleaved {b:.1f}× (rounds {lo:.1f}–{hi:.1f}×)"
+            for name, (a, b, lo, hi) in zip(("protocol", "triangle"), ratios, strict=True)
+        )
     )
     return "\n\n".join(out)
+
+
+ROUNDS = 9
+
+
+def interleaved_ratio(P: Problems, rounds: int = ROUNDS, calls: int = 2000):
+    """Batch rate ÷ cv2 per-call rate, each round timing both back to back.
+
+    Returns (median, min, max) over rounds: cv2's median per-call time over ``calls``
+    problems, then one batch over all of P.
+    """
+    run = _cv2_solver(cv2.SOLVEPNP_P3P)[0]
+    out = []
+    for _ in range(rounds):
+        times = np.empty(calls)
+        for i in range(calls):
+            t0 = time.perf_counter_ns()
+            run(P.X[i], P.m[i])
+            times[i] = time.perf_counter_ns() - t0
+        t0 = time.perf_counter()
+        p3p.solve_batch(P.X_batch, P.m)
+        rate = len(P.m) / (time.perf_counter() - t0)
+        out.append(rate * float(np.median(times)) / 1e9)
+    return float(np.median(out)), min(out), max(out)
