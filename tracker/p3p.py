@@ -127,8 +127,8 @@ def _solve_chunk(X: F64, m: F64, method: str, out: tuple, offset: int) -> None:
         # Only candidates in front of the camera go on: about 1.7 of the 4 slots, so the
         # rest of the work runs on a compacted list (k, i) of candidate k of problem i.
         if method == "lambda":  # unscaled: the three depths only need one sign
-            pos, neg = lam > 0.0, lam < 0.0
-            same = (pos[0] & pos[1] & pos[2]) | (neg[0] & neg[1] & neg[2])
+            # (products of unscaled depths are far from under- or overflow; NaN fails)
+            same = (lam[0] * lam[1] > 0.0) & (lam[0] * lam[2] > 0.0)
         else:
             same = np.all(lam > 0.0, axis=0)
         k_idx, i_idx = np.nonzero(same)
