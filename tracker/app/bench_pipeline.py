@@ -6,6 +6,10 @@ a subscriber in a separate process stamps each sample on arrival with the same
 monotonic clock. Latency is receipt − ``t_capture_ns`` (when the replay camera made the
 frame available). Prints the latency distribution, per-stage times, achieved rate and
 drops (mailbox drops, frames never received).
+
+First, for scale, the same subscriber receives bare messages of a pose message's size
+published at the same rate from the daemon's session with no processing at all: the
+floor that Zenoh and the two Python processes set on this machine.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from tracker.app import scenes
 from tracker.app.config import load
@@ -33,15 +38,18 @@ _SUBSCRIBER = textwrap.dedent(
     with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
         sub = c.session.declare_subscriber("tracker/bench/pose", lambda s: out.append(
             (time.monotonic_ns(), s.payload.to_bytes())))
+        fsub = c.session.declare_subscriber("tracker/bench/floor", lambda s: out.append(
+            (time.monotonic_ns(), s.payload.to_bytes())))
         out = []
         print("ready", flush=True)
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end and len(out) < n_expected:
             time.sleep(0.01)
         sub.undeclare()
+        fsub.undeclare()
     for t, b in out:
         m = json.loads(b)
-        print(json.dumps([m["seq"], m["t_capture_ns"], m["t_publish_ns"], t]))
+        print(json.dumps([m["seq"], m["t_capture_ns"], m["t_publish_ns"], t, "floor" in m]))
     """
 )
 
@@ -57,6 +65,25 @@ def _row(name: str, v: np.ndarray, digits: int) -> str:
     return f"{name:28s} " + " ".join(
         f.format(x) for x in (np.median(v), np.percentile(v, 99), v.max())
     )
+
+
+def _publish_floor(session, fps: float, n: int) -> None:
+    """n messages the size of a pose message, at fps, stamped at the put."""
+    pub = session.declare_publisher(
+        "tracker/bench/floor",
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.REAL_TIME,
+        express=True,
+    )
+    pad = "x" * 1400  # about a pose message's size
+    t_next = time.monotonic_ns()
+    for i in range(n):
+        t_next += int(1e9 / fps)
+        while time.monotonic_ns() < t_next:
+            time.sleep(max(0.0, (t_next - time.monotonic_ns()) / 1e9 - 2e-4))
+        t = time.monotonic_ns()
+        pub.put(json.dumps({"seq": i, "t_capture_ns": t, "t_publish_ns": t, "floor": pad}))
+    pub.undeclare()
 
 
 def main(fps: float = 200.0, seconds: float = 3.0) -> str:
@@ -76,7 +103,7 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         )
         cfg = load(cfg_path)
         sub = subprocess.Popen(
-            [sys.executable, "-c", _SUBSCRIBER, str(port), str(n), str(seconds + 20)],
+            [sys.executable, "-c", _SUBSCRIBER, str(port), str(n + int(fps)), str(seconds + 25)],
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         daemon = Daemon(cfg, Log("warning"))
@@ -86,6 +113,8 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         deadline = time.monotonic() + 10
         while not daemon.pub.has_subscribers() and time.monotonic() < deadline:
             time.sleep(0.01)
+        n_floor = int(fps)
+        _publish_floor(daemon.pub.session, fps, n_floor)
         t0 = time.monotonic()
         th = threading.Thread(target=daemon.run)
         th.start()
@@ -93,6 +122,9 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         elapsed = time.monotonic() - t0
         out, _ = sub.communicate(timeout=60)
     rows = [json.loads(x) for x in out.splitlines() if x.startswith("[")]
+    floor_rows = [r for r in rows if r[4]]
+    rows = [r for r in rows if not r[4]]
+    floor_lat = np.array([r[3] - r[1] for r in floor_rows] or [np.nan]) / 1e6
     lat = np.array([r[3] - r[1] for r in rows]) / 1e6
     pub = np.array([r[2] - r[1] for r in rows]) / 1e6
     st = daemon.stats
@@ -105,6 +137,8 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         f"pipeline, replay at {fps:.0f} fps for {seconds:.0f} s ({n} frames 640×480), daemon "
         "in this process, subscriber in another, Zenoh peer on 127.0.0.1",
         f"{'':28s} {'p50':>9s} {'p99':>9s} {'max':>9s}",
+        _row("floor: bare put → sub, ms", floor_lat, 3)
+        + f"   ({len(floor_rows)}/{n_floor} received)",
         _row("capture → subscriber, ms", lat, 3),
         _row("capture → publish, ms", pub, 3),
     ]
