@@ -59,6 +59,15 @@ def solve(X: ArrayLike, m: ArrayLike, method: str = "default") -> list[tuple[F64
     return [(R[0, k], t[0, k]) for k in range(4) if valid[0, k]]
 
 
+def solve_floats(X: list, m: list) -> list[tuple[tuple, tuple]]:
+    """:func:`solve` (default method) on nested lists, returning plain tuples.
+
+    X: 3 points (x, y, z), m: 3 normalised (x, y); returns [(R as 3 row tuples, t)].
+    For a caller that solves one problem per frame and wants no array round trips.
+    """
+    return _p3p_scalar.solve(X, m)
+
+
 #: Problems per internal chunk: small enough that the temporaries stay in a core's L2
 #: cache, large enough to spread NumPy's per-call cost. Measured, interleaved, on 20 000
 #: problems: 2048 → 0.96 M/s, 3072 → 1.04–1.08, 4096 → 1.10–1.13, 5120 → 0.87, 8192 → 0.69.

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from tracker import p3p, singularity
 from tracker.camera import CameraModel
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
-from tracker.transforms import inv, make_T
+from tracker.transforms import inv
 
 F64 = NDArray[np.float64]
 
@@ -106,8 +106,10 @@ class Pipeline:
             detector or DetectorConfig(), model_points=tuple(map(tuple, self.X.tolist()))
         )
         self.detector = TriangleDetector(det_cfg, camera=camera)
-        self._front = np.asarray(det_cfg.front, dtype=np.float64)
-        self._centre = self.X.mean(axis=0)
+        self._front = tuple(float(v) for v in det_cfg.front)
+        self._Xl = self.X.tolist()
+        centre = self.X.mean(axis=0).tolist()
+        self._front_centre = sum(f * c for f, c in zip(self._front, centre, strict=True))
         self.sel = selection or SelectionConfig()
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
@@ -196,13 +198,21 @@ class Pipeline:
         # Tracked labels are known; an acquisition's are only the detector's best guess.
         shifts = (0,) if det.tracked else (0, 1, 2)
         out = []
+        ml = m.tolist()
+        f0, f1, f2 = self._front
         for s in shifts:
-            ms = m[[(i + s) % 3 for i in range(3)]]
-            for R, t in p3p.solve(self.X, ms):
-                # The printed face must look at the camera (at the origin).
-                if self.sel.front_only and (R @ self._front) @ (R @ self._centre + t) >= 0:
+            ms = [ml[(i + s) % 3] for i in range(3)]
+            for R, t in p3p.solve_floats(self._Xl, ms):
+                # The printed face must look at the camera (at the origin): with the
+                # normal n = R f and the centre q = R c + t, n·q = f·c + n·t < 0.
+                n = [r[0] * f0 + r[1] * f1 + r[2] * f2 for r in R]
+                if (
+                    self.sel.front_only
+                    and self._front_centre + sum(a * b for a, b in zip(n, t, strict=True)) >= 0
+                ):
                     continue
-                out.append(_Candidate(make_T(R, t), s))
+                T = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
+                out.append(_Candidate(T, s))
         return out
 
     def _select(self, cands: list[_Candidate], prior: F64 | None, t_ns: int):

@@ -85,13 +85,12 @@ def interaction_matrix(P_cam: ArrayLike, length: float = 1.0) -> F64:
     (v_x, v_y, v_z, ω_x, ω_y, ω_z); the translation columns are multiplied by ``length``
     (pass the circumradius for a unitless, scale-invariant matrix).
     """
-    P = np.asarray(P_cam, dtype=np.float64)
-    L = np.zeros((6, 6))
-    for i, (X, Y, Z) in enumerate(P):
+    rows = []
+    for X, Y, Z in np.asarray(P_cam, dtype=np.float64).tolist():
         x, y = X / Z, Y / Z
-        L[2 * i] = [-length / Z, 0.0, length * x / Z, x * y, -(1.0 + x * x), y]
-        L[2 * i + 1] = [0.0, -length / Z, length * y / Z, 1.0 + y * y, -x * y, -x]
-    return L
+        rows.append([-length / Z, 0.0, length * x / Z, x * y, -(1.0 + x * x), y])
+        rows.append([0.0, -length / Z, length * y / Z, 1.0 + y * y, -x * y, -x])
+    return np.array(rows)
 
 
 def depth_jacobian_kappa(P_cam: ArrayLike) -> float:
@@ -116,10 +115,9 @@ def depth_jacobian_kappa(P_cam: ArrayLike) -> float:
 
 def triangle_shape(m: ArrayLike) -> float:
     """36/√3 · area / perimeter² of a triangle (3, 2): 1 equilateral, 0 collinear."""
-    m = np.asarray(m, dtype=np.float64)
-    a, b = m[1] - m[0], m[2] - m[0]
-    area = 0.5 * abs(a[0] * b[1] - a[1] * b[0])
-    per = np.linalg.norm(a) + np.linalg.norm(b) + np.linalg.norm(m[2] - m[1])
+    (x0, y0), (x1, y1), (x2, y2) = np.asarray(m, dtype=np.float64).tolist()
+    area = 0.5 * abs((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+    per = math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x0, y2 - y0) + math.hypot(x2 - x1, y2 - y1)
     return float(_SHAPE_NORM * area / (per * per)) if per > 0 else 0.0
 
 
@@ -194,11 +192,7 @@ def analyze(
     else:
         cond, min_sv, s = math.inf, 0.0, 0.0
     kappa = depth_jacobian_kappa(P)
-    if front:
-        m = np.array([[p[0] / p[2], p[1] / p[2]] for p in P])
-        shape = triangle_shape(m)
-    else:
-        shape = 0.0
+    shape = triangle_shape([[p[0] / p[2], p[1] / p[2]] for p in P]) if front else 0.0
     gap_r = gap_t = math.inf
     for Ro, to in others:
         Rol = np.asarray(Ro, dtype=np.float64).tolist()
