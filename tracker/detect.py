@@ -537,11 +537,11 @@ class TriangleDetector:
         )
         off_in = min(3.5, 0.6 * area2 / sum(sides))
         setup = []  # per edge: vertical, start, count, a, b, c, inward, cos
-        lv_px = np.empty((3, 4))
+        lv_px = []  # per edge: px, py, qx − px, qy − py, a, b
         for i in range(3):
             a, b, c = L[i]
             p, q = v[(i + 1) % 3], v[(i + 2) % 3]
-            lv_px[i] = (p[0], q[0] - p[0], p[1], q[1] - p[1])
+            lv_px.append((p[0], p[1], q[0] - p[0], q[1] - p[1], a, b))
             vertical = abs(b) >= abs(a)  # edge more horizontal than vertical: scan columns
             lo, hi = (p[0], q[0]) if vertical else (p[1], q[1])
             if lo > hi:
@@ -562,32 +562,27 @@ class TriangleDetector:
             setup.append(
                 (vertical, start, stop - start + 1, a, b, c, inward, abs(b) if vertical else abs(a))
             )
-        # Level samples: 7 points along each edge's middle half, off_in in and 3.5 px out.
-        # lv_px rows: (px, qx − px, py, qy − py); offsets along the inward normal (a, b).
-        ab = np.array([(e[3], e[4]) for e in setup])
-        offs = np.array([off_in, -3.5])[None, :, None]  # (1, in/out, 1)
-        t = _LEVEL_T[:, None, :]  # (1, 1, 7)
-        ix = np.rint(
-            lv_px[:, 0, None, None] + t * lv_px[:, 1, None, None] + offs * ab[:, 0, None, None]
+        # Level samples: 7 points along each edge's middle half, off_in in and 3.5 px out,
+        # as (edge, x/y, in/out, 7): base point p, direction q − p, inward normal (a, b).
+        G = np.array(lv_px)
+        pts = np.rint(
+            G[:, 0:2, None, None]
+            + G[:, 2:4, None, None] * _LEVEL_T[:, None, :]
+            + G[:, 4:6, None, None] * np.array([off_in, -3.5])[:, None]
         )
-        iy = np.rint(
-            lv_px[:, 2, None, None] + t * lv_px[:, 3, None, None] + offs * ab[:, 1, None, None]
-        )
-        if ix.min() < 0 or iy.min() < 0 or ix.max() >= W or iy.max() >= H:
+        if pts.min() < 0 or pts[:, 0].max() >= W or pts[:, 1].max() >= H:
             return None
+        ix, iy = pts[:, 0], pts[:, 1]
         # Scan lines of all three edges, one row per scan line: pixel (row, col) is read as
         # flat index pos·mul_pos + k·mul_k (columns: pos is the row; rows: pos is the col).
         counts = [e[2] for e in setup]
         n = sum(counts)
-        k = np.empty(n)
-        coef = np.empty((5, n))  # A, B, C, mul_pos, mul_k
+        rows_coef, first = [], []
         o = 0
         for vertical, start, cnt, a, b, c, _, _ in setup:
-            k[o : o + cnt] = np.arange(start, start + cnt)
             # Position along the scan = −(A k + C) / B: y(x) for columns, x(y) for rows.
-            coef[:, o : o + cnt] = np.array((a, b, c, W, 1.0) if vertical else (b, a, c, 1.0, W))[
-                :, None
-            ]
+            rows_coef.append((a, b, c, W, 1.0) if vertical else (b, a, c, 1.0, W))
+            first.append(start - o)
             # The window must stay in the image: its ends are at the line's extremes.
             lim = H if vertical else W
             A_, B_, C_ = (a, b, c) if vertical else (b, a, c)
@@ -595,6 +590,8 @@ class TriangleDetector:
             if round(min(ends)) - w < 0 or round(max(ends)) + w >= lim:
                 return None
             o += cnt
+        coef = np.repeat(np.array(rows_coef), counts, axis=0).T  # A, B, C, mul_pos, mul_k
+        k = np.arange(n, dtype=np.float64) + np.repeat(np.array(first, dtype=np.float64), counts)
         pos = np.rint(-(coef[0] * k + coef[2]) / coef[1])[:, None] + _OFFS[w]
         idx = (pos * coef[3][:, None] + (k * coef[4])[:, None]).astype(np.int64)
         allidx = np.concatenate([(iy * W + ix).astype(np.int64).ravel(), idx.ravel()])
@@ -610,23 +607,26 @@ class TriangleDetector:
         if min(contrast.tolist()) <= 0.0:
             return None  # the mark must score above its plate beside every edge
         level = 0.5 * (s_in + s_out)
-        edge_of = np.repeat(np.arange(3), counts)
-        vert = coef[3] != 1.0
+        # Per edge: sign, level·sign and cos, repeated onto the edge's scan lines.
         sign = np.array([e[6] for e in setup]) * np.sign(contrast)
-        d = (sc[42:].reshape(n, -1) - level[edge_of, None]) * sign[edge_of, None]
+        per_edge = np.stack([sign, level * sign, np.arange(3.0), [e[7] for e in setup]])
+        rep = np.repeat(per_edge, counts, axis=1)
+        K = 2 * w + 1
+        d = sc[42:].reshape(n, K) * rep[0][:, None] - rep[1][:, None]
         # First crossing from outside (d < 0) to inside (d ≥ 0) along each scan line.
         cross = (d[:, :-1] < 0) & (d[:, 1:] >= 0)
-        rows = np.nonzero(cross.any(axis=1))[0]
-        j = np.argmax(cross[rows], axis=1)
-        d0, d1 = d[rows, j], d[rows, j + 1]
+        j = np.argmax(cross, axis=1)
+        rows = np.flatnonzero(cross.ravel()[np.arange(n) * (K - 1) + j])
+        j = j[rows]
+        fi = rows * K + j  # flat index of each crossing's first sample
+        d0, d1 = np.take(d, fi), np.take(d, fi + 1)
         frac = d0 / (d0 - d1)
-        e = edge_of[rows]
-        cos_r = np.array([s_[7] for s_ in setup])[e]
-        slope = (d1 - d0) / np.maximum(cos_r, 1e-6)
+        e = rep[2, rows].astype(np.int64)
+        slope = (d1 - d0) / np.maximum(rep[3, rows], 1e-6)
         if self._lens:
             # Undistort by the dense map: each point lies between two pixel centres on
             # its scan line, so one linear interpolation along that line is enough.
-            i0 = idx[rows, j]
+            i0 = np.take(idx, fi)
             step = coef[3][rows].astype(np.int64)  # the next pixel along the scan line
             m = self._ideal_map(H, W)
             p0, p1 = m[i0], m[i0 + step]
@@ -634,9 +634,9 @@ class TriangleDetector:
             ideal = p0 + f * (p1 - p0)
             x, y = ideal[:, 0], ideal[:, 1]
         else:
-            along = pos[rows, j] + frac  # position along the scan line
+            along = np.take(pos, fi) + frac  # position along the scan line
             at = k[rows]  # the scan line's own coordinate
-            vr = vert[rows]
+            vr = coef[3][rows] != 1.0
             x = np.where(vr, at, along)
             y = np.where(vr, along, at)
         fit = _fit_three(x, y, e, np.asarray(counts), L, slope, contrast)
