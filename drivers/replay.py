@@ -109,6 +109,11 @@ class ReplayCamera:
     def health(self) -> CameraHealth:
         return self._health
 
+    @property
+    def preloaded(self) -> bool:
+        """Whether every frame was decoded at construction."""
+        return self._cache is not None
+
     def read_next(self, timeout: float) -> Frame | None:
         return self._read(timeout, latest=False)
 

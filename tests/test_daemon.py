@@ -165,6 +165,10 @@ BAD = {
         {"sections": {"camera.replay": 'path = "REC"\nspeed = -2.0'}},
         "camera.replay.speed",
     ),
+    "negative preload budget": (
+        {"sections": {"camera.replay": 'path = "REC"\npreload_mb = -1'}},
+        "camera.replay.preload_mb",
+    ),
     "bad driver": ({"sections": {"camera": 'name = "x"\ndriver = "firewire"'}}, "camera.driver"),
     "bad endpoint": ({"sections": {"zenoh": 'listen = ["localhost"]'}}, "zenoh.listen"),
     "bad matrix": (
@@ -199,6 +203,17 @@ BAD = {
         "marker.front",
     ),
 }
+
+
+@pytest.mark.parametrize(("budget", "preloaded"), [(None, True), (0, False)])
+def test_replay_preloads_within_the_configured_budget(tmp_path, small_recording, budget, preloaded):
+    from tracker.app.config import load
+    from tracker.app.service import build_camera
+
+    replay = f'path = "{small_recording}"' + ("" if budget is None else f"\npreload_mb = {budget}")
+    cfg = write_config(tmp_path, small_recording, free_port(), sections={"camera.replay": replay})
+    camera = build_camera(load(cfg))[0]
+    assert camera.preloaded is preloaded
 
 
 @pytest.mark.parametrize("case", list(BAD))
