@@ -66,7 +66,10 @@ def _aruco_detector(aruco3: bool) -> cv2.aruco.ArucoDetector:
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
 
 
-def run_resolution(width: int, height: int, n: int, seed: int = 0) -> list[Result]:
+def run_resolution(
+    width: int, height: int, n: int, seed: int = 0
+) -> tuple[list[Result], CameraModel, list[np.ndarray]]:
+    """The four rows at one resolution, plus the camera and the triangle frames."""
     cam = bench_camera(width, height)
     T = tj.smooth_random(
         n, 60.0, seed=seed, depth=(0.4, 0.6), lateral=0.12, max_tilt=np.radians(50)
@@ -128,7 +131,22 @@ def run_resolution(width: int, height: int, n: int, seed: int = 0) -> list[Resul
     results.append(ours("triangle, full-frame", False))
     results.append(aruco("ArUco, subpix", False))
     results.append(aruco("ArUco, subpix + Aruco3", True))
-    return results
+    return results, cam, tri
+
+
+def tracked_median_ms(cam: CameraModel, frames: list[np.ndarray]) -> float:
+    """Median time of the tracked detections over one pass of the sequence."""
+    det = TriangleDetector(camera=cam)
+    times = []
+    for img in frames:
+        t0 = time.perf_counter_ns()
+        d = det.detect(img)
+        if d is not None and d.tracked:
+            times.append((time.perf_counter_ns() - t0) / 1e6)
+    return float(np.median(times)) if times else float("nan")
+
+
+ROUNDS = 7
 
 
 def format_table(title: str, results: list[Result]) -> str:
@@ -155,11 +173,20 @@ def format_table(title: str, results: list[Result]) -> str:
 def main(n: int = 200) -> str:
     cv2.setNumThreads(1)
     out = []
-    med = {}
+    med, seqs = {}, {}
     for w, h in ((640, 480), (1280, 720)):
-        res = run_resolution(w, h, n)
+        res, cam, tri = run_resolution(w, h, n)
         out.append(format_table(f"detect, {w}×{h}, {n} frames, noise σ=2, f=800 px, 1 thread", res))
         med[(w, h)] = {r.name: float(np.median(r.times_ms)) for r in res}
+        seqs[(w, h)] = (cam, tri)
+    # The tables' resolutions are timed a minute apart, and this VM's speed drifts within
+    # minutes: the size ratio is also taken from rounds that alternate the two.
+    rounds = [
+        (tracked_median_ms(*seqs[(640, 480)]), tracked_median_ms(*seqs[(1280, 720)]))
+        for _ in range(ROUNDS)
+    ]
+    ratios = [b / a for a, b in rounds]
+    small, large = [r[0] for r in rounds], [r[1] for r in rounds]
     a, b = med[(640, 480)], med[(1280, 720)]
     out.append(
         "tracked vs ArUco3: "
@@ -167,6 +194,9 @@ def main(n: int = 200) -> str:
         f"{b['ArUco, subpix + Aruco3'] / b['triangle, tracked']:.1f}× at 1280×720; "
         f"tracked 1280×720 / 640×480 = {b['triangle, tracked'] / a['triangle, tracked']:.2f}; "
         f"full-frame vs ArUco3: {a['ArUco, subpix + Aruco3'] / a['triangle, full-frame']:.2f}× "
-        f"and {b['ArUco, subpix + Aruco3'] / b['triangle, full-frame']:.2f}× (>1 = faster)"
+        f"and {b['ArUco, subpix + Aruco3'] / b['triangle, full-frame']:.2f}× (>1 = faster)\n"
+        f"tracked, {ROUNDS} alternating rounds: 640×480 median {np.median(small):.3f} ms, "
+        f"1280×720 {np.median(large):.3f} ms, ratio {np.median(ratios):.2f} "
+        f"(rounds {min(ratios):.2f}–{max(ratios):.2f})"
     )
     return "\n\n".join(out)
