@@ -133,8 +133,9 @@ def _solve_chunk(X: F64, m: F64, method: str, out: tuple, offset: int) -> None:
             frame_w = tuple(tuple(float(c) for c in f) for f in frame_w)
             g = tuple(float(c) for c in g)
         lam = _lambda_depths(*geom) if method == "lambda" else _fischler_bolles_depths(*geom)
-        # Only candidates in front of the camera go on: about 1.7 of the 4 slots, so the
-        # rest of the work runs on a compacted list (k, i) of candidate k of problem i.
+        # Only candidates that can be in front of the camera go on (about 1.7 of the 4
+        # slots), so the rest of the work runs on a compacted list: candidate k of
+        # problem i.
         if method == "lambda":  # unscaled: the three depths only need one sign
             # (products of unscaled depths are far from under- or overflow; NaN fails)
             same = (lam[0] * lam[1] > 0.0) & (lam[0] * lam[2] > 0.0)
@@ -170,9 +171,9 @@ def _solve_chunk(X: F64, m: F64, method: str, out: tuple, offset: int) -> None:
         y_c = np.take(y.reshape(9, n), i_idx, axis=1).reshape(3, 3, -1)
         R_c, t_c = _pose_from_depths(y_c, Fw, g_c, lam_c)
         ok &= np.isfinite(R_c.reshape(9, -1)).all(axis=0) & np.isfinite(t_c).all(axis=0)
-    with np.errstate(all="ignore"):  # garbage in unused slots may be inf or NaN
         # A candidate equal to an earlier valid one of the same problem is a duplicate.
-        # (Slots that are not valid candidates never take part, so their depth is not set.)
+        # Slots that are not valid candidates never take part, so their depth is not set
+        # (its garbage may be inf or NaN: hence inside the errstate).
         depth = np.empty((3, 4 * n))
         for r in range(3):
             depth[r][flat] = lam_c[r]
