@@ -16,7 +16,8 @@ Two solvers share one interface:
 * ``"fischler-bolles"``: the seed paper's quartic in u = d1/d0 (seed 001 eq. 5), the
   reference the paper describes; kept for comparison.
 
-Both are vectorised over N problems; :func:`solve` is the single-problem front end.
+Both are vectorised over N problems; :func:`solve` is the single-problem front end and
+:func:`solve_floats` the same on plain lists, for a per-frame caller.
 Degenerate input (collinear or coincident points, coincident rays, non-finite values)
 gives no solution, never NaN and never an exception.
 """
