@@ -41,7 +41,8 @@ class ReplayFaults:
     disconnect_s: float = 0.0
 
 
-def _sleep_until(deadline_ns: int) -> None:
+def sleep_until(deadline_ns: int) -> None:
+    """Sleep until the monotonic clock reaches deadline_ns (plain sleeps, GIL released)."""
     while True:
         left = (deadline_ns - time.monotonic_ns()) / 1e9
         if left <= 0:
@@ -188,7 +189,7 @@ class ReplayCamera:
                 self._shift_ns += int(f.stall_s * 1e9)
             due = self._schedule_ns(k)
             if due > deadline:
-                _sleep_until(deadline)
+                sleep_until(deadline)
                 return None
             skipped = k - self._next
             self._next = k + 1
@@ -203,7 +204,7 @@ class ReplayCamera:
                 self._health.dropped += 1
                 self._health.last_error = str(image)
                 continue
-            _sleep_until(due)
+            sleep_until(due)
             self._health.skipped += skipped
             self._health.delivered += 1
             loops = k // self._n()

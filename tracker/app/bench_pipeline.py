@@ -69,6 +69,8 @@ def _row(name: str, v: np.ndarray, digits: int) -> str:
 
 def _publish_floor(session, fps: float, n: int) -> None:
     """n messages the size of a pose message, at fps, stamped at the put."""
+    from drivers.replay import sleep_until
+
     pub = session.declare_publisher(
         "tracker/bench/floor",
         congestion_control=zenoh.CongestionControl.DROP,
@@ -79,8 +81,7 @@ def _publish_floor(session, fps: float, n: int) -> None:
     t_next = time.monotonic_ns()
     for i in range(n):
         t_next += int(1e9 / fps)
-        while time.monotonic_ns() < t_next:
-            time.sleep(max(0.0, (t_next - time.monotonic_ns()) / 1e9 - 2e-4))
+        sleep_until(t_next)
         t = time.monotonic_ns()
         pub.put(json.dumps({"seq": i, "t_capture_ns": t, "t_publish_ns": t, "floor": pad}))
     pub.undeclare()
