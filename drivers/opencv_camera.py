@@ -14,7 +14,7 @@ import time
 
 import cv2
 
-from drivers.camera import CameraDisconnected, CameraHealth, EndOfStream, Frame
+from drivers.protocols import CameraDisconnected, CameraHealth, EndOfStream, Frame
 
 
 class OpenCVCamera:

@@ -1,9 +1,10 @@
-"""Zenoh transport for the tracker: session set-up, the daemon's publisher side.
+"""Zenoh transport for the tracker, both halves: session set-up, the daemon's publisher
+(a :class:`drivers.protocols.PoseSink`) and the client that receives its poses.
 
-Keys (``<p>`` the key prefix, default ``tracker``; ``<cam>`` the camera name):
-``<p>/<cam>/pose`` (one ``tracker.pose/1`` JSON per frame, congestion control DROP),
-``<p>/<cam>/status`` (periodic JSON), liveliness token ``<p>/<cam>/alive``, queryables
-``<p>/<cam>/pose/latest`` and ``<p>/<cam>/calibration``.
+Keys (``<p>`` the key prefix, default ``tracker``; ``<cam>`` the camera name; built by
+:func:`tracker.schema.keys`): ``<p>/<cam>/pose`` (one ``tracker.pose/1`` JSON per frame,
+congestion control DROP), ``<p>/<cam>/status`` (periodic JSON), liveliness token
+``<p>/<cam>/alive``, queryables ``<p>/<cam>/pose/latest`` and ``<p>/<cam>/calibration``.
 """
 
 from __future__ import annotations
@@ -11,8 +12,12 @@ from __future__ import annotations
 import contextlib
 import json
 import threading
+from collections import deque
+from collections.abc import Iterator, Sequence
 
 import zenoh
+
+from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX, Pose, keys
 
 
 class TrackerPublisher:
@@ -23,17 +28,10 @@ class TrackerPublisher:
         config: zenoh.Config,
         camera: str,
         calibration: dict,
-        key_prefix: str = "tracker",
+        key_prefix: str = DEFAULT_PREFIX,
     ) -> None:
         self.session = zenoh.open(config)
-        base = f"{key_prefix}/{camera}"
-        self.keys = {
-            "pose": f"{base}/pose",
-            "status": f"{base}/status",
-            "alive": f"{base}/alive",
-            "latest": f"{base}/pose/latest",
-            "calibration": f"{base}/calibration",
-        }
+        self.keys = keys(key_prefix, camera)
         json_enc = zenoh.Encoding.APPLICATION_JSON
         self._pose = self.session.declare_publisher(
             self.keys["pose"],
@@ -94,3 +92,95 @@ class TrackerPublisher:
             with contextlib.suppress(Exception):  # closing anyway
                 ent.undeclare()
         self.session.close()
+
+
+def session_config(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast_scouting: bool = False,
+) -> zenoh.Config:
+    """A ``zenoh.Config``: peer/client/router mode, explicit endpoints, no multicast
+    scouting unless asked (on one host, or across hosts through zenohd routers)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return c
+
+
+class TrackerClient:
+    """A Zenoh session (peer by default) connected to a tracker daemon."""
+
+    def __init__(
+        self,
+        connect: Sequence[str] = (DEFAULT_ENDPOINT,),
+        mode: str = "peer",
+        key_prefix: str = DEFAULT_PREFIX,
+        multicast_scouting: bool = False,
+    ) -> None:
+        self.prefix = key_prefix
+        self.session = zenoh.open(session_config(mode, (), connect, multicast_scouting))
+
+    def latest(self, camera: str, timeout: float = 2.0) -> Pose | None:
+        """The newest pose of ``camera`` (None if the daemon has none yet or no answer)."""
+        for reply in self.session.get(keys(self.prefix, camera)["latest"], timeout=timeout):
+            if reply.ok is not None:
+                return Pose.from_message(json.loads(reply.ok.payload.to_bytes()))
+        return None
+
+    def calibration(self, camera: str, timeout: float = 2.0) -> dict | None:
+        """The camera's intrinsics, extrinsics and marker as the daemon serves them."""
+        for reply in self.session.get(keys(self.prefix, camera)["calibration"], timeout=timeout):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        return None
+
+    def messages(
+        self, key: str, timeout: float | None = None, backlog: int = 1000
+    ) -> Iterator[dict]:
+        """Raw JSON messages on a key expression (e.g. ``tracker/*/pose``), in order; a
+        consumer more than ``backlog`` behind loses the oldest, never the newest."""
+        buf: deque = deque(maxlen=backlog)
+        cond = threading.Condition()
+
+        def on_sample(sample) -> None:
+            try:
+                msg = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return  # not JSON: not ours
+            with cond:
+                buf.append(msg)
+                cond.notify()
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        try:
+            while True:
+                with cond:
+                    if not buf and not cond.wait_for(lambda: bool(buf), timeout):
+                        return
+                    msg = buf.popleft()
+                yield msg
+        finally:
+            sub.undeclare()
+
+    def poses(self, camera: str = "*", timeout: float | None = None) -> Iterator[Pose]:
+        """Poses of ``camera`` (or all cameras) as they arrive; stops after ``timeout``
+        seconds without one (None: never). Messages that are not ``tracker.pose/1`` are
+        skipped."""
+        for msg in self.messages(keys(self.prefix, camera)["pose"], timeout):
+            try:
+                pose = Pose.from_message(msg)
+            except ValueError:
+                continue
+            yield pose
+
+    def close(self) -> None:
+        self.session.close()
+
+    def __enter__(self) -> TrackerClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

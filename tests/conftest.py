@@ -21,9 +21,10 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 @pytest.fixture(scope="session")
 def small_recording(tmp_path_factory):
     """A rendered recording: 30 frames, 320×240, robot poses and ground truth."""
-    from tracker.app import scenes
+    from tracker.app.rendering import render_recording
+    from tracker.sim import scenes
 
     out = tmp_path_factory.mktemp("rec") / "small"
     opt = scenes.RenderOptions(frames=30, fps=60.0, width=320, height=240, noise=1.0)
-    scenes.render_recording(out, opt)
+    render_recording(out, opt)
     return out

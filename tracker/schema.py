@@ -21,37 +21,78 @@ carries no pose, only candidates.
 from __future__ import annotations
 
 import json
-from typing import Any
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tracker.transforms import quat_xyzw
 
+if TYPE_CHECKING:
+    from tracker.pipeline import PoseResult
+
 SCHEMA = "tracker.pose/1"
-STATUSES = ("ok", "degraded", "ambiguous", "lost")
+DEFAULT_PREFIX = "tracker"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class Status(StrEnum):
+    """What a frame gave: a pose (``OK``, or ``DEGRADED`` — near a singular
+    configuration or a weak detection), candidates only (``AMBIGUOUS``), nothing (``LOST``)."""
+
+    OK = "ok"
+    DEGRADED = "degraded"
+    AMBIGUOUS = "ambiguous"
+    LOST = "lost"
+
+    @property
+    def chosen(self) -> bool:
+        """A pose was chosen."""
+        return self in (Status.OK, Status.DEGRADED)
+
+
+STATUSES = tuple(s.value for s in Status)
+
+
+def keys(prefix: str, camera: str) -> dict[str, str]:
+    """The Zenoh keys of one camera's daemon (see ``docs/pose-schema.md``)."""
+    base = f"{prefix}/{camera}"
+    return {
+        "pose": f"{base}/pose",
+        "status": f"{base}/status",
+        "alive": f"{base}/alive",
+        "latest": f"{base}/pose/latest",
+        "calibration": f"{base}/calibration",
+    }
 
 
 def _m(a: np.ndarray | None) -> list | None:
     return None if a is None else np.asarray(a, dtype=np.float64).tolist()
 
 
-def pose_message(result: Any, camera: str, t_publish_ns: int) -> dict:
+def pose_message(result: PoseResult, camera: str, t_publish_ns: int) -> dict:
     """The message for a :class:`tracker.pipeline.PoseResult`."""
-    T = result.T_base_tool if result.T_base_tool is not None else result.T_cam_tool
-    frame = None
-    if T is not None:
-        frame = "base" if result.T_base_tool is not None else "camera"
+    # The published pose is in the base frame when the extrinsics are known.
+    if result.T_base_tool is not None:
+        T_frame_tool, frame = result.T_base_tool, "base"
+    elif result.T_cam_tool is not None:
+        T_frame_tool, frame = result.T_cam_tool, "camera"
+    else:
+        T_frame_tool, frame = None, None
     return {
         "schema": SCHEMA,
         "camera": camera,
         "seq": int(result.seq),
         "t_capture_ns": int(result.t_capture_ns),
         "t_publish_ns": int(t_publish_ns),
-        "status": result.status,
+        "status": str(result.status),
         "T_cam_tool": _m(result.T_cam_tool),
         "T_base_tool": _m(result.T_base_tool),
-        "position": None if T is None else np.asarray(T)[:3, 3].tolist(),
-        "quaternion_xyzw": None if T is None else quat_xyzw(np.asarray(T)[:3, :3]),
+        "position": None if T_frame_tool is None else np.asarray(T_frame_tool)[:3, 3].tolist(),
+        "quaternion_xyzw": None
+        if T_frame_tool is None
+        else quat_xyzw(np.asarray(T_frame_tool)[:3, :3]),
         "frame": frame,
         "vertices_px": _m(result.vertices_px),
         "candidates": [_m(c) for c in result.candidates],
@@ -96,11 +137,62 @@ def validate(msg: Any) -> list[str]:
         v = msg.get(key, "absent")
         if v is not None and not _is_matrix4(v):
             errs.append(f"{key}: not 4×4 numbers or null")
-    chosen = msg.get("status") in ("ok", "degraded")
+    chosen = msg.get("status") in (Status.OK, Status.DEGRADED)
     if chosen != (msg.get("T_cam_tool") is not None):
         errs.append("T_cam_tool must be present exactly when status is ok or degraded")
-    if msg.get("status") == "ambiguous" and not msg.get("candidates"):
+    if msg.get("status") == Status.AMBIGUOUS and not msg.get("candidates"):
         errs.append("ambiguous without candidates")
     if not isinstance(msg.get("quality"), dict):
         errs.append("quality: not an object")
+    if msg.get("frame") not in ("base", "camera", None):
+        errs.append(f"frame: {msg.get('frame')!r}")
     return errs
+
+
+@dataclass(frozen=True)
+class Pose:
+    """One ``tracker.pose/1`` message, matrices as arrays.
+
+    ``position`` (m) and ``quaternion_xyzw`` are of the tool in ``frame``: ``"base"``
+    (``T_base_tool``) when the daemon knows its extrinsics, else ``"camera"``
+    (``T_cam_tool``); all three are None when no pose was chosen.
+    """
+
+    camera: str
+    seq: int
+    t_capture_ns: int
+    t_publish_ns: int
+    status: Status
+    frame: str | None
+    T_cam_tool: np.ndarray | None
+    T_base_tool: np.ndarray | None
+    position: np.ndarray | None
+    quaternion_xyzw: np.ndarray | None
+    candidates: list[np.ndarray]
+    quality: dict
+    raw: dict
+
+    @property
+    def ok(self) -> bool:
+        """A pose was chosen (status ok or degraded)."""
+        return self.T_cam_tool is not None
+
+    @classmethod
+    def from_message(cls, msg: dict) -> Pose:
+        """Parse a message dict; ValueError if it does not follow ``tracker.pose/1``."""
+        problems = validate(msg)
+        if problems:
+            raise ValueError(f"not a valid {SCHEMA} message: {problems[0]}")
+
+        def arr(v):
+            return None if v is None else np.array(v, dtype=np.float64)
+
+        return cls(
+            camera=msg["camera"], seq=msg["seq"], t_capture_ns=msg["t_capture_ns"],
+            t_publish_ns=msg["t_publish_ns"], status=Status(msg["status"]),
+            frame=msg.get("frame"),
+            T_cam_tool=arr(msg.get("T_cam_tool")), T_base_tool=arr(msg.get("T_base_tool")),
+            position=arr(msg.get("position")), quaternion_xyzw=arr(msg.get("quaternion_xyzw")),
+            candidates=[np.array(c) for c in msg.get("candidates", [])],
+            quality=msg.get("quality", {}), raw=msg,
+        )  # fmt: skip

@@ -9,26 +9,28 @@ import sys
 from collections.abc import Sequence
 
 from tracker.errors import InputError
+from tracker.schema import DEFAULT_ENDPOINT
 
 
 def _bench(args: argparse.Namespace) -> int:
     if args.what == "p3p":
-        from tracker.app import bench_p3p
+        from tracker.bench import p3p as bench_p3p
 
         print(bench_p3p.main(n=args.n or 20000, repeats=args.repeats))
     elif args.what == "detect":
-        from tracker.app import bench_detect
+        from tracker.bench import detect as bench_detect
 
         print(bench_detect.main(n=args.n or 200))
     elif args.what == "pipeline":
-        from tracker.app import bench_pipeline
+        from tracker.bench import pipeline as bench_pipeline
 
         print(bench_pipeline.main(fps=args.fps, seconds=args.seconds))
     return 0
 
 
 def _render(args: argparse.Namespace) -> int:
-    from tracker.app import scenes
+    from tracker.app.rendering import render_recording
+    from tracker.sim import scenes
 
     opt = scenes.options_from(
         args.preset, frames=args.frames, fps=args.fps, width=args.width, height=args.height,
@@ -37,7 +39,7 @@ def _render(args: argparse.Namespace) -> int:
         clutter=False if args.no_clutter else None, base=False if args.no_base else None,
         distortion=False if args.no_distortion else None,
     )  # fmt: skip
-    stats = scenes.render_recording(args.out, opt, force=args.force)
+    stats = render_recording(args.out, opt, force=args.force)
     print(
         f"rendered {stats['frames']} frames {stats['size']} to {args.out} in "
         f"{stats['seconds']:.1f} s: render {stats['render_fps']:.1f} frames/s, "
@@ -119,7 +121,7 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from tracker.app.offline import replay_recording
+    from tracker.app.evaluate import replay_recording
 
     summary = replay_recording(args.recording, args.config, args.out, args.prior)
     print(summary)
@@ -169,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         action="append",
         default=None,
-        help="Zenoh endpoint (repeatable; default tcp/127.0.0.1:7447)",
+        help=f"Zenoh endpoint (repeatable; default {DEFAULT_ENDPOINT})",
     )
     subp.add_argument("--key", help="key expression (default <prefix>/*/pose)")
     subp.add_argument("--prefix", default="tracker")
@@ -205,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     args = build_parser().parse_args(argv)
     if getattr(args, "connect", "absent") is None:
-        args.connect = ["tcp/127.0.0.1:7447"]
+        args.connect = [DEFAULT_ENDPOINT]
     try:
         return args.func(args)
     except InputError as e:

@@ -20,7 +20,7 @@ from tracker.errors import InputError
 
 
 def record(config: str, out: str, frames: int | None, seconds: float | None) -> str:
-    from drivers.camera import CameraError, EndOfStream
+    from drivers.protocols import CameraError, EndOfStream
     from drivers.recording import Marker, RecordingWriter
 
     cfg = load(config)

@@ -72,7 +72,7 @@ def build_camera(cfg: Config):
     T_base_cam, T_tcp_tool = cfg.T_base_cam, cfg.T_tcp_tool
     if c.driver == "replay":
         from drivers.recording import Recording
-        from drivers.replay import ReplayCamera
+        from drivers.replay_camera import ReplayCamera
 
         rec = Recording(c.replay.path)
         # Decoded frames are kept: preload only what fits in the configured budget.
@@ -104,8 +104,7 @@ def build_camera(cfg: Config):
 
 class Daemon:
     def __init__(self, cfg: Config, log: Log | None = None) -> None:
-        from drivers.zenoh_io import TrackerPublisher
-        from tracker.client import session_config
+        from drivers.zenoh_io import TrackerPublisher, session_config
 
         self.cfg = cfg
         self.log = log or Log(cfg.log_level)
@@ -145,7 +144,7 @@ class Daemon:
     # ------------------------------------------------------------------ capture
 
     def _capture(self) -> None:
-        from drivers.camera import CameraError, EndOfStream
+        from drivers.protocols import CameraError, EndOfStream
 
         backoff, opened = 0.1, False
         while not self._stop.is_set():

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from tracker import render as rd
-from tracker import trajectory as tj
 from tracker.camera import CameraModel
 from tracker.detect import DetectorConfig
 from tracker.pipeline import Pipeline
 from tracker.schema import validate
+from tracker.sim import render as rd
+from tracker.sim import trajectory as tj
 from tracker.transforms import R_from_rotvec, inv, make_T, pose_error
 
 CAM = CameraModel.ideal(800.0, 640, 480)

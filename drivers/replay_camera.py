@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.camera import CameraDisconnected, CameraHealth, EndOfStream, Frame
+from drivers.protocols import CameraDisconnected, CameraHealth, EndOfStream, Frame
 from drivers.recording import Recording
 from tracker.errors import InputError
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from drivers.recording import Marker, Recording, RecordingWriter
-from tracker.app.scenes import demo_camera
 from tracker.errors import InputError
+from tracker.sim.scenes import demo_camera
 from tracker.transforms import T_from_rotvec
 
 CAM = demo_camera(64, 48)

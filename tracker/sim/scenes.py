@@ -1,24 +1,21 @@
-"""Rendered recordings: the presets behind `tracker render` and the test fixtures.
+"""Rendered scenes: the presets behind `tracker render`, the benchmarks and the test fixtures.
 
 A preset fixes the camera, the rig (camera beside the robot, mark on the TCP), the
-trajectory and the effects; `render_recording` writes it as ``tracker-recording/1``
-into a temporary directory and moves it into place only when complete.
+trajectory and the effects; :func:`frames` yields its images with the robot's reports
+and the ground truth (``tracker.app.rendering`` writes them as a recording).
 """
 
 from __future__ import annotations
 
-import os
-import shutil
-import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
-from tracker import render as rd
-from tracker import trajectory as tj
 from tracker.camera import CameraModel
 from tracker.errors import InputError
+from tracker.sim import render as rd
+from tracker.sim import trajectory as tj
+from tracker.sim.robot_model import Rig
 from tracker.transforms import R_from_rotvec, make_T
 
 TRAJECTORIES = ("smooth", "approach", "fronto", "cylinder")
@@ -32,7 +29,7 @@ def demo_camera(width: int = 640, height: int = 480, distortion: bool = True) ->
     return CameraModel(K=K, D=D, width=width, height=height, name="demo")
 
 
-def demo_rig(seed: int = 0) -> tj.Rig:
+def demo_rig(seed: int = 0) -> Rig:
     """Camera 0.65 m from the base mark, looking down 50° onto the base plane; the mark
     3 cm off the TCP; a robot that reports its TCP with 0.5 mm / 0.1° bias and 0.1 mm /
     0.02° jitter."""
@@ -42,7 +39,7 @@ def demo_rig(seed: int = 0) -> tj.Rig:
     )[0]  # fmt: skip
     T_base_cam = np.linalg.inv(T_cam_base)
     T_tcp_tool = make_T(R_from_rotvec([0.0, 0.0, np.pi / 2]), [0.0, 0.0, 0.03])
-    return tj.Rig(
+    return Rig(
         T_base_cam, T_tcp_tool,
         bias_translation=0.0005, bias_rotation=np.radians(0.1),
         jitter_translation=0.0001, jitter_rotation=np.radians(0.02), seed=seed,
@@ -94,7 +91,7 @@ def tool_poses(opt: RenderOptions) -> np.ndarray:
     )
 
 
-def frames(opt: RenderOptions, cam: CameraModel, rig: tj.Rig):
+def frames(opt: RenderOptions, cam: CameraModel, rig: Rig):
     """Yield (image, t_ns, T_base_tcp, T_cam_tool) for every frame of ``opt``."""
     T = tool_poses(opt)
     reports = rig.report(T)
@@ -116,56 +113,6 @@ def frames(opt: RenderOptions, cam: CameraModel, rig: tj.Rig):
             T_cam_tool_end=T_end,
         )
         yield rd.render(scene), int(times[i]), reports[i], T[i]
-
-
-def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: bool = False) -> dict:
-    """Render ``opt`` into the recording ``out``; returns timing figures.
-
-    Written to a sibling temporary directory and renamed into place at the end, so
-    ``out`` is either absent or complete.
-    """
-    from drivers.recording import Marker, RecordingWriter
-
-    out = Path(out)
-    if out.exists() and not force:
-        raise InputError(f"{out}: exists (use --force to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    cam = demo_camera(opt.width, opt.height, opt.distortion)
-    rig = demo_rig(opt.seed)
-    render_s = 0.0
-    t_start = time.perf_counter()
-    try:
-        writer = RecordingWriter(
-            tmp, cam, marker=Marker(rd.TOOL_TRIANGLE, rd.MARK_BGR),
-            T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool, source="render",
-        )  # fmt: skip
-        with writer:
-            it = frames(opt, cam, rig)
-            while True:
-                t0 = time.perf_counter()
-                try:
-                    image, t_ns, T_tcp, T_true = next(it)
-                except StopIteration:
-                    break
-                render_s += time.perf_counter() - t0
-                # Offline: wait for the writer rather than drop a frame.
-                writer.write(image, t_ns, T_base_tcp=T_tcp, T_cam_tool_true=T_true, block=True)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    total = time.perf_counter() - t_start
-    return {
-        "frames": opt.frames,
-        "size": f"{opt.width}×{opt.height}",
-        "render_fps": opt.frames / render_s if render_s > 0 else float("inf"),
-        "total_fps": opt.frames / total,
-        "seconds": total,
-    }
 
 
 def options_from(preset: str, **overrides) -> RenderOptions:

@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from tracker import trajectory as tj
-from tracker.render import TOOL_TRIANGLE
+from tracker.marks import TOOL_TRIANGLE
+from tracker.sim import trajectory as tj
+from tracker.sim.robot_model import Rig
 from tracker.singularity import cylinder_distance
 from tracker.transforms import inv, is_rotation, pose_error
 
@@ -55,7 +56,7 @@ def test_rig_reports_tcp_with_the_configured_error(bias):
     T_tcp_tool = tj.facing_pose(
         np.array([[0.0, 0.0, 0.05]]), np.array([0.1]), np.array([0.0]), np.array([0.0]), np.zeros(3)
     )[0]
-    rig = tj.Rig(T_base_cam, T_tcp_tool, bias_translation=bias)
+    rig = Rig(T_base_cam, T_tcp_tool, bias_translation=bias)
     T = tj.smooth_random(20, 30.0, seed=2)
     rep = rig.report(T)
     # Through the chain: T_cam_tool = inv(T_base_cam) @ T_base_tcp @ T_tcp_tool

@@ -4,9 +4,9 @@ import time
 import numpy as np
 import pytest
 
-from drivers.camera import Camera, CameraDisconnected, EndOfStream
+from drivers.protocols import Camera, CameraDisconnected, EndOfStream
 from drivers.recording import Recording
-from drivers.replay import ReplayCamera, ReplayFaults
+from drivers.replay_camera import ReplayCamera, ReplayFaults
 
 
 def _drain(cam, latest=False, timeout=1.0):

@@ -37,7 +37,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
         name = cfg.camera.name
     else:
         if rec.marker is None:
-            from tracker.render import MARK_BGR, TOOL_TRIANGLE
+            from tracker.marks import MARK_BGR, TOOL_TRIANGLE
 
             points, color = TOOL_TRIANGLE, MARK_BGR
         else:

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera import Camera, CameraDisconnected, EndOfStream
 from drivers.opencv_camera import OpenCVCamera
+from drivers.protocols import Camera, CameraDisconnected, EndOfStream
 from drivers.recording import Recording
 
 

@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from tracker.app import scenes
 from tracker.app.config import load
+from tracker.app.rendering import render_recording
+from tracker.sim import scenes
 
 _SUBSCRIBER = textwrap.dedent(
     """
@@ -69,7 +70,7 @@ def _row(name: str, v: np.ndarray, digits: int) -> str:
 
 def _publish_floor(session, fps: float, n: int) -> None:
     """n messages the size of a pose message, at fps, stamped at the put."""
-    from drivers.replay import sleep_until
+    from drivers.replay_camera import sleep_until
 
     pub = session.declare_publisher(
         "tracker/bench/floor",
@@ -93,7 +94,7 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
     n = int(fps * seconds)
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "rec"
-        scenes.render_recording(rec, scenes.RenderOptions(frames=n, fps=fps, seed=5))
+        render_recording(rec, scenes.RenderOptions(frames=n, fps=fps, seed=5))
         port = _free_port()
         cfg_path = Path(tmp) / "bench.toml"
         cfg_path.write_text(

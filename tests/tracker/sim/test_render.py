@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from tracker import render as rd
-from tracker import trajectory as tj
 from tracker.camera import CameraModel
+from tracker.sim import render as rd
+from tracker.sim import trajectory as tj
 
 CAM = CameraModel.ideal(800.0, 320, 240)
 FLAT = np.full((240, 320, 3), 60, dtype=np.uint8)

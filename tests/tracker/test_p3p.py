@@ -6,7 +6,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from tracker import p3p, singularity
-from tracker.app.bench_p3p import lambda_protocol, triangle_set
+from tracker.sim.problems import lambda_protocol, triangle_set
 from tracker.transforms import R_from_rotvec, is_rotation, make_T, pose_error
 
 coord = st.floats(-1.0, 1.0, allow_nan=False)

@@ -2,20 +2,18 @@
 
 Every generator returns ``T_cam_tool`` (N, 4, 4) — the mark's pose in the camera frame,
 the mark facing the camera (tool +z towards it) — sampled at ``fps``; times are
-``frame_times_ns``. :class:`Rig` turns them into what a robot beside the camera would
-report, ``T_base_tcp``, with a configurable kinematic error.
+``frame_times_ns``. :class:`tracker.sim.robot_model.Rig` turns them into what a robot
+beside the camera would report.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from tracker.marks import TOOL_TRIANGLE
 from tracker.singularity import circumcircle
-from tracker.transforms import R_from_rotvec, inv, make_T, rotvec_from_R
+from tracker.transforms import R_from_rotvec, make_T, rotvec_from_R
 
 F64 = NDArray[np.float64]
 _FLIP = np.diag([1.0, -1.0, -1.0])  # tool z → camera −z: the mark faces the camera
@@ -132,46 +130,3 @@ def _anchor_points(points):
 
 def _anchor(anchor):
     return _anchor_points(None).mean(axis=0) if anchor is None else np.asarray(anchor)
-
-
-@dataclass
-class Rig:
-    """A camera fixed beside a robot, and a mark mounted on the robot's tool.
-
-    T_base_cam: the camera in the robot base frame. T_tcp_tool: the mark (tool frame) on
-    the TCP. Reports carry a kinematic error: a constant bias (translation m, rotation
-    rad, about/along random fixed directions) plus per-frame Gaussian jitter.
-    """
-
-    T_base_cam: F64
-    T_tcp_tool: F64
-    bias_translation: float = 0.0
-    bias_rotation: float = 0.0
-    jitter_translation: float = 0.0
-    jitter_rotation: float = 0.0
-    seed: int = 0
-    _rng: np.random.Generator = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        self._rng = np.random.default_rng(self.seed)
-        d = self._rng.normal(size=(2, 3))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        self._bias = make_T(R_from_rotvec(d[1] * self.bias_rotation), d[0] * self.bias_translation)
-
-    @property
-    def T_cam_base(self) -> F64:
-        return inv(self.T_base_cam)
-
-    def true_tcp(self, T_cam_tool: F64) -> F64:
-        """T_base_tcp (..., 4, 4) that puts the mark at T_cam_tool exactly."""
-        return self.T_base_cam @ T_cam_tool @ inv(self.T_tcp_tool)
-
-    def report(self, T_cam_tool: F64) -> F64:
-        """What the robot reports as T_base_tcp for marks at T_cam_tool (N, 4, 4)."""
-        true = self.true_tcp(T_cam_tool)
-        n = len(true)
-        jit = make_T(
-            R_from_rotvec(self._rng.normal(scale=self.jitter_rotation, size=(n, 3))),
-            self._rng.normal(scale=self.jitter_translation, size=(n, 3)),
-        )
-        return true @ self._bias @ jit

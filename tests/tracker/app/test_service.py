@@ -16,7 +16,7 @@ import pytest
 from tracker.client import TrackerClient
 from tracker.schema import validate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def free_port() -> int:
@@ -368,7 +368,7 @@ def test_a_slow_processor_drops_stale_frames_instead_of_queueing(tmp_path, small
 def test_a_lost_camera_is_reopened_and_the_stream_goes_on(tmp_path, small_recording):
     import io
 
-    from drivers.replay import ReplayCamera, ReplayFaults
+    from drivers.replay_camera import ReplayCamera, ReplayFaults
 
     log = io.StringIO()
     d = _in_process(tmp_path, small_recording, log)

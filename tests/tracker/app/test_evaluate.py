@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 
 from drivers.recording import Recording
-from tracker.app import scenes
+from tracker.app.rendering import render_recording
+from tracker.sim import scenes
 from tracker.transforms import pose_error, rotation_angle
 
 
 @pytest.fixture(scope="module")
 def trajectory(tmp_path_factory):
     out = tmp_path_factory.mktemp("traj") / "smooth"
-    scenes.render_recording(out, scenes.RenderOptions(frames=90, fps=60.0, seed=3))
+    render_recording(out, scenes.RenderOptions(frames=90, fps=60.0, seed=3))
     return out
 
 
@@ -63,11 +64,11 @@ def test_without_a_prior_nothing_is_chosen_silently(trajectory, tmp_path):
 
 
 def test_danger_cylinder_pass_is_flagged(tmp_path):
-    from tracker.render import TOOL_TRIANGLE
+    from tracker.marks import TOOL_TRIANGLE
     from tracker.singularity import cylinder_distance
 
     out = tmp_path / "cyl"
-    scenes.render_recording(
+    render_recording(
         out, scenes.RenderOptions(frames=40, trajectory="cylinder", seed=2, base=False)
     )
     msgs, summary = _replay(out, tmp_path, "robot")

@@ -4,10 +4,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from tracker import render as rd
-from tracker import trajectory as tj
 from tracker.camera import CameraModel
 from tracker.detect import DetectorConfig, TriangleDetector
+from tracker.sim import render as rd
+from tracker.sim import trajectory as tj
 
 CAM = CameraModel.ideal(800.0, 640, 480)
 BG = rd.clutter(640, 480, seed=11)

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tracker import render as rd
-from tracker import trajectory as tj
 from tracker.camera import CameraModel
 from tracker.detect import TriangleDetector
+from tracker.sim import render as rd
+from tracker.sim import trajectory as tj
 
 
 def bench_camera(width: int, height: int) -> CameraModel:

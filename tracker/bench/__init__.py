@@ -1,0 +1,1 @@
+"""Benchmarks behind `tracker bench`: each prints a table. Not imported by the runtime."""
