@@ -1,12 +1,27 @@
-"""The camera protocol every camera driver implements (OpenCV/V4L2, DepthAI, replay)."""
+"""The small typed protocols every driver implements, and the records they exchange.
+
+- :class:`Camera`: frames with capture timestamps (OpenCV/V4L2, DepthAI, replay).
+- :class:`Robot`: the arm's state with timestamps and modes, motion commands, health
+  (ur-rtde; the UR controller simulator is reached through the same ur-rtde driver).
+- :class:`PoseSink`: where each frame's ``tracker.pose/1`` goes (Zenoh; serial next).
+
+The service builds drivers from a table (``tracker.app.service``), so a new driver is a
+class that follows its protocol plus one entry there. Fault injection wraps any driver
+(:mod:`drivers.faults`) instead of living inside one.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+# ---------------------------------------------------------------------------- camera
 
 
 class CameraError(RuntimeError):
@@ -70,3 +85,155 @@ class Camera(Protocol):
     def close(self) -> None: ...
 
     def health(self) -> CameraHealth: ...
+
+
+# ---------------------------------------------------------------------------- robot
+
+
+class RobotError(RuntimeError):
+    """The robot cannot be read or commanded (no controller, refused command)."""
+
+
+class RobotDisconnected(RobotError):
+    """The controller went away; ``connect()`` again (with backoff) to reconnect."""
+
+
+class RobotMode(IntEnum):
+    """The controller's robot mode (UR's numbering, as RTDE's ``robot_mode`` reports it)."""
+
+    NO_CONTROLLER = -1
+    DISCONNECTED = 0
+    CONFIRM_SAFETY = 1
+    BOOTING = 2
+    POWER_OFF = 3
+    POWER_ON = 4
+    IDLE = 5
+    BACKDRIVE = 6
+    RUNNING = 7
+    UPDATING_FIRMWARE = 8
+
+
+class SafetyMode(IntEnum):
+    """The controller's safety mode (UR's numbering, RTDE's ``safety_mode``)."""
+
+    NORMAL = 1
+    REDUCED = 2
+    PROTECTIVE_STOP = 3
+    RECOVERY = 4
+    SAFEGUARD_STOP = 5
+    SYSTEM_EMERGENCY_STOP = 6
+    ROBOT_EMERGENCY_STOP = 7
+    VIOLATION = 8
+    FAULT = 9
+    VALIDATE_JOINT_ID = 10
+    UNDEFINED_SAFETY_MODE = 11
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """One state report of the arm.
+
+    t_ns: when this host received it (``time.monotonic_ns()``).
+    t_controller_s: the controller's own timestamp (s since it started), for jitter and
+        gaps; not comparable with ``t_ns``.
+    T_base_tcp: (4, 4) actual TCP pose in the robot base frame, metres.
+    q: (6,) joint positions, rad.
+    tcp_twist: (6,) actual TCP velocity in the base frame, (vx, vy, vz) m/s then
+        (wx, wy, wz) rad/s.
+    robot_mode, safety_mode: the controller's modes.
+    program_running: a program (or the driver's control script) is running.
+    """
+
+    t_ns: int
+    t_controller_s: float
+    T_base_tcp: F64
+    q: F64
+    tcp_twist: F64
+    robot_mode: RobotMode
+    safety_mode: SafetyMode
+    program_running: bool
+
+    @property
+    def can_move(self) -> bool:
+        """The arm would execute a motion command now."""
+        return (
+            self.robot_mode == RobotMode.RUNNING
+            and self.safety_mode in (SafetyMode.NORMAL, SafetyMode.REDUCED)
+            and self.program_running
+        )
+
+
+@dataclass
+class RobotHealth:
+    """Counters a robot driver keeps."""
+
+    connected: bool = False
+    states: int = 0  # state reports received
+    commands: int = 0  # motion commands sent
+    reconnects: int = 0
+    last_error: str | None = None
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """Read the arm's state, command TCP motion, stop, report health.
+
+    Commands are in the base frame. A driver checks every number it is given is finite
+    and refuses (``RobotError``) rather than sending a bad one; speed and acceleration
+    limits are the caller's safety layer's job and are enforced there, not here.
+    """
+
+    def connect(self) -> None: ...
+
+    def read_state(self, timeout: float) -> RobotState | None:
+        """The newest state report; None if none arrives within ``timeout`` seconds."""
+        ...
+
+    def servo_pose(self, T_base_tcp: F64, lookahead_s: float, gain: float) -> None:
+        """Track the TCP target (4, 4) from now on (UR ``servoL``): one call per cycle."""
+        ...
+
+    def speed(self, twist: F64, acceleration: float) -> None:
+        """Move the TCP at ``twist`` (6,) (m/s, rad/s) reached with ``acceleration`` m/s²
+        (UR ``speedL``)."""
+        ...
+
+    def stop(self, deceleration: float) -> None:
+        """Decelerate to rest at ``deceleration`` m/s² and leave servo/speed mode."""
+        ...
+
+    def close(self) -> None: ...
+
+    def health(self) -> RobotHealth: ...
+
+
+# ---------------------------------------------------------------------------- pose sink
+
+
+@dataclass
+class SinkHealth:
+    """Counters a pose sink keeps."""
+
+    published: int = 0
+    errors: int = 0  # messages the transport refused or could not send
+    last_error: str | None = None
+
+
+@runtime_checkable
+class PoseSink(Protocol):
+    """Where the daemon sends each frame's pose and its periodic status.
+
+    ``publish_pose`` gets the ``tracker.pose/1`` message as a dict and its JSON encoding
+    (made once per frame, for the sinks that send JSON); it must never block the frame
+    path: a sink that cannot keep up drops and counts.
+    """
+
+    name: str
+
+    def publish_pose(self, message: dict, payload: bytes) -> None: ...
+
+    def publish_status(self, status: dict) -> None: ...
+
+    def close(self) -> None: ...
+
+    def health(self) -> SinkHealth: ...

@@ -17,11 +17,14 @@ from collections.abc import Iterator, Sequence
 
 import zenoh
 
+from drivers.protocols import SinkHealth
 from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX, Pose, keys
 
 
 class TrackerPublisher:
-    """Everything the daemon puts on Zenoh for one camera."""
+    """Everything the daemon puts on Zenoh for one camera: a :class:`PoseSink`."""
+
+    name = "zenoh"
 
     def __init__(
         self,
@@ -51,8 +54,7 @@ class TrackerPublisher:
         self._q_calib = self.session.declare_queryable(
             self.keys["calibration"], self._on_calibration, complete=True
         )
-        self.published = 0
-        self.errors = 0
+        self._health = SinkHealth()
 
     def _on_latest(self, query: zenoh.Query) -> None:
         with self._lock:
@@ -68,21 +70,26 @@ class TrackerPublisher:
             self.keys["calibration"], self._calibration, encoding=zenoh.Encoding.APPLICATION_JSON
         )
 
-    def publish_pose(self, payload: bytes) -> None:
-        """Publish one pose message (never blocks: DROP under congestion)."""
+    def publish_pose(self, message: dict, payload: bytes) -> None:
+        """Publish one pose (its JSON ``payload``; never blocks: DROP under congestion)."""
         with self._lock:
             self._latest = payload
         try:
             self._pose.put(payload)
-            self.published += 1
-        except zenoh.ZError:
-            self.errors += 1
+            self._health.published += 1
+        except zenoh.ZError as e:
+            self._health.errors += 1
+            self._health.last_error = str(e)
 
     def publish_status(self, status: dict) -> None:
         try:
             self._status.put(json.dumps(status).encode())
-        except zenoh.ZError:
-            self.errors += 1
+        except zenoh.ZError as e:
+            self._health.errors += 1
+            self._health.last_error = str(e)
+
+    def health(self) -> SinkHealth:
+        return self._health
 
     def has_subscribers(self) -> bool:
         return bool(self._pose.matching_status.matching)

@@ -28,3 +28,17 @@ def small_recording(tmp_path_factory):
     opt = scenes.RenderOptions(frames=30, fps=60.0, width=320, height=240, noise=1.0)
     render_recording(out, opt)
     return out
+
+
+@pytest.fixture
+def json_log():
+    """The JSON log lines of this test, as a StringIO (the root handler is removed after)."""
+    import io
+    import logging
+
+    from tracker.app import logs
+
+    stream = io.StringIO()
+    handler = logs.configure("info", stream)
+    yield stream
+    logging.getLogger().removeHandler(handler)

@@ -4,9 +4,9 @@ import time
 import numpy as np
 import pytest
 
-from drivers.protocols import Camera, CameraDisconnected, EndOfStream
+from drivers.protocols import Camera, EndOfStream
 from drivers.recording import Recording
-from drivers.replay_camera import ReplayCamera, ReplayFaults
+from drivers.replay_camera import ReplayCamera
 
 
 def _drain(cam, latest=False, timeout=1.0):
@@ -73,50 +73,6 @@ def test_loop_keeps_seq_increasing(small_recording):
     assert seqs == sorted(seqs) and len(set(seqs)) == 75
 
 
-def test_dropped_frames_never_arrive(small_recording):
-    cam = ReplayCamera(small_recording, speed=0, faults=ReplayFaults(drop={3, 4, 10}))
-    cam.open()
-    seqs = [f.seq for f, _ in _drain(cam)]
-    assert not {3, 4, 10} & set(seqs) and len(seqs) == 27
-    assert cam.health().dropped == 3
-
-
-def test_stall_delays_the_stream(small_recording):
-    cam = ReplayCamera(
-        small_recording, speed=1.0, preload=True, faults=ReplayFaults(stall_at=10, stall_s=0.3)
-    )
-    cam.open()
-    got = _drain(cam)
-    gaps = np.diff([f.t_ns for f, _ in got]) / 1e9
-    k = [f.seq for f, _ in got].index(10)
-    assert gaps[k - 1] == pytest.approx(0.3 + 1 / 60, abs=0.01)
-    assert np.all(np.delete(gaps, k - 1) < 0.03)
-
-
-def test_disconnect_then_come_back(small_recording):
-    cam = ReplayCamera(
-        small_recording,
-        speed=1.0,
-        preload=True,
-        faults=ReplayFaults(disconnect_at=5, disconnect_s=0.2),
-    )
-    cam.open()
-    seqs = []
-    with pytest.raises(CameraDisconnected):
-        for _ in range(10):
-            seqs.append(cam.read_next(1.0).seq)
-    assert seqs == [0, 1, 2, 3, 4] and not cam.health().connected
-    with pytest.raises(CameraDisconnected):
-        cam.open()  # still down
-    time.sleep(0.25)
-    cam.open()
-    f = cam.read_next(1.0)
-    h = cam.health()
-    assert h.connected and h.reconnects == 1
-    assert f.seq >= 5 + 10  # what played during the 0.2 s outage is gone
-    assert h.dropped == f.seq - 5
-
-
 def test_timeout_returns_none(small_recording):
     cam = ReplayCamera(small_recording, speed=0.01)  # 100× slower: next frame 1.7 s away
     cam.open()
@@ -139,3 +95,17 @@ def test_a_corrupt_frame_is_dropped_not_fatal(small_recording, tmp_path, preload
     assert 7 not in seqs and len(seqs) == 29
     h = cam.health()
     assert h.dropped == 1 and "seq 7" in h.last_error
+
+
+def test_read_latest_far_behind_a_looped_replay_jumps_to_the_newest(small_recording):
+    # 100× speed: 0.5 s of wall time is 50 s of a 0.5 s recording, ≈ 100 loops behind.
+    cam = ReplayCamera(small_recording, speed=100.0, loop=True, preload=True)
+    cam.open()
+    first = cam.read_next(1.0)
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    f = cam.read_latest(1.0)
+    assert time.monotonic() - t0 < 0.1
+    # 30 frames per loop, one loop = 0.5 s recorded = 5 ms here
+    assert f.seq - first.seq > 30 * 80
+    assert cam.health().skipped == f.seq - first.seq - 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -71,10 +72,12 @@ def _run(args: argparse.Namespace) -> int:
     import signal
 
     from tracker.app import config as cfgmod
-    from tracker.app.service import Daemon, Log
+    from tracker.app import logs
+    from tracker.app.service import Daemon
 
     cfg = cfgmod.load(args.config)
-    daemon = Daemon(cfg, Log(cfg.log_level))
+    logs.configure(cfg.log_level)
+    daemon = Daemon(cfg)
 
     got: list[str] = []
 
@@ -88,7 +91,7 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, stop)
     rc = daemon.run()
     if got:
-        daemon.log("info", "stopped by signal", signal=got[0])
+        logs.event(logging.getLogger("tracker.daemon"), "info", "stopped by signal", signal=got[0])
     return rc
 
 

@@ -27,7 +27,8 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
     out_path = Path(out)
     if out_path.exists():
         raise InputError(f"{out_path}: exists (choose a new directory)")
-    camera, model, T_base_cam, T_tcp_tool = build_camera(cfg)
+    setup = build_camera(cfg)
+    camera = setup.camera
     stop = {"flag": False}
 
     def on_signal(signum, _frame) -> None:
@@ -40,7 +41,8 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
     try:
         camera.open()
         with RecordingWriter(
-            out_path, model, marker=marker, T_base_cam=T_base_cam, T_tcp_tool=T_tcp_tool,
+            out_path, setup.model, marker=marker, T_base_cam=setup.T_base_cam,
+            T_tcp_tool=setup.T_tcp_tool,
             source=cfg.camera.driver,
         ) as writer:  # fmt: skip
             while not stop["flag"]:

@@ -88,8 +88,21 @@ def _publish_floor(session, fps: float, n: int) -> None:
     pub.undeclare()
 
 
+def _stages(r) -> dict:
+    """Stage times (ns) of one frame: the pipeline's own, encoding, publishing, and the
+    wait between capture and the start of processing."""
+    work = sum(r.result.stage_ns.values())
+    return {
+        **r.result.stage_ns,
+        "encode": r.t_publish_ns - r.t_encode_ns,
+        "publish": r.t_done_ns - r.t_publish_ns,
+        "wait": r.t_encode_ns - r.frame.t_ns - work,
+    }
+
+
 def main(fps: float = 200.0, seconds: float = 3.0) -> str:
-    from tracker.app.service import Daemon, Log
+    from tracker.app import logs
+    from tracker.app.service import Daemon
 
     n = int(fps * seconds)
     with tempfile.TemporaryDirectory() as tmp:
@@ -108,15 +121,18 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
             [sys.executable, "-c", _SUBSCRIBER, str(port), str(n + int(fps)), str(seconds + 25)],
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
-        daemon = Daemon(cfg, Log("warning"))
-        daemon.stats.keep_stages = True
+        logs.configure("warning")
+        daemon = Daemon(cfg)
+        stages: list[dict] = []
+        daemon.observers.append(lambda r: stages.append(_stages(r)))
+        pub = daemon.sink("zenoh")
         # The subscriber connects to the daemon's listener: wait until it is there.
         assert sub.stdout.readline().strip() == "ready"
         deadline = time.monotonic() + 10
-        while not daemon.pub.has_subscribers() and time.monotonic() < deadline:
+        while not pub.has_subscribers() and time.monotonic() < deadline:
             time.sleep(0.01)
         n_floor = int(fps)
-        _publish_floor(daemon.pub.session, fps, n_floor)
+        _publish_floor(pub.session, fps, n_floor)
         t0 = time.monotonic()
         th = threading.Thread(target=daemon.run)
         th.start()
@@ -128,13 +144,14 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
     rows = [r for r in rows if not r[4]]
     floor_lat = np.array([r[3] - r[1] for r in floor_rows] or [np.nan]) / 1e6
     lat = np.array([r[3] - r[1] for r in rows]) / 1e6
-    pub = np.array([r[2] - r[1] for r in rows]) / 1e6
+    to_publish = np.array([r[2] - r[1] for r in rows]) / 1e6
     st = daemon.stats
-    stages = {
-        k: np.array([s.get(k, 0) for s in st.stages]) / 1e3
+    by_stage = {
+        k: np.array([s.get(k, 0) for s in stages]) / 1e3
         for k in ("wait", "detect", "p3p", "select", "encode", "publish")
     }
     received = len(rows)
+    published = pub.health().published
     lines = [
         f"pipeline, replay at {fps:.0f} fps for {seconds:.0f} s ({n} frames 640×480), daemon "
         "in this process, subscriber in another, Zenoh peer on 127.0.0.1",
@@ -142,13 +159,13 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         _row("floor: bare put → sub, ms", floor_lat, 3)
         + f"   ({len(floor_rows)}/{n_floor} received)",
         _row("capture → subscriber, ms", lat, 3),
-        _row("capture → publish, ms", pub, 3),
+        _row("capture → publish, ms", to_publish, 3),
     ]
-    lines += [_row(f"  stage {k}, µs", v, 1) for k, v in stages.items() if v.size]
+    lines += [_row(f"  stage {k}, µs", v, 1) for k, v in by_stage.items() if v.size]
     lines.append(
         f"achieved {st.frames / elapsed:.1f} frames/s processed; published "
-        f"{daemon.pub.published}, received {received}; mailbox drops {st.drops}, camera skipped "
-        f"{daemon.camera.health().skipped}, lost on the way {daemon.pub.published - received}; "
+        f"{published}, received {received}; mailbox drops {st.drops}, camera skipped "
+        f"{daemon.camera.health().skipped}, lost on the way {published - received}; "
         f"status {st.by_status}"
     )
     return "\n".join(lines)

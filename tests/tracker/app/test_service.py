@@ -212,7 +212,7 @@ def test_replay_preloads_within_the_configured_budget(tmp_path, small_recording,
 
     replay = f'path = "{small_recording}"' + ("" if budget is None else f"\npreload_mb = {budget}")
     cfg = write_config(tmp_path, small_recording, free_port(), sections={"camera.replay": replay})
-    camera = build_camera(load(cfg))[0]
+    camera = build_camera(load(cfg)).camera
     assert camera.preloaded is preloaded
 
 
@@ -305,17 +305,9 @@ def test_the_daemon_keeps_going_past_a_corrupt_frame(tmp_path, small_recording):
         d.close()
 
 
-def test_an_exception_on_one_frame_is_logged_and_skipped(tmp_path, small_recording):
-    import io
-
-    from tracker.app import config
-    from tracker.app.service import Daemon as InProcess
-    from tracker.app.service import Log
-
-    log = io.StringIO()
-    d = InProcess(
-        config.load(write_config(tmp_path, small_recording, free_port())), Log("info", log)
-    )
+def test_an_exception_on_one_frame_is_logged_and_skipped(tmp_path, small_recording, json_log):
+    log = json_log
+    d = _in_process(tmp_path, small_recording)
     real = d.pipeline.process
 
     def flaky(image, t_ns, seq, prior=None):
@@ -334,18 +326,17 @@ def test_an_exception_on_one_frame_is_logged_and_skipped(tmp_path, small_recordi
     assert "bad frame skipped" in log.getvalue() and "simulated failure" in log.getvalue()
 
 
-def _in_process(tmp_path, recording, log):
+def _in_process(tmp_path, recording):
     from tracker.app import config
     from tracker.app.service import Daemon as InProcess
-    from tracker.app.service import Log
 
-    return InProcess(config.load(write_config(tmp_path, recording, free_port())), Log("info", log))
+    return InProcess(config.load(write_config(tmp_path, recording, free_port())))
 
 
-def test_a_slow_processor_drops_stale_frames_instead_of_queueing(tmp_path, small_recording):
-    import io
-
-    d = _in_process(tmp_path, small_recording, io.StringIO())
+def test_a_slow_processor_drops_stale_frames_instead_of_queueing(
+    tmp_path, small_recording, json_log
+):
+    d = _in_process(tmp_path, small_recording)
     real = d.pipeline.process
 
     def slow(image, t_ns, seq, prior=None):
@@ -365,15 +356,14 @@ def test_a_slow_processor_drops_stale_frames_instead_of_queueing(tmp_path, small
     assert max(s.latency_ns) / 1e6 < 1000 / 60 + 40 + 25
 
 
-def test_a_lost_camera_is_reopened_and_the_stream_goes_on(tmp_path, small_recording):
-    import io
+def test_a_lost_camera_is_reopened_and_the_stream_goes_on(tmp_path, small_recording, json_log):
+    from drivers.faults import CameraFaults, FaultyCamera
+    from drivers.replay_camera import ReplayCamera
 
-    from drivers.replay_camera import ReplayCamera, ReplayFaults
-
-    log = io.StringIO()
-    d = _in_process(tmp_path, small_recording, log)
-    d.camera = ReplayCamera(
-        small_recording, loop=True, faults=ReplayFaults(disconnect_at=10, disconnect_s=0.3)
+    log = json_log
+    d = _in_process(tmp_path, small_recording)
+    d.camera = FaultyCamera(
+        ReplayCamera(small_recording, loop=True), CameraFaults(disconnect_at=10, disconnect_s=0.3)
     )
     th = threading.Thread(target=d.run)
     th.start()
