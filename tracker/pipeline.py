@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from tracker import p3p, singularity
 from tracker.camera import CameraModel
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
+from tracker.schema import Status
 from tracker.transforms import inv
 
 F64 = NDArray[np.float64]
@@ -63,25 +64,35 @@ class SelectionConfig:
 @dataclass
 class PoseResult:
     """What one frame gave. Matrices are 4×4. quality: the singularity.PoseQuality fields
-    plus residual, scores and selection for a chosen pose; counts otherwise."""
+    plus residual, scores and selection for a chosen pose; counts otherwise.
+
+    vertices_px: (3, 2) P0, P1, P2 in the distorted image (OpenCV pixels), in the labels
+    of the chosen pose. all_candidates: ``T_cam_tool`` of every front-facing P3P
+    solution, chosen or not.
+    """
 
     seq: int
     t_capture_ns: int
-    status: str
+    status: Status
     T_cam_tool: F64 | None = None
     T_base_tool: F64 | None = None
     vertices_px: F64 | None = None
-    candidates: list[F64] = field(default_factory=list)
     quality: dict = field(default_factory=dict)
     selected_by: str | None = None  # "prior" | "continuity"
+    #: Time spent per stage (ns): detect, p3p, select.
     stage_ns: dict = field(default_factory=dict)
-    #: Every candidate, chosen or not (for evaluation; published only when ambiguous).
     all_candidates: list[F64] = field(default_factory=list)
+
+    @property
+    def candidates(self) -> list[F64]:
+        """What is published: every candidate when ambiguous, none otherwise (a chosen
+        pose stands alone; ``all_candidates`` keeps them for evaluation)."""
+        return self.all_candidates if self.status == Status.AMBIGUOUS else []
 
 
 @dataclass
 class _Candidate:
-    T: F64
+    T_cam_tool: F64
     shift: int  # cyclic relabelling of the detector's vertices that produced it
 
 
@@ -92,7 +103,7 @@ class Pipeline:
         self,
         camera: CameraModel,
         model_points: F64,
-        detector: DetectorConfig | None = None,
+        detector_config: DetectorConfig | None = None,
         selection: SelectionConfig | None = None,
         T_base_cam: F64 | None = None,
         T_tcp_tool: F64 | None = None,
@@ -103,23 +114,24 @@ class Pipeline:
             raise ValueError(f"pipeline: model_points must be (3, 3), got {self.X.shape}")
         # The detector labels vertices against the same triangle the poses are solved for.
         det_cfg = replace(
-            detector or DetectorConfig(), model_points=tuple(map(tuple, self.X.tolist()))
+            detector_config or DetectorConfig(), model_points=tuple(map(tuple, self.X.tolist()))
         )
         self.detector = TriangleDetector(det_cfg, camera=camera)
         self._front = tuple(float(v) for v in det_cfg.front)
         self._Xl = self.X.tolist()
         centre = self.X.mean(axis=0).tolist()
-        self._front_centre = sum(f * c for f, c in zip(self._front, centre, strict=True))
+        # f·c: the front normal dotted with the mark's centre, both in the tool frame.
+        self._front_dot_centre = sum(f * c for f, c in zip(self._front, centre, strict=True))
         self.sel = selection or SelectionConfig()
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
         self.T_tcp_tool = None if T_tcp_tool is None else np.asarray(T_tcp_tool, dtype=np.float64)
-        self._last_T: F64 | None = None
-        self._last_t: int | None = None
+        self._last_T_cam_tool: F64 | None = None
+        self._last_t_ns: int | None = None
 
     def reset(self) -> None:
         self.detector.reset()
-        self._last_T = self._last_t = None
+        self._last_T_cam_tool = self._last_t_ns = None
 
     # ------------------------------------------------------------------ public
 
@@ -136,43 +148,43 @@ class Pipeline:
         t0 = time.perf_counter_ns()
         det = self.detector.detect(image, t_ns)
         t1 = time.perf_counter_ns()
-        res = PoseResult(seq=seq, t_capture_ns=int(t_ns), status="lost")
+        res = PoseResult(seq=seq, t_capture_ns=int(t_ns), status=Status.LOST)
         if det is None:
             res.stage_ns = {"detect": t1 - t0}
             return res
         cands = self._candidates(det)
         t2 = time.perf_counter_ns()
         res.vertices_px = det.vertices
-        res.all_candidates = [c.T for c in cands]
+        res.all_candidates = [c.T_cam_tool for c in cands]
         if not cands:  # a detection no pose explains (degenerate, or only back views)
             res.quality = {"detector_score": det.score, "n_candidates": 0}
             res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1}
             return res
         prior = self.prior_from_robot(T_base_tcp)
-        reference = prior if prior is not None else self._last_T
+        T_cam_ref = prior if prior is not None else self._last_T_cam_tool
         chosen, how = self._select(cands, prior, t_ns)
         if chosen is None:
-            res.status = "ambiguous"
-            res.candidates = [c.T for c in cands]
+            res.status = Status.AMBIGUOUS
             res.quality = {"n_candidates": len(cands), "detector_score": det.score}
         else:
             if chosen.shift:
                 self.detector.relabel(chosen.shift)
                 res.vertices_px = det.vertices[[(i + chosen.shift) % 3 for i in range(3)]]
-            self._last_T, self._last_t = chosen.T, int(t_ns)
-            res.T_cam_tool = chosen.T
+            T_cam_tool = chosen.T_cam_tool
+            self._last_T_cam_tool, self._last_t_ns = T_cam_tool, int(t_ns)
+            res.T_cam_tool = T_cam_tool
             res.selected_by = how
             if self.T_base_cam is not None:
-                res.T_base_tool = self.T_base_cam @ chosen.T
+                res.T_base_tool = self.T_base_cam @ T_cam_tool
             others = [
-                (c.T[:3, :3], c.T[:3, 3])
+                (c.T_cam_tool[:3, :3], c.T_cam_tool[:3, 3])
                 for c in cands
                 if c is not chosen and c.shift == chosen.shift
             ]
-            q = singularity.analyze(self.X, chosen.T[:3, :3], chosen.T[:3, 3], others)
+            q = singularity.analyze(self.X, T_cam_tool[:3, :3], T_cam_tool[:3, 3], others)
             # Near the cylinder the estimate itself is least certain, and so is the
             # distance computed from it: ask the reference pose (prior or last) too.
-            s_ref = singularity.cylinder_distance_of(self.X, reference)
+            s_ref = singularity.cylinder_distance_of(self.X, T_cam_ref)
             res.quality = {
                 **q.as_dict(),
                 "cylinder_distance_reference": s_ref,
@@ -187,7 +199,7 @@ class Pipeline:
                 or det.score < self.sel.min_score
                 or q.gap_rotation < self.sel.min_gap_rotation
             )
-            res.status = "degraded" if degraded else "ok"
+            res.status = Status.DEGRADED if degraded else Status.OK
         res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1, "select": time.perf_counter_ns() - t2}
         return res
 
@@ -208,7 +220,7 @@ class Pipeline:
                 n = [r[0] * f0 + r[1] * f1 + r[2] * f2 for r in R]
                 if (
                     self.sel.front_only
-                    and self._front_centre + sum(a * b for a, b in zip(n, t, strict=True)) >= 0
+                    and self._front_dot_centre + sum(a * b for a, b in zip(n, t, strict=True)) >= 0
                 ):
                     continue
                 T = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
@@ -221,17 +233,22 @@ class Pipeline:
             return None, None
         if prior is not None:
             return self._nearest(cands, prior, sel.prior_rot_gate, sel.prior_trans_gate), "prior"
-        if self._last_T is None or (t_ns - self._last_t) / 1e9 > sel.continuity_max_age_s:
+        last = self._last_T_cam_tool
+        if last is None or (t_ns - self._last_t_ns) / 1e9 > sel.continuity_max_age_s:
             return None, None
-        c = self._nearest(cands, self._last_T, sel.continuity_rot_gate, sel.continuity_trans_gate)
+        c = self._nearest(cands, last, sel.continuity_rot_gate, sel.continuity_trans_gate)
         return c, "continuity"
 
-    def _nearest(self, cands: list[_Candidate], ref: F64, rot_gate: float, trans_gate: float):
+    def _nearest(
+        self, cands: list[_Candidate], T_cam_ref: F64, rot_gate: float, trans_gate: float
+    ) -> _Candidate | None:
+        """The candidate nearest the reference pose ``T_cam_ref`` (4×4, tool → camera)
+        if it is within the gates (rad, m) and decisively nearer than the next."""
         d = []
-        Rr, tr = ref[:3, :3].tolist(), ref[:3, 3].tolist()
+        R_ref, t_ref = T_cam_ref[:3, :3].tolist(), T_cam_ref[:3, 3].tolist()
         for c in cands:
-            rot = singularity.angle_between(Rr, c.T[:3, :3].tolist())
-            trans = math.dist(tr, c.T[:3, 3].tolist())
+            rot = singularity.angle_between(R_ref, c.T_cam_tool[:3, :3].tolist())
+            trans = math.dist(t_ref, c.T_cam_tool[:3, 3].tolist())
             d.append(rot / rot_gate + trans / trans_gate)
         order = np.argsort(d)
         best = d[order[0]]

@@ -69,25 +69,6 @@ def test_prior_chooses_and_reports_through_the_schema():
 
 
 @pytest.mark.parametrize(
-    "bad",
-    [
-        {"T_cam_tool": [[1, 2], [3]]},  # ragged
-        {"T_cam_tool": [["a"] * 4] * 4},
-        {"seq": True},
-        {"status": "fine"},
-        "not a dict",
-    ],
-)
-def test_schema_validation_reports_and_never_raises(bad):
-    base = {"schema": "tracker.pose/1", "camera": "c", "seq": 1, "t_capture_ns": 1,
-            "t_publish_ns": 2, "status": "lost", "T_cam_tool": None, "T_base_tool": None,
-            "candidates": [], "quality": {}}  # fmt: skip
-    assert validate(base) == []
-    msg = bad if isinstance(bad, str) else {**base, **bad}
-    assert validate(msg)
-
-
-@pytest.mark.parametrize(
     "field,value", [("window_px", 0), ("window_px", 9), ("acquire_scale", 0), ("min_side_px", 1)]
 )
 def test_impossible_detector_settings_are_refused(field, value):

@@ -17,7 +17,7 @@ import numpy as np
 from tracker.detect import DetectorConfig
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline
-from tracker.schema import encode, pose_message
+from tracker.schema import Status, encode, pose_message
 from tracker.transforms import pose_error, rotation_angle
 
 #: A chosen pose further than this from the truth counts as a wrong branch even if it is
@@ -54,7 +54,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
         out_path = Path(out)
         tmp = out_path.with_name(f".{out_path.name}.tmp")
         sink = open(tmp, "w", encoding="utf-8")  # noqa: SIM115 - renamed into place below
-    counts = {"ok": 0, "degraded": 0, "ambiguous": 0, "lost": 0}
+    counts = dict.fromkeys(Status, 0)
     pos_err, rot_err = [], []
     branch_ok = branch_n = wrong_ok = 0
     t0 = time.perf_counter()
@@ -76,7 +76,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
             right = np.allclose(nearest, res.T_cam_tool) and dr < WRONG_ROT
             branch_n += 1
             branch_ok += right
-            wrong_ok += (not right) and res.status == "ok"
+            wrong_ok += (not right) and res.status == Status.OK
         if sink is not None:
             sink.close()
             os.replace(tmp, out_path)
