@@ -42,3 +42,11 @@ def json_log():
     handler = logs.configure("info", stream)
     yield stream
     logging.getLogger().removeHandler(handler)
+
+
+@pytest.fixture
+def run_cli():
+    """``run_cli("inspect", path)``: the `tracker` command in a subprocess, captured."""
+    from helpers import run_cli
+
+    return run_cli

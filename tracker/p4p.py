@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tracker.transforms import make_T
+from tracker.transforms import apply, make_T
 
 F64 = NDArray[np.float64]
 
@@ -65,7 +65,7 @@ def solve(X: ArrayLike, m: ArrayLike, refine: bool = True) -> F64 | None:
         return None
     with np.errstate(all="ignore"):
         T_A_obj = _standard_frame(X)
-        XA = X @ T_A_obj[:3, :3].T + T_A_obj[:3, 3]
+        XA = apply(T_A_obj, X)
         size = np.max(np.abs(XA[:, :2]))
         if not np.all(np.isfinite(XA)) or abs(XA[3, 2]) > 1e-6 * size or XA[1, 0] <= 0:
             return None
@@ -99,7 +99,7 @@ def solve(X: ArrayLike, m: ArrayLike, refine: bool = True) -> F64 | None:
         T_cam_obj = make_T(R_cam_B, np.zeros(3)) @ T_B_A @ T_A_obj
     if not np.all(np.isfinite(T_cam_obj)):
         return None
-    Pc = X @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+    Pc = apply(T_cam_obj, X)
     if np.any(Pc[:, 2] <= 0):
         return None
     if refine:

@@ -33,7 +33,7 @@ from tracker import p3p, singularity
 from tracker.camera import CameraModel
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.schema import Status
-from tracker.transforms import inv
+from tracker.transforms import angle_between, inv
 
 F64 = NDArray[np.float64]
 
@@ -247,7 +247,7 @@ class Pipeline:
         d = []
         R_ref, t_ref = T_cam_ref[:3, :3].tolist(), T_cam_ref[:3, 3].tolist()
         for c in cands:
-            rot = singularity.angle_between(R_ref, c.T_cam_tool[:3, :3].tolist())
+            rot = angle_between(R_ref, c.T_cam_tool[:3, :3].tolist())
             trans = math.dist(t_ref, c.T_cam_tool[:3, 3].tolist())
             d.append(rot / rot_gate + trans / trans_gate)
         order = np.argsort(d)

@@ -32,6 +32,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tracker.transforms import angle_between
+
 F64 = NDArray[np.float64]
 _SHAPE_NORM = 36.0 / math.sqrt(3.0)
 
@@ -159,12 +161,6 @@ def cylinder_distance_of(X: ArrayLike, T_cam_obj: ArrayLike) -> float:
         for p in np.asarray(X).tolist()
     ]
     return _cylinder3(P)
-
-
-def angle_between(Ra: Sequence, Rb: Sequence) -> float:
-    """Rotation angle of Raᵀ Rb for 3×3 nested lists (trace formula; gaps, not tiny angles)."""
-    tr = sum(Ra[k][i] * Rb[k][i] for i in range(3) for k in range(3))
-    return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
 def analyze(

@@ -11,6 +11,7 @@ and ``quat_xyzw`` take one transform / rotation.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -178,6 +179,14 @@ def rotation_angle(R: ArrayLike) -> F64:
     )
     s = np.linalg.norm(w, axis=-1) / 2.0
     return np.arctan2(s, c)
+
+
+def angle_between(Ra: Sequence, Rb: Sequence) -> float:
+    """Angle (rad) of Raᵀ Rb for two 3×3 rotations as nested lists, in plain floats (the
+    per-frame path). The trace formula: exact enough for gates and gaps, not for angles
+    below ~1e-7 rad — use :func:`rotation_angle` there."""
+    tr = sum(Ra[k][i] * Rb[k][i] for i in range(3) for k in range(3))
+    return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
 def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[F64, F64]:

@@ -1,7 +1,5 @@
 import json
 import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -114,7 +112,7 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", list(BAD))
-def test_bad_recordings_give_one_clear_line(tmp_path, case):
+def test_bad_recordings_give_one_clear_line(tmp_path, case, run_cli):
     _write(tmp_path / "r")
     damage, needle = BAD[case]
     damage(tmp_path / "r")
@@ -122,35 +120,16 @@ def test_bad_recordings_give_one_clear_line(tmp_path, case):
         Recording(tmp_path / "r").check_images()
     assert needle in str(e.value) and "\n" not in str(e.value)
     # And through the command line: one line on stderr, exit code 2.
-    p = subprocess.run(
-        [sys.executable, "-m", "tracker.app.cli", "inspect", str(tmp_path / "r"), "--check-images"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    p = run_cli("inspect", tmp_path / "r", "--check-images")
     assert p.returncode == 2
     assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-def test_render_cli_prints_its_cost_and_leaves_nothing_half_written(tmp_path):
+def test_render_cli_prints_its_cost_and_leaves_nothing_half_written(tmp_path, run_cli):
     out = tmp_path / "rec"
-    cmd = [
-        sys.executable,
-        "-m",
-        "tracker.app.cli",
-        "render",
-        "--preset",
-        "test",
-        "--out",
-        str(out),
-        "--frames",
-        "6",
-        "--width",
-        "160",
-        "--height",
-        "120",
-    ]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    cmd = ["render", "--preset", "test", "--out", out, "--frames", 6, "--width", 160]
+    cmd += ["--height", 120]
+    p = run_cli(*cmd, timeout=120)
     assert p.returncode == 0, p.stderr
     assert "frames/s" in p.stdout
     rec = Recording(out)
@@ -158,38 +137,27 @@ def test_render_cli_prints_its_cost_and_leaves_nothing_half_written(tmp_path):
     assert rec.T_base_cam is not None and rec.T_tcp_tool is not None
     assert [x.name for x in tmp_path.iterdir()] == ["rec"]
     # Refuses to overwrite without --force, and a bad option leaves nothing behind.
-    assert subprocess.run(cmd, capture_output=True, timeout=60).returncode == 2
+    assert run_cli(*cmd).returncode == 2
     shutil.rmtree(out)
-    bad = subprocess.run(
-        [*cmd, "--trajectory", "zigzag"], capture_output=True, text=True, timeout=60
-    )
+    bad = run_cli(*cmd, "--trajectory", "zigzag")
     assert bad.returncode == 2 and "trajectory" in bad.stderr
     assert list(tmp_path.iterdir()) == []
 
 
-def test_record_command_writes_a_camera_as_a_recording(tmp_path, small_recording):
+def test_record_command_writes_a_camera_as_a_recording(tmp_path, small_recording, run_cli):
     cfg = tmp_path / "rec.toml"
     cfg.write_text(
         f'[camera]\nname = "r"\ndriver = "replay"\n[camera.replay]\npath = "{small_recording}"\n'
         "speed = 0\nloop = false\n[marker]\ncolor_bgr = [20, 110, 240]\n"
     )
     out = tmp_path / "copy"
-    cmd = [
-        sys.executable,
-        "-m",
-        "tracker.app.cli",
-        "record",
-        "--config",
-        str(cfg),
-        "--out",
-        str(out),
-    ]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    cmd = ["record", "--config", cfg, "--out", out]
+    p = run_cli(*cmd)
     assert p.returncode == 0, p.stderr
     src, copy = Recording(small_recording), Recording(out)
     assert len(copy) == len(src) and copy.source == "replay"
     assert np.array_equal(copy.image(7), src.image(7))
     assert np.allclose(copy.frames[7].T_base_tcp, src.frames[7].T_base_tcp)
     assert np.allclose(copy.T_base_cam, src.T_base_cam)
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    again = run_cli(*cmd)
     assert again.returncode == 2 and "exists" in again.stderr

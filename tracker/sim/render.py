@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from tracker.camera import CameraModel
 from tracker.marks import BASE_MARK_BGR, BASE_RECTANGLE, MARK_BGR, TOOL_TRIANGLE
+from tracker.transforms import apply
 
 F64 = NDArray[np.float64]
 
@@ -281,7 +282,7 @@ def _draw_plane(
             for i in range(len(outline3))
         ]
     )
-    Pc = dense @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+    Pc = apply(T_cam_obj, dense)
     if np.any(Pc[:, 2] <= 1e-6):
         c0, r0, c1, r1 = 0, 0, W, H  # straddles the camera plane: test every pixel
     else:
@@ -453,22 +454,18 @@ def render(scene: Scene, quantize: bool = True) -> NDArray:
 
 def _motion_blurred_tool(img: F64, scene: Scene, rng: np.random.Generator) -> None:
     """Average of the tool layer over the exposure, poses interpolated start → end."""
-    from tracker.transforms import R_from_rotvec, rotvec_from_R
+    from tracker.sim.trajectory import interpolate
 
-    T0, T1 = scene.T_cam_tool, scene.T_cam_tool_end
+    T_start, T_end = scene.T_cam_tool, scene.T_cam_tool_end
     tri = scene.tool.points
-    uv0 = scene.camera.project(tri @ T0[:3, :3].T + T0[:3, 3])
-    uv1 = scene.camera.project(tri @ T1[:3, :3].T + T1[:3, 3])
+    uv0 = scene.camera.project(apply(T_start, tri))
+    uv1 = scene.camera.project(apply(T_end, tri))
+    # Half a pixel of vertex motion per step at most: the average is a smooth blur.
     steps = int(np.clip(np.ceil(np.max(np.linalg.norm(uv1 - uv0, axis=1)) * 2), 2, 24))
-    dR = rotvec_from_R(T0[:3, :3].T @ T1[:3, :3])
     acc = np.zeros_like(img)
-    for k in range(steps):
-        f = (k + 0.5) / steps
-        T = np.eye(4)
-        T[:3, :3] = T0[:3, :3] @ R_from_rotvec(dR * f)
-        T[:3, 3] = (1 - f) * T0[:3, 3] + f * T1[:3, 3]
+    for T_cam_tool in interpolate(T_start, T_end, (np.arange(steps) + 0.5) / steps):
         layer = img.copy()
-        _tool_layer(layer, scene, T, rng)
+        _tool_layer(layer, scene, T_cam_tool, rng)
         acc += layer
     img[...] = acc / steps
 
@@ -476,8 +473,7 @@ def _motion_blurred_tool(img: F64, scene: Scene, rng: np.random.Generator) -> No
 def _occlude(img: F64, scene: Scene) -> None:
     """Cover ``occlusion`` of the tool triangle's image box with a grey bar from one side."""
     fx = scene.effects
-    T = scene.T_cam_tool
-    uv = scene.camera.project(scene.tool.points @ T[:3, :3].T + T[:3, 3])
+    uv = scene.camera.project(apply(scene.T_cam_tool, scene.tool.points))
     centre = uv.mean(axis=0)
     d = np.array([math.cos(fx.occlusion_angle), math.sin(fx.occlusion_angle)])
     proj = (uv - centre) @ d
@@ -494,4 +490,4 @@ def _occlude(img: F64, scene: Scene) -> None:
 
 def project_points(camera: CameraModel, T_cam_obj: F64, points: F64) -> F64:
     """Exact pixel positions (N, 2) of object points (N, 3) — the ground truth."""
-    return camera.project(np.asarray(points) @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3])
+    return camera.project(apply(T_cam_obj, points))

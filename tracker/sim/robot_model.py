@@ -35,7 +35,10 @@ class Rig:
         self._rng = np.random.default_rng(self.seed)
         d = self._rng.normal(size=(2, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        self._bias = make_T(R_from_rotvec(d[1] * self.bias_rotation), d[0] * self.bias_translation)
+        # The reported TCP frame in the true one: T_base_reported = T_base_tcp @ this.
+        self._T_tcp_reported = make_T(
+            R_from_rotvec(d[1] * self.bias_rotation), d[0] * self.bias_translation
+        )
 
     @property
     def T_cam_base(self) -> F64:
@@ -53,4 +56,4 @@ class Rig:
             R_from_rotvec(self._rng.normal(scale=self.jitter_rotation, size=(n, 3))),
             self._rng.normal(scale=self.jitter_translation, size=(n, 3)),
         )
-        return true @ self._bias @ jit
+        return true @ self._T_tcp_reported @ jit

@@ -74,21 +74,29 @@ def smooth_random(
     return facing_pose(np.stack([x, y, z], 1), tilt, tilt_dir, spin, a)
 
 
-def interpolate(T0: F64, T1: F64, f: F64 | float) -> F64:
-    """Poses a fraction f (scalar or (N,)) of the way from T0 to T1: translation
-    linearly, rotation along the geodesic. Returns (4, 4) or (N, 4, 4)."""
+def interpolate(T_ref_obj_start: F64, T_ref_obj_end: F64, f: F64 | float) -> F64:
+    """Poses ``T_ref_obj`` a fraction f (scalar or (N,)) of the way from the start pose to
+    the end pose (both (4, 4), the same frames): translation linearly, rotation along the
+    geodesic. Returns (4, 4) or (N, 4, 4)."""
     f = np.asarray(f, dtype=np.float64)
-    dR = rotvec_from_R(T0[:3, :3].T @ T1[:3, :3])
-    R = T0[:3, :3] @ R_from_rotvec(f[..., None] * dR)
-    p = (1 - f)[..., None] * T0[:3, 3] + f[..., None] * T1[:3, 3]
+    R0, R1 = T_ref_obj_start[:3, :3], T_ref_obj_end[:3, :3]
+    dR = rotvec_from_R(R0.T @ R1)
+    R = R0 @ R_from_rotvec(f[..., None] * dR)
+    p = (1 - f)[..., None] * T_ref_obj_start[:3, 3] + f[..., None] * T_ref_obj_end[:3, 3]
     return make_T(R, p)
 
 
-def approach(start: F64, target: F64, n: int, fps: float, time_constant: float = 0.5) -> F64:
-    """A servo-like exponential approach from ``start`` to ``target`` (both T_cam_tool):
-    the remaining error shrinks as exp(−t / time_constant), in position and rotation."""
+def approach(
+    T_cam_tool_start: F64,
+    T_cam_tool_target: F64,
+    n: int,
+    fps: float,
+    time_constant: float = 0.5,
+) -> F64:
+    """A servo-like exponential approach from the start pose to the target (both
+    T_cam_tool): the remaining error shrinks as exp(−t / time_constant), t in s."""
     t = np.arange(n) / fps
-    return interpolate(start, target, 1.0 - np.exp(-t / time_constant))
+    return interpolate(T_cam_tool_start, T_cam_tool_target, 1.0 - np.exp(-t / time_constant))
 
 
 def fronto_parallel_pass(

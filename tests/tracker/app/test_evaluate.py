@@ -1,11 +1,10 @@
 """`tracker replay`: accuracy through the whole pipeline on rendered recordings."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from drivers.recording import Recording
 from tracker.app.rendering import render_recording
@@ -22,11 +21,7 @@ def trajectory(tmp_path_factory):
 
 def _replay(rec, tmp_path, prior):
     out = tmp_path / f"poses-{prior}.jsonl"
-    p = subprocess.run(
-        [sys.executable, "-m", "tracker.app.cli", "replay", str(rec), "--out", str(out),
-         "--prior", prior],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    p = run_cli("replay", rec, "--out", out, "--prior", prior, timeout=300)
     assert p.returncode == 0, p.stderr
     return [json.loads(x) for x in out.read_text().splitlines()], p.stdout
 

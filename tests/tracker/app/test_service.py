@@ -12,17 +12,12 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import REPO, free_port, run_cli
 
 from tracker.client import TrackerClient
 from tracker.schema import validate
 
-ROOT = Path(__file__).resolve().parents[3]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+ROOT = REPO
 
 
 def write_config(tmp_path, recording, port, **over) -> Path:
@@ -112,7 +107,8 @@ def test_poses_reach_a_subscriber_with_the_documented_schema(daemon):
         cal = c.calibration("testcam")
         assert cal["camera_info"]["image_width"] == 320 and cal["T_base_cam"] is not None
         status = next(c.messages("tracker/testcam/status", timeout=3.0))
-        assert status["fps"] > 0 and "drops" in status
+        assert status["fps"] > 0 and status["frames"] >= 20
+        assert status["bad_frames"] == 0 and status["publish_errors"] == 0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -222,10 +218,7 @@ def test_bad_configs_exit_2_naming_the_key(tmp_path, small_recording, case):
     for k, v in over.get("sections", {}).items():
         over["sections"][k] = v.replace("REC", str(small_recording))
     cfg = write_config(tmp_path, small_recording, free_port(), **over)
-    p = subprocess.run(
-        [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(cfg)],
-        capture_output=True, text=True, timeout=30,
-    )  # fmt: skip
+    p = run_cli("run", "--config", cfg, timeout=30)
     assert p.returncode == 2, p.stderr
     assert key in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
@@ -236,15 +229,9 @@ def test_unusable_zenoh_endpoint_and_unreadable_config_exit_2(tmp_path, small_re
         s.listen()
         busy = s.getsockname()[1]
         cfg = write_config(tmp_path, small_recording, busy)
-        p = subprocess.run(
-            [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(cfg)],
-            capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
+        p = run_cli("run", "--config", cfg, timeout=30)
     assert p.returncode == 2 and "zenoh" in p.stderr and len(p.stderr.strip().splitlines()) == 1
-    p = subprocess.run(
-        [sys.executable, "-m", "tracker.app.cli", "run", "--config", str(tmp_path)],
-        capture_output=True, text=True, timeout=30,
-    )  # fmt: skip
+    p = run_cli("run", "--config", tmp_path, timeout=30)
     assert p.returncode == 2 and str(tmp_path) in p.stderr
 
 
@@ -261,20 +248,14 @@ def test_shipped_configs_validate():
         ("example-depthai.toml", "camera.driver"),
         ("example-ur.toml", "prior.source"),
     ):
-        cmd = [sys.executable, "-m", "tracker.app.cli", "run", "--config"]
-        p = subprocess.run(
-            [*cmd, str(ROOT / "config" / name)], capture_output=True, text=True, timeout=30
-        )
+        p = run_cli("run", "--config", ROOT / "config" / name, timeout=30)
         assert p.returncode == 2 and key in p.stderr, p.stderr
 
 
 def test_subscribe_command_prints_json_lines(daemon):
     _, port, _ = daemon
-    p = subprocess.run(
-        [sys.executable, "-m", "tracker.app.cli", "subscribe", "--connect", f"tcp/127.0.0.1:{port}",
-         "--count", "3", "--timeout", "5"],
-        capture_output=True, text=True, timeout=30,
-    )  # fmt: skip
+    p = run_cli("subscribe", "--connect", f"tcp/127.0.0.1:{port}", "--count", 3, "--timeout", 5,
+                timeout=30)  # fmt: skip
     assert p.returncode == 0, p.stderr
     lines = p.stdout.strip().splitlines()
     assert len(lines) == 3 and all(json.loads(x)["schema"] == "tracker.pose/1" for x in lines)
