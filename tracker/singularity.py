@@ -1,4 +1,5 @@
-"""How well a 3-point pose is determined (Michel & Rives, INRIA RR-1850; seed 002).
+"""How well a 3-point pose is determined (Michel & Rives, INRIA RR-1850; seed 002,
+see ``docs/references.md``).
 
 The pose of three points seen by one camera is singular in two cases (their theorem 3):
 the points are collinear, or the optical centre lies on the *danger cylinder* — the
@@ -15,8 +16,8 @@ Measures, all dimensionless:
   multiplied by ρ so the matrix is unitless and invariant to the mark's scale;
   ``min_sv`` is its smallest singular value divided by the largest (= 1 / cond).
 * ``jacobian_kappa``: |det J| / ∏ ‖rows of J‖ for J the Jacobian of the three distance
-  equations in the depths, a cheap online proxy (κ ≈ 0.2 |s|, measured in the project's
-  shared P3P notes; ≈ 0.7 |s| for the seed's mark at 0.3–0.6 m in our tests).
+  equations in the depths, a cheap online proxy (κ ≈ 0.7 |s| for the seed's mark at
+  0.3–0.6 m in our tests; ≈ 0.2 |s| has been reported for other triangles).
 * ``collinearity``: shape of the image triangle, 36/√3 · area / perimeter², 1 for an
   equilateral triangle, 0 for collinear points.
 * ``gap_rotation`` (rad) / ``gap_translation`` (m): to the nearest other P3P solution;

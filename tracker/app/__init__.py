@@ -1,6 +1,8 @@
-"""The application layer: the `tracker` command, the daemon's wiring, the benchmarks.
+"""The application layer: the `tracker` command, the config, the daemon's wiring.
 
-Everything else in `tracker` is the core (arrays in, arrays out, no devices, no network)
-and never imports `drivers`; this subpackage is the one place that joins the two, and it
-imports drivers lazily, inside the commands that need them.
+The one place that joins the core (``tracker``), the simulation (``tracker.sim``) and the
+drivers (``drivers``); it imports drivers lazily, inside the commands that need them.
+``cli`` (the command), ``config`` (the TOML file, validated), ``service`` (config →
+drivers → pipeline → sinks), ``slot`` (the newest-wins frame mailbox), ``logs`` (JSON
+lines), ``record``, ``evaluate`` (`tracker replay`), ``rendering`` (`tracker render`).
 """

@@ -166,6 +166,6 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         f"achieved {st.frames / elapsed:.1f} frames/s processed; published "
         f"{published}, received {received}; mailbox drops {st.drops}, camera skipped "
         f"{daemon.camera.health().skipped}, lost on the way {published - received}; "
-        f"status {st.by_status}"
+        f"status " + ", ".join(f"{k} {v}" for k, v in st.by_status.items())
     )
     return "\n".join(lines)
