@@ -19,7 +19,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-F64 = NDArray[np.float64]
+from tracker._types import F64
 
 # ---------------------------------------------------------------------------- camera
 

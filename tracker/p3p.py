@@ -28,8 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from tracker import _p3p_scalar
-
-F64 = NDArray[np.float64]
+from tracker._types import F64
 
 METHODS = ("lambda", "fischler-bolles")
 #: Acceptance of a returned solution. The scalar path checks each point's angle to its

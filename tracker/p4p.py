@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from tracker._types import F64
 from tracker.transforms import apply, make_T
-
-F64 = NDArray[np.float64]
 
 
 def _standard_frame(X: F64) -> F64:

@@ -30,12 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tracker import p3p, singularity
+from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.schema import Status
 from tracker.transforms import angle_between, inv
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

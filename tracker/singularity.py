@@ -31,11 +31,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from tracker._types import F64
 from tracker.transforms import angle_between
 
-F64 = NDArray[np.float64]
 _SHAPE_NORM = 36.0 / math.sqrt(3.0)
 
 

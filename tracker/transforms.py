@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-F64 = NDArray[np.float64]
+from tracker._types import F64
 
 
 def make_T(R: ArrayLike, t: ArrayLike) -> F64:

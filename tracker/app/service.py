@@ -23,9 +23,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from tracker import camera_info
+from tracker._types import F64
 from tracker.app.config import Config
 from tracker.app.logs import event
 from tracker.app.slot import LatestSlot
@@ -34,7 +34,6 @@ from tracker.errors import InputError
 from tracker.pipeline import Pipeline, PoseResult
 from tracker.schema import Status, encode, pose_message
 
-F64 = NDArray[np.float64]
 log = logging.getLogger("tracker.daemon")
 
 #: Reconnect backoff: first wait and cap (s); doubles after each failure.

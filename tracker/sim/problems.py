@@ -59,7 +59,7 @@ def triangle_set(n: int, seed: int = 1, f: float = 800.0) -> Problems:
     tilt = rng.uniform(0.0, np.radians(60.0), n)
     phi = rng.uniform(-np.pi, np.pi, n)
     axis = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], 1)
-    # Facing the camera: the mark's +z (its normal) points away from the camera, then tilted.
+    # Facing the camera: the mark's +z (its normal) points back towards it, then tilted.
     flip = np.diag([1.0, -1.0, -1.0])
     R = R_from_rotvec(axis * tilt[:, None]) @ flip @ spin
     z = rng.uniform(0.4, 0.8, n)

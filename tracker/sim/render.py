@@ -30,11 +30,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.marks import BASE_MARK_BGR, BASE_RECTANGLE, MARK_BGR, TOOL_TRIANGLE
 from tracker.transforms import apply
-
-F64 = NDArray[np.float64]
 
 PLATE_BGR = (178, 178, 178)  # neutral light grey
 BASE_PLATE_BGR = (205, 205, 200)

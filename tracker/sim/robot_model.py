@@ -6,11 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.transforms import R_from_rotvec, inv, make_T
-
-F64 = NDArray[np.float64]
 
 
 @dataclass

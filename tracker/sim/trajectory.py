@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.marks import TOOL_TRIANGLE
 from tracker.singularity import circumcircle
 from tracker.transforms import R_from_rotvec, make_T, rotvec_from_R
 
-F64 = NDArray[np.float64]
 _FLIP = np.diag([1.0, -1.0, -1.0])  # tool z → camera −z: the mark faces the camera
 
 
