@@ -145,8 +145,18 @@ def test_effects_change_what_they_should():
     assert lit[120, 300, 0] > lit[120, 20, 0] > FLAT[0, 0, 0]
     T_end = tj.interpolate(T, _pose(pos=(0.01, 0.0, 0.45)), 1.0)
     moving = rd.render(rd.Scene(CAM, T_cam_tool=T, T_cam_tool_end=T_end, background=FLAT))
-    assert not np.array_equal(moving, base)
-    assert np.all(np.isfinite(uv))
+    # The blurred mark's centroid sits halfway along the motion (1 cm sideways ≈ 18 px).
+    uv_end = rd.project_points(CAM, T_end, rd.TOOL_TRIANGLE)
+
+    def centroid(img):
+        w = np.abs(img.astype(float) - FLAT[0, 0]).sum(axis=-1)
+        rows, cols = np.indices(w.shape)
+        return np.array([(w * cols).sum(), (w * rows).sum()]) / w.sum()
+
+    half = 0.5 * (uv_end.mean(axis=0) - uv.mean(axis=0))
+    assert np.linalg.norm(half) > 5
+    shift = centroid(moving) - centroid(base)
+    assert np.linalg.norm(shift - half) < 0.2 * np.linalg.norm(half)
 
 
 def test_base_mark_and_checkerboard_render():
