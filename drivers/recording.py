@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from tracker import camera_info
 from tracker.camera import CameraModel
 from tracker.errors import InputError
+from tracker.marks import bgr_problem, points_problem
 from tracker.transforms import rigid_problem
 
 FORMAT = "tracker-recording/1"
@@ -108,20 +109,12 @@ class Recording:
             return None
         if not isinstance(m, dict):
             raise InputError(f"{where}: marker: expected an object")
-        try:
-            pts = np.array(m.get("tool_points"), dtype=np.float64)
-        except (TypeError, ValueError):
-            pts = np.zeros(0)
-        if pts.shape != (3, 3) or not np.all(np.isfinite(pts)):
-            raise InputError(f"{where}: marker.tool_points: expected 3 points [x, y, z]")
-        col = m.get("color_bgr")
-        if (
-            not isinstance(col, list)
-            or len(col) != 3
-            or not all(isinstance(c, int) and 0 <= c <= 255 for c in col)
-        ):
-            raise InputError(f"{where}: marker.color_bgr: expected [b, g, r] integers 0–255")
-        return Marker(pts, (col[0], col[1], col[2]))
+        pts, col = m.get("tool_points"), m.get("color_bgr")
+        if (problem := points_problem(pts)) is not None:
+            raise InputError(f"{where}: marker.tool_points: {problem}")
+        if (problem := bgr_problem(col)) is not None:
+            raise InputError(f"{where}: marker.color_bgr: {problem}")
+        return Marker(np.array(pts, dtype=np.float64), (col[0], col[1], col[2]))
 
     def _frames(self) -> list[FrameRecord]:
         fp = self.path / "frames.jsonl"

@@ -29,3 +29,56 @@ def front_orientation(points, front) -> float:
     # The camera's z is −front; with x right and y down, x × y = z, so the image area
     # has the sign of cross · (−front).
     return -1.0 if c > 0 else 1.0
+
+
+#: Below this chroma (the distance of a BGR colour from its own grey level, in 0–255 units)
+#: colour mode cannot tell the mark from a grey plate.
+MIN_CHROMA = 20.0
+#: A mark is a few centimetres on a tool: a coordinate beyond this is not in metres.
+MAX_POINT_M = 1.0
+
+
+def _is_number(x: object) -> bool:
+    return isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
+
+
+def points_problem(value: object) -> str | None:
+    """Why ``value`` is not three finite, non-collinear points [x, y, z] in metres (nested
+    lists or an array), or None if it is. For validating files and configs."""
+    if not isinstance(value, list | tuple | np.ndarray):
+        return "expected 3 points [x, y, z] in metres"
+    rows = np.asarray(value, dtype=object)
+    if rows.shape != (3, 3):
+        return f"expected 3 points [x, y, z] in metres, got shape {rows.shape}"
+    if not all(_is_number(x) for x in rows.ravel()):
+        return "expected numbers only"
+    P = rows.astype(np.float64)
+    if not np.all(np.isfinite(P)):
+        return "contains NaN or infinity"
+    if np.abs(P).max() > MAX_POINT_M:
+        return f"a coordinate beyond ±{MAX_POINT_M:g} m (the points are in metres)"
+    if np.linalg.norm(np.cross(P[1] - P[0], P[2] - P[0])) < 1e-8:
+        return "the three points are collinear"
+    return None
+
+
+def bgr_problem(value: object, *, chromatic: bool = False) -> str | None:
+    """Why ``value`` is not a BGR colour [b, g, r] of integers 0–255, or None if it is.
+
+    ``chromatic``: also refuse a colour too grey for colour mode (chroma below
+    :data:`MIN_CHROMA`). For validating files and configs."""
+    if not (
+        isinstance(value, list | tuple | np.ndarray)
+        and len(value) == 3
+        and all(
+            isinstance(c, int | np.integer) and not isinstance(c, bool) and 0 <= c <= 255
+            for c in value
+        )
+    ):
+        return "expected [b, g, r] integers 0–255"
+    c = np.array(value, dtype=np.float64)
+    chroma = float(np.linalg.norm(c - c.mean()))
+    if chromatic and chroma < MIN_CHROMA:
+        bgr = [int(x) for x in value]
+        return f"{bgr} is too grey for colour mode (chroma {chroma:.0f}, needs {MIN_CHROMA:g})"
+    return None
