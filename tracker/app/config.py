@@ -1,393 +1,496 @@
 """The daemon's configuration: one TOML file, validated completely at start.
 
-Unknown keys, wrong types, impossible values and missing files are an
-:class:`InputError` with one line ``<file>: <section.key>: <what>``; the command line
-turns it into exit code 2. Relative paths are relative to the config file's directory's
-parent when they start with ``var/`` or ``config/`` (the repository layout), else to the
-working directory — so the shipped configs work from anywhere in a checkout.
+Every table is a frozen dataclass below. A field is a key: its annotation is the type, its
+default is the key's default (written only there), and its metadata holds the range, the
+unit, extra checks and a one-line doc. One generic reader (:class:`_Reader`) walks
+:func:`dataclasses.fields` for every table, nested ones (``camera.replay``) included; the
+rules that tie keys of different tables together are all in :func:`_check`.
+
+Unknown keys and sections, wrong types (``true`` is not a number), numbers that are NaN,
+infinite or out of range, values not among the choices, missing keys and missing files are
+an :class:`InputError` with one line ``<file>: <section.key>: <what>``; the command line
+turns it into exit code 2. Relative paths are relative to the config file's folder, so a
+config means the same files from any working directory.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
-from dataclasses import dataclass, field
+import types
+from collections.abc import Callable
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
+from enum import StrEnum
+from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_origin, get_type_hints
 
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.marks import TOOL_FRONT, TOOL_TRIANGLE, front_orientation
+from tracker.marks import (
+    MARK_BGR,
+    TOOL_FRONT,
+    TOOL_TRIANGLE,
+    bgr_problem,
+    front_orientation,
+    points_problem,
+)
 from tracker.transforms import rigid_problem
 
-DRIVERS = ("replay", "opencv", "depthai")
+Problem = Callable[[Any], str | None]
 
 
-@dataclass(frozen=True)
+class _Choice(StrEnum):
+    """A string key with fixed choices; equal to (and formatted as) its plain string."""
+
+    def __repr__(self) -> str:
+        # Messages elsewhere format choices with !r: keep them reading 'replay', as before.
+        return repr(self.value)
+
+
+class CameraDriver(_Choice):
+    REPLAY = "replay"
+    OPENCV = "opencv"
+    DEPTHAI = "depthai"
+
+
+class MarkerMode(_Choice):
+    COLOR = "color"
+    GREY = "grey"
+
+
+class GreyPolarity(_Choice):
+    DARK = "dark"
+    BRIGHT = "bright"
+
+
+class ExtrinsicsSource(_Choice):
+    RECORDING = "recording"
+    INLINE = "inline"
+    NONE = "none"
+
+
+class PriorSource(_Choice):
+    RECORDING = "recording"
+    ROBOT = "robot"
+    NONE = "none"
+
+
+class RobotDriver(_Choice):
+    UR_RTDE = "ur_rtde"
+
+
+class ZenohMode(_Choice):
+    PEER = "peer"
+    CLIENT = "client"
+    ROUTER = "router"
+
+
+class LogLevel(_Choice):
+    DEBUG = "debug"
+    INFO = "info"
+    WARNING = "warning"
+    ERROR = "error"
+
+
+def _meta(
+    doc: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    unit: str = "",
+    check: Problem | None = None,
+    problem: Problem | None = None,
+) -> dict[str, Any]:
+    """A key's field metadata. ``lo``–``hi``: the range of a number, in ``unit``. ``check``:
+    why a value of the right type is still wrong (or None). ``problem``: for structured
+    values, why the raw TOML value is wrong (or None), in place of the type check."""
+    return {"doc": doc, "lo": lo, "hi": hi, "unit": unit, "check": check, "problem": problem}
+
+
+def _is_file(p: Path) -> str | None:
+    return None if p.is_file() else f"{p}: file not found"
+
+
+def _name_problem(v: str) -> str | None:
+    ok = v.replace("_", "").replace("-", "").isalnum()
+    return None if ok else f"letters, digits, - and _ only, got {v!r}"
+
+
+def _fourcc_problem(v: str) -> str | None:
+    return None if len(v) in (0, 4) else f"4 characters or empty, got {v!r}"
+
+
+def _endpoints_problem(v: tuple[str, ...]) -> str | None:
+    bad = [e for e in v if "/" not in e]
+    return f'expected endpoints like "tcp/127.0.0.1:7447", got {bad[0]!r}' if bad else None
+
+
+def _key_expr_problem(v: str) -> str | None:
+    ok = bool(v) and "*" not in v and not v.endswith("/")
+    return None if ok else f"a key without wildcards, got {v!r}"
+
+
+def _rigid_problem(v: Any) -> str | None:
+    p = rigid_problem(v)
+    return None if p is None else f"not a rigid transform: {p}"
+
+
+@dataclass(frozen=True, kw_only=True)
 class ReplayConfig:
-    path: Path
-    speed: float = 1.0
-    loop: bool = True
-    #: Decode every frame at start when the decoded recording fits in this many MB
-    #: (decoding a 640×480 PNG takes several ms: too slow to do per frame at 200 fps).
-    preload_mb: int = 2048
+    path: Path = field(metadata=_meta("the recording's folder"))
+    speed: float = field(default=1.0, metadata=_meta("1 = recorded pace, 0 = fast", lo=0, hi=1000))
+    loop: bool = field(default=True, metadata=_meta("start again after the last frame"))
+    # Decoding a 640×480 PNG takes several ms: too slow to do per frame at 200 fps.
+    preload_mb: int = field(
+        default=2048,
+        metadata=_meta("decode all frames at start if they fit", lo=0, hi=1 << 20, unit="MB"),
+    )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OpenCVConfig:
-    device: int | str = 0
-    width: int = 640
-    height: int = 480
-    fps: float = 60.0
-    fourcc: str = ""
+    device: int | str = field(default=0, metadata=_meta("N of /dev/videoN, a path or a pipeline"))
+    width: int = field(default=640, metadata=_meta("image width", lo=16, hi=8192, unit="px"))
+    height: int = field(default=480, metadata=_meta("image height", lo=16, hi=8192, unit="px"))
+    fps: float = field(default=60.0, metadata=_meta("frame rate", lo=1, hi=1000, unit="fps"))
+    fourcc: str = field(
+        default="", metadata=_meta("pixel format, e.g. MJPG", check=_fourcc_problem)
+    )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DepthAIConfig:
-    socket: str = "CAM_A"
-    width: int = 1280
-    height: int = 800
-    fps: float = 120.0
-    mono: bool = False
+    socket: str = field(default="CAM_A", metadata=_meta("the sensor's board socket"))
+    width: int = field(default=1280, metadata=_meta("image width", lo=16, hi=8192, unit="px"))
+    height: int = field(default=800, metadata=_meta("image height", lo=16, hi=8192, unit="px"))
+    fps: float = field(default=120.0, metadata=_meta("frame rate", lo=1, hi=1000, unit="fps"))
+    mono: bool = field(default=False, metadata=_meta("a mono sensor"))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CameraConfig:
-    name: str
-    driver: str
-    calibration: Path | None
-    replay: ReplayConfig | None = None
-    opencv: OpenCVConfig | None = None
-    depthai: DepthAIConfig | None = None
+    name: str = field(metadata=_meta("the camera's name in the keys", check=_name_problem))
+    driver: CameraDriver = field(metadata=_meta("replay, opencv or depthai"))
+    calibration: Path | None = field(
+        default=None, metadata=_meta("camera_info YAML (replay: the recording's)", check=_is_file)
+    )
+    replay: ReplayConfig | None = field(default=None, metadata=_meta("the replay settings"))
+    opencv: OpenCVConfig | None = field(default=None, metadata=_meta("the opencv settings"))
+    depthai: DepthAIConfig | None = field(default=None, metadata=_meta("the depthai settings"))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MarkerConfig:
-    points: tuple[tuple[float, float, float], ...]
-    color_bgr: tuple[int, int, int]
-    mode: str = "color"
-    grey_polarity: str = "dark"
-    min_side_px: float = 12.0
-    front: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    points: tuple[tuple[float, float, float], ...] = field(
+        default=tuple(map(tuple, TOOL_TRIANGLE.tolist())),
+        metadata=_meta("P0, P1, P2 in the tool frame, m", problem=points_problem),
+    )
+    color_bgr: tuple[int, int, int] = field(
+        default=MARK_BGR, metadata=_meta("the mark's colour", problem=bgr_problem)
+    )
+    mode: MarkerMode = field(default=MarkerMode.COLOR, metadata=_meta("color, or grey"))
+    grey_polarity: GreyPolarity = field(
+        default=GreyPolarity.DARK, metadata=_meta("grey mode: mark darker or brighter")
+    )
+    min_side_px: float = field(
+        default=12.0, metadata=_meta("the smallest side detected", lo=4, hi=1000, unit="px")
+    )
+    front: tuple[float, float, float] = field(
+        default=tuple(TOOL_FRONT.tolist()), metadata=_meta("the printed face's direction")
+    )
 
     def detector_config(self):
         """The DetectorConfig for this mark."""
         from tracker.detect import DetectorConfig
 
         return DetectorConfig(
-            color_bgr=self.color_bgr, mode=self.mode, grey_polarity=self.grey_polarity,
-            model_points=self.points, front=self.front, min_side_px=self.min_side_px,
-        )  # fmt: skip
+            color_bgr=self.color_bgr,
+            mode=self.mode,
+            grey_polarity=self.grey_polarity,
+            model_points=self.points,
+            front=self.front,
+            min_side_px=self.min_side_px,
+        )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
+class ExtrinsicsConfig:
+    source: ExtrinsicsSource | None = field(
+        default=None, metadata=_meta("default: recording for replay, else inline")
+    )
+    T_base_cam: np.ndarray | None = field(
+        default=None, metadata=_meta("the camera in the base frame", problem=_rigid_problem)
+    )
+    T_tcp_tool: np.ndarray | None = field(
+        default=None, metadata=_meta("the mark's frame on the TCP", problem=_rigid_problem)
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class PriorConfig:
+    source: PriorSource | None = field(
+        default=None, metadata=_meta("default: recording for replay, else none")
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotConfig:
+    driver: RobotDriver = field(default=RobotDriver.UR_RTDE, metadata=_meta("the interface"))
+    host: str = field(default="127.0.0.1", metadata=_meta("the controller's address"))
+    frequency_hz: float = field(
+        default=500.0, metadata=_meta("TCP pose rate", lo=1, hi=1000, unit="Hz")
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
 class ZenohConfig:
-    mode: str = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
-    multicast_scouting: bool = False
-    key_prefix: str = "tracker"
+    mode: ZenohMode = field(default=ZenohMode.PEER, metadata=_meta("peer, client or router"))
+    listen: tuple[str, ...] = field(
+        default=("tcp/127.0.0.1:7447",),
+        metadata=_meta("endpoints to listen on", check=_endpoints_problem),
+    )
+    connect: tuple[str, ...] = field(
+        default=(), metadata=_meta("endpoints to connect to", check=_endpoints_problem)
+    )
+    multicast_scouting: bool = field(default=False, metadata=_meta("find peers by multicast"))
+    key_prefix: str = field(
+        default="tracker", metadata=_meta("every key's first part", check=_key_expr_problem)
+    )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
+class DaemonConfig:
+    status_interval_s: float = field(
+        default=2.0, metadata=_meta("time between status lines", lo=0.1, hi=3600, unit="s")
+    )
+    log_level: LogLevel = field(default=LogLevel.INFO, metadata=_meta("the lowest level logged"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConfigFile:
+    """The file's tables as read, before the defaults that depend on the driver."""
+
+    camera: CameraConfig = field(metadata=_meta("the camera"))
+    marker: MarkerConfig = field(metadata=_meta("the mark"))
+    extrinsics: ExtrinsicsConfig = field(
+        default=ExtrinsicsConfig(), metadata=_meta("the camera and the mark in the robot's frames")
+    )
+    prior: PriorConfig = field(default=PriorConfig(), metadata=_meta("the robot pose's source"))
+    robot: RobotConfig | None = field(default=None, metadata=_meta("the arm"))
+    zenoh: ZenohConfig = field(default=ZenohConfig(), metadata=_meta("the Zenoh session"))
+    daemon: DaemonConfig = field(default=DaemonConfig(), metadata=_meta("the daemon"))
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
+    """A validated config, as the daemon uses it."""
+
     path: Path
     camera: CameraConfig
     marker: MarkerConfig
-    extrinsics_source: str  # recording | inline | none
+    extrinsics_source: ExtrinsicsSource
     T_base_cam: np.ndarray | None
     T_tcp_tool: np.ndarray | None
-    prior: str  # recording | robot | none
+    prior: PriorSource
     zenoh: ZenohConfig
-    status_interval_s: float = 2.0
-    log_level: str = "info"
-    robot: dict = field(default_factory=dict)
+    status_interval_s: float
+    log_level: LogLevel
+    robot: RobotConfig | None
 
 
-class _Section:
-    """Reads typed keys from one TOML table and remembers which it used."""
+#: Keys that were renamed: the unknown-key error names the new one.
+_RENAMED = {"robot.frequency": "frequency_hz"}
+_NAMES = {
+    bool: "true or false",
+    int: "an integer",
+    float: "a number",
+    str: "a string",
+    Path: "a path",
+}
+_PLURALS = {int: "integers", float: "numbers", str: "strings"}
 
-    def __init__(self, src: str, name: str, table: Any) -> None:
-        self.src, self.name = src, name
-        if not isinstance(table, dict):
-            raise InputError(f"{src}: {name}: expected a table")
-        self.t = table
-        self.used: set[str] = set()
+
+def _name(tp: Any) -> str:
+    """What a value of type ``tp`` looks like in TOML, for messages."""
+    if get_origin(tp) is tuple:
+        args = get_args(tp)
+        count = "" if args[-1] is Ellipsis else f"{len(args)} "
+        return f"a list of {count}{_PLURALS[args[0]]}"
+    if isinstance(tp, type) and issubclass(tp, StrEnum):
+        return f"one of {', '.join(tp)}"
+    return _NAMES[tp]
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return get_type_hints(cls)
+
+
+class _Expected(Exception):
+    """A TOML value of the wrong type: what was expected, and the value."""
+
+
+class _Reader:
+    """Reads tables into the dataclasses above, naming ``src`` and the key in every error."""
+
+    def __init__(self, src: str, base: Path) -> None:
+        self.src, self.base = src, base
 
     def err(self, key: str, what: str) -> InputError:
-        return InputError(f"{self.src}: {self.name}.{key}: {what}")
+        return InputError(f"{self.src}: {key}: {what}")
 
-    def get(
-        self, key: str, kind: type | tuple, default: Any = ..., check=None, what: str = ""
-    ) -> Any:
-        self.used.add(key)
-        if key not in self.t:
-            if default is ...:
-                raise self.err(key, "missing")
-            return default
-        v = self.t[key]
-        ok = isinstance(v, kind) and not (
-            isinstance(v, bool) and bool not in (kind if isinstance(kind, tuple) else (kind,))
-        )
-        if not ok:
-            names = " or ".join(k.__name__ for k in (kind if isinstance(kind, tuple) else (kind,)))
-            raise self.err(key, f"expected {names}, got {v!r}")
-        if check is not None and not check(v):
-            raise self.err(key, f"{what}, got {v!r}")
-        return v
+    def table(self, cls: type, table: Any, where: str) -> Any:
+        """An instance of the dataclass ``cls`` from the TOML table at ``where``."""
+        if not isinstance(table, dict):
+            raise self.err(where, "expected a table")
+        known = {f.name: f for f in fields(cls)}
+        for key in table:
+            if key not in known:
+                path = f"{where}.{key}" if where else key
+                new = _RENAMED.get(path)
+                what = "unknown section" if not where else "unknown key"
+                raise self.err(path, what + (f" (now {new})" if new else ""))
+        kw = {}
+        for f in known.values():
+            path = f"{where}.{f.name}" if where else f.name
+            if f.name in table:
+                kw[f.name] = self.key(_hints(cls)[f.name], f.metadata, table[f.name], path)
+            elif f.default is MISSING:
+                raise self.err(
+                    path, "missing section" if not where else f"missing ({f.metadata['doc']})"
+                )
+        return cls(**kw)
 
-    def sub(self, key: str) -> _Section | None:
-        self.used.add(key)
-        if key not in self.t:
-            return None
-        return _Section(self.src, f"{self.name}.{key}", self.t[key])
+    def key(self, tp: Any, meta: Any, raw: Any, path: str) -> Any:
+        """The value of one key: its type, then its range and checks from ``meta``."""
+        if meta["problem"] is not None and (p := meta["problem"](raw)) is not None:
+            raise self.err(path, p)
+        try:
+            value = self.value(tp, raw, path)
+        except _Expected as e:
+            raise self.err(path, f"expected {e.args[0]}, got {e.args[1]!r}") from None
+        lo, hi, unit = meta["lo"], meta["hi"], meta["unit"]
+        if lo is not None and not lo <= value <= hi:
+            raise self.err(path, f"expected {lo}–{hi}{' ' + unit if unit else ''}, got {raw!r}")
+        if meta["check"] is not None and (p := meta["check"](value)) is not None:
+            raise self.err(path, p)
+        return value
 
-    def done(self) -> None:
-        extra = sorted(set(self.t) - self.used)
-        if extra:
-            if not self.name:
-                raise InputError(f"{self.src}: {extra[0]}: unknown section")
-            raise self.err(extra[0], "unknown key")
+    def value(self, tp: Any, v: Any, path: str) -> Any:
+        """``v`` as a ``tp``: the type follows the annotation, nested tables included."""
+        if is_dataclass(tp):
+            return self.table(tp, v, path)
+        origin, args = get_origin(tp), get_args(tp)
+        if origin is types.UnionType:
+            kinds = [a for a in args if a is not type(None)]  # TOML has no null
+            for kind in kinds:
+                try:
+                    return self.value(kind, v, path)
+                except _Expected:
+                    pass
+            raise _Expected(" or ".join(map(_name, kinds)), v)
+        if origin is tuple:
+            if not isinstance(v, list):
+                raise _Expected(_name(tp), v)
+            kinds = args[:1] * len(v) if args[-1] is Ellipsis else args
+            if len(kinds) != len(v):
+                raise _Expected(_name(tp), v)
+            return tuple(self.value(k, x, path) for k, x in zip(kinds, v, strict=True))
+        return _scalar(tp, v, self.base)
 
 
-def _matrix(sec: _Section, key: str) -> np.ndarray | None:
-    sec.used.add(key)
-    if key not in sec.t:
-        return None
-    problem = rigid_problem(sec.t[key])
-    if problem is not None:
-        raise sec.err(key, f"not a rigid transform: {problem}")
-    return np.array(sec.t[key], dtype=np.float64)
+def _scalar(tp: Any, v: Any, base: Path) -> Any:
+    """``v`` as one value of type ``tp``; a relative path is taken from ``base``."""
+    if tp is np.ndarray:  # a field whose ``problem`` has checked it
+        return np.array(v, dtype=np.float64)
+    if tp is float:
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            raise _Expected(_name(tp), v)
+        if not math.isfinite(v):
+            raise _Expected("a finite number", v)
+        return float(v)
+    if tp is bool or tp is int:
+        ok = isinstance(v, tp) and (tp is bool or not isinstance(v, bool))
+    else:  # str, Path or a choice
+        ok = isinstance(v, str) and (tp in (str, Path) or v in list(tp))
+    if not ok:
+        raise _Expected(_name(tp), v)
+    return (base / v).resolve() if tp is Path else tp(v)
 
 
-def _between(lo: float, hi: float):
-    """(check, message) for a number in [lo, hi]."""
-    return (lambda v: lo <= v <= hi), f"expected {lo}–{hi}"
+def _check(cfg: Config) -> None:
+    """The rules between keys (each key alone is checked as it is read)."""
 
+    def bad(key: str, what: str) -> InputError:
+        return InputError(f"{cfg.path}: {key}: {what}")
 
-def _one_of(*choices: str):
-    return (lambda v: v in choices), f"one of {', '.join(choices)}"
-
-
-def _resolve(base: Path, p: str) -> Path:
-    path = Path(p)
-    if path.is_absolute():
-        return path
-    if path.parts and path.parts[0] in ("var", "config"):
-        return (base.parent / path).resolve()
-    return path.resolve()
+    cam, m, ext, prior = cfg.camera, cfg.marker, cfg.extrinsics_source, cfg.prior
+    replay = cam.driver == CameraDriver.REPLAY
+    if replay and cam.replay is None:
+        raise bad("camera.replay", "missing (driver is replay)")
+    if replay and not (cam.replay.path / "recording.json").is_file():
+        raise bad("camera.replay.path", f"{cam.replay.path}: no recording there")
+    if not replay and cam.calibration is None:
+        raise bad("camera.calibration", f"missing (a camera_info YAML is needed for {cam.driver})")
+    try:
+        front_orientation(m.points, m.front)
+    except ValueError as e:
+        raise bad("marker.front", f"the printed face's direction in the tool frame: {e}") from None
+    if m.mode == MarkerMode.COLOR and (p := bgr_problem(m.color_bgr, chromatic=True)):
+        raise bad("marker.color_bgr", f'{p}: use mode = "grey"')
+    if ext == ExtrinsicsSource.RECORDING and not replay:
+        raise bad("extrinsics.source", 'recording only with camera.driver = "replay"')
+    if ext == ExtrinsicsSource.INLINE and cfg.T_base_cam is None:
+        raise bad("extrinsics.T_base_cam", "missing (source is inline)")
+    for key in ("T_base_cam", "T_tcp_tool"):
+        if ext != ExtrinsicsSource.INLINE and getattr(cfg, key) is not None:
+            raise bad(f"extrinsics.{key}", f'given, but source is "{ext}" (set source = "inline")')
+    if prior == PriorSource.RECORDING and not replay:
+        raise bad("prior.source", 'recording only with camera.driver = "replay"')
+    if prior != PriorSource.NONE and ext == ExtrinsicsSource.NONE:
+        raise bad("prior.source", f'"{prior}" needs the extrinsics (extrinsics.source is "none")')
+    if prior != PriorSource.NONE and ext == ExtrinsicsSource.INLINE and cfg.T_tcp_tool is None:
+        raise bad("prior.source", f'"{prior}" needs extrinsics.T_tcp_tool (the mark on the TCP)')
+    if prior == PriorSource.ROBOT and cfg.robot is None:
+        raise bad("robot", "missing section (prior.source is robot)")
+    if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
+        raise bad("zenoh.connect", "missing (client mode needs a router to connect to)")
 
 
 def load(path: str | Path) -> Config:
     """Read and validate a config file."""
     path = Path(path)
-    src = str(path)
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise InputError(f"{src}: file not found") from None
+        raise InputError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{src}: cannot read ({e.__class__.__name__})") from None
+        raise InputError(f"{path}: cannot read ({e.__class__.__name__})") from None
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{src}: not valid TOML ({e})") from None
-    root = _Section(src, "config", doc)
-    root.name = ""
-    base = path.resolve().parent
-
-    def section(name: str, required: bool = True) -> _Section | None:
-        root.used.add(name)
-        if name not in doc:
-            if required:
-                raise InputError(f"{src}: {name}: missing section")
-            return None
-        return _Section(src, name, doc[name])
-
-    # [camera]
-    cs = section("camera")
-    name = cs.get(
-        "name", str, ..., lambda v: v.replace("_", "").replace("-", "").isalnum(),
-        "letters, digits, - and _ only",
-    )  # fmt: skip
-    driver = cs.get(
-        "driver", str, check=lambda v: v in DRIVERS, what=f"one of {', '.join(DRIVERS)}"
+        raise InputError(f"{path}: not valid TOML ({e})") from None
+    f: ConfigFile = _Reader(str(path), path.resolve().parent).table(ConfigFile, doc, "")
+    cam = f.camera
+    replay = cam.driver == CameraDriver.REPLAY
+    # A camera driver without its table runs on that table's defaults.
+    if cam.driver == CameraDriver.OPENCV and cam.opencv is None:
+        cam = replace(cam, opencv=OpenCVConfig())
+    if cam.driver == CameraDriver.DEPTHAI and cam.depthai is None:
+        cam = replace(cam, depthai=DepthAIConfig())
+    cfg = Config(
+        path=path,
+        camera=cam,
+        marker=f.marker,
+        extrinsics_source=f.extrinsics.source
+        or (ExtrinsicsSource.RECORDING if replay else ExtrinsicsSource.INLINE),
+        T_base_cam=f.extrinsics.T_base_cam,
+        T_tcp_tool=f.extrinsics.T_tcp_tool,
+        prior=f.prior.source or (PriorSource.RECORDING if replay else PriorSource.NONE),
+        zenoh=f.zenoh,
+        status_interval_s=f.daemon.status_interval_s,
+        log_level=f.daemon.log_level,
+        robot=f.robot,
     )
-    calib = cs.get("calibration", str, default=None)
-    calibration = None
-    if calib is not None:
-        calibration = _resolve(base, calib)
-        if not calibration.is_file():
-            raise cs.err("calibration", f"{calibration}: file not found")
-    replay = opencv = depthai = None
-    rs = cs.sub("replay")
-    if rs is not None:
-        rpath = _resolve(base, rs.get("path", str))
-        replay = ReplayConfig(
-            path=rpath,
-            speed=float(rs.get("speed", (int, float), 1.0, *_between(0, 1000))),
-            loop=rs.get("loop", bool, True),
-            preload_mb=rs.get("preload_mb", int, 2048, *_between(0, 1 << 20)),
-        )  # fmt: skip
-        rs.done()
-    os_ = cs.sub("opencv")
-    if os_ is not None:
-        opencv = OpenCVConfig(
-            device=os_.get("device", (int, str), 0),
-            width=os_.get("width", int, 640, *_between(16, 8192)),
-            height=os_.get("height", int, 480, *_between(16, 8192)),
-            fps=float(os_.get("fps", (int, float), 60.0, *_between(1, 1000))),
-            fourcc=os_.get("fourcc", str, "", lambda v: len(v) in (0, 4), "4 characters or empty"),
-        )  # fmt: skip
-        os_.done()
-    ds = cs.sub("depthai")
-    if ds is not None:
-        depthai = DepthAIConfig(
-            socket=ds.get("socket", str, "CAM_A"),
-            width=ds.get("width", int, 1280, *_between(16, 8192)),
-            height=ds.get("height", int, 800, *_between(16, 8192)),
-            fps=float(ds.get("fps", (int, float), 120.0, *_between(1, 1000))),
-            mono=ds.get("mono", bool, False),
-        )  # fmt: skip
-        ds.done()
-    cs.done()
-    if driver == "replay":
-        if replay is None:
-            raise InputError(f"{src}: camera.replay: missing (driver is replay)")
-        if not (replay.path / "recording.json").is_file():
-            raise InputError(f"{src}: camera.replay.path: {replay.path}: no recording there")
-    elif calibration is None:
-        raise InputError(
-            f"{src}: camera.calibration: missing (a camera_info YAML is needed for {driver})"
-        )
-    if driver == "opencv" and opencv is None:
-        opencv = OpenCVConfig()
-    if driver == "depthai" and depthai is None:
-        depthai = DepthAIConfig()
-    camera = CameraConfig(name, driver, calibration, replay, opencv, depthai)
-
-    # [marker]
-    ms = section("marker")
-    pts = ms.get("points", list, TOOL_TRIANGLE.tolist())
-    try:
-        P = np.array(pts, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ms.err("points", "expected 3 points [x, y, z] in metres") from None
-    if P.shape != (3, 3) or not np.all(np.isfinite(P)):
-        raise ms.err("points", f"expected 3 points [x, y, z] in metres, got shape {P.shape}")
-    if np.linalg.norm(np.cross(P[1] - P[0], P[2] - P[0])) < 1e-8:
-        raise ms.err("points", "the three points are collinear")
-    fr = ms.get("front", list, TOOL_FRONT.tolist())
-    try:
-        front_orientation(P, np.array(fr, dtype=np.float64))
-    except (TypeError, ValueError) as e:
-        raise ms.err("front", f"the printed face's direction in the tool frame: {e}") from None
-    col = ms.get(
-        "color_bgr", list, [20, 110, 240],
-        lambda v: len(v) == 3 and all(isinstance(c, int) and 0 <= c <= 255 for c in v),
-        "expected [b, g, r] integers 0–255",
-    )  # fmt: skip
-    marker = MarkerConfig(
-        points=tuple(tuple(float(x) for x in p) for p in P),
-        color_bgr=(col[0], col[1], col[2]),
-        mode=ms.get("mode", str, "color", *_one_of("color", "grey")),
-        grey_polarity=ms.get("grey_polarity", str, "dark", *_one_of("dark", "bright")),
-        min_side_px=float(ms.get("min_side_px", (int, float), 12.0, *_between(4, 1000))),
-        front=tuple(float(x) for x in fr),
-    )  # fmt: skip
-    if marker.mode == "color":
-        c = np.array(marker.color_bgr, dtype=float)
-        if np.linalg.norm(c - c.mean()) < 20:
-            raise ms.err("color_bgr", f'{list(marker.color_bgr)} is too grey for mode = "color"')
-    ms.done()
-
-    # [extrinsics]
-    es = section("extrinsics", required=False) or _Section(src, "extrinsics", {})
-    ext_default = "recording" if driver == "replay" else "inline"
-    ext = es.get("source", str, ext_default, *_one_of("recording", "inline", "none"))
-    T_base_cam, T_tcp_tool = _matrix(es, "T_base_cam"), _matrix(es, "T_tcp_tool")
-    if ext == "recording" and driver != "replay":
-        raise es.err("source", 'recording only with camera.driver = "replay"')
-    if ext == "inline" and T_base_cam is None:
-        raise es.err("T_base_cam", "missing (source is inline)")
-    if ext != "inline" and (T_base_cam is not None or T_tcp_tool is not None):
-        key = "T_base_cam" if T_base_cam is not None else "T_tcp_tool"
-        raise es.err(key, f'given, but source is "{ext}" (set source = "inline" to use it)')
-    es.done()
-
-    # [prior]
-    ps = section("prior", required=False) or _Section(src, "prior", {})
-    prior_default = "recording" if driver == "replay" else "none"
-    prior = ps.get("source", str, prior_default, *_one_of("recording", "robot", "none"))
-    if prior == "recording" and driver != "replay":
-        raise ps.err("source", 'recording only with camera.driver = "replay"')
-    if prior != "none" and ext == "none":
-        raise ps.err("source", f'"{prior}" needs the extrinsics (extrinsics.source is "none")')
-    if prior != "none" and ext == "inline" and T_tcp_tool is None:
-        raise ps.err("source", f'"{prior}" needs extrinsics.T_tcp_tool (the mark on the TCP)')
-    ps.done()
-
-    # [robot] (the UR arm; used when prior.source = "robot")
-    rb = section("robot", required=False)
-    robot: dict = {}
-    if rb is not None:
-        robot = {
-            "driver": rb.get("driver", str, "ur_rtde", lambda v: v in ("ur_rtde",), "ur_rtde"),
-            "host": rb.get("host", str, "127.0.0.1"),
-            "frequency": float(
-                rb.get("frequency", (int, float), 500.0, lambda v: 1 <= v <= 1000, "1–1000")
-            ),
-        }
-        rb.done()
-    if prior == "robot" and not robot:
-        raise InputError(f"{src}: robot: missing section (prior.source is robot)")
-
-    # [zenoh]
-    zs = section("zenoh", required=False) or _Section(src, "zenoh", {})
-
-    def endpoints(key: str, default: list) -> tuple[str, ...]:
-        v = zs.get(key, list, default)
-        for e in v:
-            if not isinstance(e, str) or "/" not in e:
-                raise zs.err(key, f'expected endpoints like "tcp/127.0.0.1:7447", got {e!r}')
-        return tuple(v)
-
-    zenoh = ZenohConfig(
-        mode=zs.get("mode", str, "peer", *_one_of("peer", "client", "router")),
-        listen=endpoints("listen", ["tcp/127.0.0.1:7447"]),
-        connect=endpoints("connect", []),
-        multicast_scouting=zs.get("multicast_scouting", bool, False),
-        key_prefix=zs.get(
-            "key_prefix", str, "tracker",
-            lambda v: bool(v) and "*" not in v and not v.endswith("/"), "a key without wildcards",
-        ),
-    )  # fmt: skip
-    if zenoh.mode == "client" and not zenoh.connect:
-        raise zs.err("connect", "missing (client mode needs a router to connect to)")
-    zs.done()
-
-    # [daemon]
-    dm = section("daemon", required=False) or _Section(src, "daemon", {})
-    status_interval = float(
-        dm.get("status_interval_s", (int, float), 2.0, lambda v: 0.1 <= v <= 3600, "0.1–3600 s")
-    )
-    level = dm.get(
-        "log_level",
-        str,
-        "info",
-        lambda v: v in ("debug", "info", "warning", "error"),
-        "debug, info, warning or error",
-    )
-    dm.done()
-    root.done()
-    return Config(
-        path,
-        camera,
-        marker,
-        ext,
-        T_base_cam,
-        T_tcp_tool,
-        prior,
-        zenoh,
-        status_interval,
-        level,
-        robot,
-    )
+    _check(cfg)
+    return cfg
