@@ -26,7 +26,7 @@ import numpy as np
 
 from tracker import camera_info
 from tracker._types import F64
-from tracker.app.config import Config
+from tracker.app.config import CameraDriver, Config, ExtrinsicsSource, PriorSource
 from tracker.app.logs import event
 from tracker.app.slot import LatestSlot
 from tracker.camera import CameraModel
@@ -69,9 +69,9 @@ def _replay_camera(cfg: Config) -> CameraSetup:
     cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=preload)
     model = camera_info.load(c.calibration) if c.calibration else rec.camera
     T_base_cam, T_tcp_tool = cfg.T_base_cam, cfg.T_tcp_tool
-    if cfg.extrinsics_source == "recording":
+    if cfg.extrinsics_source == ExtrinsicsSource.RECORDING:
         T_base_cam, T_tcp_tool = rec.T_base_cam, rec.T_tcp_tool
-        if cfg.prior == "recording" and (T_base_cam is None or T_tcp_tool is None):
+        if cfg.prior == PriorSource.RECORDING and (T_base_cam is None or T_tcp_tool is None):
             raise InputError(
                 f"{cfg.path}: prior.source: the recording {c.replay.path} has no "
                 "T_base_cam/T_tcp_tool, so its robot poses cannot be a prior"
@@ -90,9 +90,9 @@ def _opencv_camera(cfg: Config) -> CameraSetup:
 
 
 #: camera.driver → factory. DepthAI lands here with its driver.
-CAMERA_DRIVERS: dict[str, Callable[[Config], CameraSetup]] = {
-    "replay": _replay_camera,
-    "opencv": _opencv_camera,
+CAMERA_DRIVERS: dict[CameraDriver, Callable[[Config], CameraSetup]] = {
+    CameraDriver.REPLAY: _replay_camera,
+    CameraDriver.OPENCV: _opencv_camera,
 }
 #: robot.driver → factory. ur_rtde lands here with its driver (and the simulator).
 ROBOT_DRIVERS: dict[str, Callable[[Config], object]] = {}
@@ -155,7 +155,9 @@ class Daemon:
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
-        if cfg.prior == "robot" and cfg.robot.get("driver") not in ROBOT_DRIVERS:
+        if cfg.prior == PriorSource.ROBOT and (
+            cfg.robot is None or cfg.robot.driver not in ROBOT_DRIVERS
+        ):
             # Never run without the prior the config asked for.
             raise InputError(
                 f"{cfg.path}: prior.source: 'robot' needs the ur-rtde driver, not in this build yet"
@@ -236,7 +238,7 @@ class Daemon:
         t_cap.start()
         next_status = time.monotonic() + self.cfg.status_interval_s
         last = {"frames": 0, "t": time.monotonic(), "detected": 0}
-        use_recorded_prior = self.cfg.prior == "recording"
+        use_recorded_prior = self.cfg.prior == PriorSource.RECORDING
         try:
             while not self._stop.is_set():
                 frame = self._slot.take(IDLE_WAIT_S)

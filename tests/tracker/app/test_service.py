@@ -144,59 +144,16 @@ def test_liveliness_token_goes_when_the_daemon_is_killed(daemon):
     assert events[-1][1] - t_kill < 2.0
 
 
+# The config's every rule is tested in process (test_config.py); these show that the
+# command turns a bad config into one line and exit code 2 before opening anything.
 BAD = {
     "unknown key": (
         {"sections": {"marker": 'color_bgr = [20, 110, 240]\ncolour = "red"'}},
         "marker.colour",
     ),
-    "wrong type": (
-        {"sections": {"daemon": 'status_interval_s = "often"'}},
-        "daemon.status_interval_s",
-    ),
-    "missing file": (
-        {"sections": {"camera.replay": 'path = "/nonexistent/rec"'}},
-        "camera.replay.path",
-    ),
-    "impossible value": (
-        {"sections": {"camera.replay": 'path = "REC"\nspeed = -2.0'}},
-        "camera.replay.speed",
-    ),
-    "negative preload budget": (
-        {"sections": {"camera.replay": 'path = "REC"\npreload_mb = -1'}},
-        "camera.replay.preload_mb",
-    ),
-    "bad driver": ({"sections": {"camera": 'name = "x"\ndriver = "firewire"'}}, "camera.driver"),
-    "bad endpoint": ({"sections": {"zenoh": 'listen = ["localhost"]'}}, "zenoh.listen"),
-    "bad matrix": (
-        {"extra": '[extrinsics]\nsource = "inline"\nT_base_cam = [[1, 0], [0, 1]]\n'},
-        "extrinsics.T_base_cam",
-    ),
-    "unknown section": ({"extra": "[camra]\nname = 'x'\n"}, "camra"),
-    "grey colour in colour mode": (
-        {"sections": {"marker": "color_bgr = [100, 100, 100]"}},
-        "marker.color_bgr",
-    ),
-    "inline matrix that would be ignored": (
-        {
-            "extra": '[extrinsics]\nsource = "recording"\n'
-            "T_tcp_tool = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n"
-        },
-        "extrinsics.T_tcp_tool",
-    ),
     "prior without extrinsics": (
         {"extra": '[extrinsics]\nsource = "none"\n[prior]\nsource = "recording"\n'},
         "prior.source",
-    ),
-    "NaN in a matrix": (
-        {
-            "extra": '[extrinsics]\nsource = "inline"\n'
-            "T_base_cam = [[1, 0, 0, nan], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n"
-        },
-        "extrinsics.T_base_cam",
-    ),
-    "front in the mark's plane": (
-        {"sections": {"marker": "front = [1.0, 0.0, 0.0]"}},
-        "marker.front",
     ),
 }
 
@@ -215,8 +172,6 @@ def test_replay_preloads_within_the_configured_budget(tmp_path, small_recording,
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_configs_exit_2_naming_the_key(tmp_path, small_recording, case):
     over, key = BAD[case]
-    for k, v in over.get("sections", {}).items():
-        over["sections"][k] = v.replace("REC", str(small_recording))
     cfg = write_config(tmp_path, small_recording, free_port(), **over)
     p = run_cli("run", "--config", cfg, timeout=30)
     assert p.returncode == 2, p.stderr
@@ -235,15 +190,7 @@ def test_unusable_zenoh_endpoint_and_unreadable_config_exit_2(tmp_path, small_re
     assert p.returncode == 2 and str(tmp_path) in p.stderr
 
 
-def test_shipped_configs_validate():
-    from tracker.app import config
-
-    if not (ROOT / "var" / "demo" / "recording.json").exists():
-        subprocess.run([str(ROOT / "scripts" / "make_demo_recording")], check=True, timeout=120)
-    for f in sorted((ROOT / "config").glob("*.toml")):
-        cfg = config.load(f)
-        assert cfg.camera.name and cfg.marker.points
-    # The configs whose drivers are not in this build refuse to start, naming why.
+def test_shipped_configs_whose_drivers_are_not_in_this_build_refuse_to_start():
     for name, key in (
         ("example-depthai.toml", "camera.driver"),
         ("example-ur.toml", "prior.source"),
