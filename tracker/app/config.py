@@ -420,43 +420,63 @@ def _scalar(tp: Any, v: Any, base: Path) -> Any:
     return (base / v).resolve() if tp is Path else tp(v)
 
 
+def _bad(cfg: Config, key: str, what: str) -> InputError:
+    return InputError(f"{cfg.path}: {key}: {what}")
+
+
 def _check(cfg: Config) -> None:
     """The rules between keys (each key alone is checked as it is read)."""
+    _check_camera_and_marker(cfg)
+    _check_extrinsics_and_prior(cfg)
+    if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
+        raise _bad(cfg, "zenoh.connect", "missing (client mode needs a router to connect to)")
 
-    def bad(key: str, what: str) -> InputError:
-        return InputError(f"{cfg.path}: {key}: {what}")
 
-    cam, m, ext, prior = cfg.camera, cfg.marker, cfg.extrinsics_source, cfg.prior
-    replay = cam.driver == CameraDriver.REPLAY
-    if replay and cam.replay is None:
-        raise bad("camera.replay", "missing (driver is replay)")
-    if replay and not (cam.replay.path / "recording.json").is_file():
-        raise bad("camera.replay.path", f"{cam.replay.path}: no recording there")
-    if not replay and cam.calibration is None:
-        raise bad("camera.calibration", f"missing (a camera_info YAML is needed for {cam.driver})")
+def _check_camera_and_marker(cfg: Config) -> None:
+    cam, m = cfg.camera, cfg.marker
+    if cam.driver == CameraDriver.REPLAY:
+        if cam.replay is None:
+            raise _bad(cfg, "camera.replay", "missing (driver is replay)")
+        if not (cam.replay.path / "recording.json").is_file():
+            raise _bad(cfg, "camera.replay.path", f"{cam.replay.path}: no recording there")
+    elif cam.calibration is None:
+        raise _bad(
+            cfg, "camera.calibration", f"missing (a camera_info YAML is needed for {cam.driver})"
+        )
     try:
         front_orientation(m.points, m.front)
     except ValueError as e:
-        raise bad("marker.front", f"the printed face's direction in the tool frame: {e}") from None
+        raise _bad(
+            cfg, "marker.front", f"the printed face's direction in the tool frame: {e}"
+        ) from None
     if m.mode == MarkerMode.COLOR and (p := bgr_problem(m.color_bgr, chromatic=True)):
-        raise bad("marker.color_bgr", f'{p}: use mode = "grey"')
+        raise _bad(cfg, "marker.color_bgr", f'{p}: use mode = "grey"')
+
+
+def _check_extrinsics_and_prior(cfg: Config) -> None:
+    ext, prior = cfg.extrinsics_source, cfg.prior
+    replay = cfg.camera.driver == CameraDriver.REPLAY
     if ext == ExtrinsicsSource.RECORDING and not replay:
-        raise bad("extrinsics.source", 'recording only with camera.driver = "replay"')
+        raise _bad(cfg, "extrinsics.source", 'recording only with camera.driver = "replay"')
     if ext == ExtrinsicsSource.INLINE and cfg.T_base_cam is None:
-        raise bad("extrinsics.T_base_cam", "missing (source is inline)")
+        raise _bad(cfg, "extrinsics.T_base_cam", "missing (source is inline)")
     for key in ("T_base_cam", "T_tcp_tool"):
         if ext != ExtrinsicsSource.INLINE and getattr(cfg, key) is not None:
-            raise bad(f"extrinsics.{key}", f'given, but source is "{ext}" (set source = "inline")')
+            raise _bad(
+                cfg, f"extrinsics.{key}", f'given, but source is "{ext}" (set source = "inline")'
+            )
     if prior == PriorSource.RECORDING and not replay:
-        raise bad("prior.source", 'recording only with camera.driver = "replay"')
+        raise _bad(cfg, "prior.source", 'recording only with camera.driver = "replay"')
     if prior != PriorSource.NONE and ext == ExtrinsicsSource.NONE:
-        raise bad("prior.source", f'"{prior}" needs the extrinsics (extrinsics.source is "none")')
+        raise _bad(
+            cfg, "prior.source", f'"{prior}" needs the extrinsics (extrinsics.source is "none")'
+        )
     if prior != PriorSource.NONE and ext == ExtrinsicsSource.INLINE and cfg.T_tcp_tool is None:
-        raise bad("prior.source", f'"{prior}" needs extrinsics.T_tcp_tool (the mark on the TCP)')
+        raise _bad(
+            cfg, "prior.source", f'"{prior}" needs extrinsics.T_tcp_tool (the mark on the TCP)'
+        )
     if prior == PriorSource.ROBOT and cfg.robot is None:
-        raise bad("robot", "missing section (prior.source is robot)")
-    if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
-        raise bad("zenoh.connect", "missing (client mode needs a router to connect to)")
+        raise _bad(cfg, "robot", "missing section (prior.source is robot)")
 
 
 def load(path: str | Path) -> Config:
