@@ -2,12 +2,16 @@
 
 Frames and units: camera frame x right, y down, z forward (metres); pixels with the
 centre of the top-left pixel at (0, 0). Distortion coefficients in OpenCV's order
-(k1, k2, p1, p2, k3). "Normalised" coordinates are undistorted x/z, y/z.
+(k1, k2, p1, p2, k3). "Normalised" coordinates are undistorted x/z, y/z; "ideal"
+pixels are the normalised coordinates through K, where a point would be imaged without
+distortion (straight lines stay straight there).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -50,6 +54,11 @@ class CameraModel:
         D.setflags(write=False)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "D", D)
+        # Plain floats for the per-point paths: NumPy scalars cost several times more.
+        object.__setattr__(
+            self, "_intrinsics", (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+        )
+        object.__setattr__(self, "_coefficients", tuple(float(c) for c in D))
 
     @classmethod
     def ideal(cls, f: float, width: int, height: int, name: str = "camera") -> CameraModel:
@@ -72,6 +81,15 @@ class CameraModel:
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         return np.stack([xd, yd], axis=-1)
+
+    def distort_point(self, x: float, y: float) -> tuple[float, float]:
+        """:meth:`distort` of one normalised point, in plain floats (no NumPy call)."""
+        k1, k2, p1, p2, k3 = self._coefficients
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return xd, yd
 
     def normalized_to_pixels(self, xn: ArrayLike) -> F64:
         """Normalised undistorted coordinates (..., 2) → pixels (..., 2), distortion applied."""
@@ -112,3 +130,43 @@ class CameraModel:
         xn = self.undistort(pixels)
         r = np.concatenate([xn, np.ones((*xn.shape[:-1], 1))], axis=-1)
         return r / np.linalg.norm(r, axis=-1, keepdims=True)
+
+    # ---- ideal pixels: where the detector fits its lines
+
+    def ideal_to_pixels(self, points: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
+        """Ideal (undistorted) pixels → pixels, distortion applied, for a few points in plain
+        floats: the per-frame path of the detector, which has three vertices to map.
+
+        Agrees with ``normalized_to_pixels(ideal_to_normalized(points))`` to rounding.
+        """
+        fx, fy, cx, cy = self._intrinsics
+        out = []
+        for u, v in points:
+            xd, yd = self.distort_point((u - cx) / fx, (v - cy) / fy)
+            out.append((fx * xd + cx, fy * yd + cy))
+        return out
+
+    def ideal_to_normalized(
+        self, points: Iterable[tuple[float, float]]
+    ) -> list[tuple[float, float]]:
+        """Ideal (undistorted) pixels → normalised coordinates (x/z, y/z), plain floats."""
+        fx, fy, cx, cy = self._intrinsics
+        return [((u - cx) / fx, (v - cy) / fy) for u, v in points]
+
+    @cached_property
+    def ideal_pixel_map(self) -> F64:
+        """Ideal pixel position (height·width, 2) of every pixel centre, row-major: row
+        ``v·width + u`` holds pixel (u, v) undistorted. Read-only, computed once per model
+        (the model is immutable); ~16 bytes a pixel.
+
+        Linear interpolation between neighbouring centres is within 2e-4 px of the
+        exact undistortion even at the corners of a k1 = −0.35 lens (its second
+        derivative is below 1.3e-3 px/px² there), so the detector's edge points use it
+        instead of an iterative undistortion per frame.
+        """
+        fx, fy, cx, cy = self._intrinsics
+        v, u = np.mgrid[0 : self.height, 0 : self.width]
+        xn = self.undistort(np.stack([u, v], axis=-1).reshape(-1, 2).astype(np.float64))
+        m = np.stack([fx * xn[:, 0] + cx, fy * xn[:, 1] + cy], axis=1)
+        m.setflags(write=False)
+        return m

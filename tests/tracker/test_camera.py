@@ -124,3 +124,38 @@ def test_missing_file(tmp_path):
 def test_skew_is_rejected():
     with pytest.raises(InputError, match="skew"):
         camera_info.loads(ROS_FILE.replace("812.5, 0.0, 319.2", "812.5, 0.5, 319.2"), "c.yaml")
+
+
+def test_distort_point_agrees_with_the_array_version(cam):
+    xn = np.random.default_rng(2).uniform(-0.5, 0.5, (200, 2))
+    floats = np.array([cam.distort_point(x, y) for x, y in xn.tolist()])
+    assert np.allclose(floats, cam.distort(xn), rtol=0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize("distorted", [True, False])
+def test_ideal_to_pixels_agrees_with_the_array_path(cam, distorted):
+    if not distorted:
+        cam = CameraModel(K=K, width=640, height=480)
+    ideal = np.random.default_rng(3).uniform([0, 0], [640, 480], (200, 2))
+    points = [tuple(p) for p in ideal.tolist()]
+    xn = np.array(cam.ideal_to_normalized(points))
+    assert np.allclose(xn, (ideal - K[:2, 2]) / np.diag(K)[:2], rtol=0.0, atol=1e-15)
+    px = np.array(cam.ideal_to_pixels(points))
+    assert np.allclose(px, cam.normalized_to_pixels(xn), rtol=0.0, atol=1e-10)
+    if not distorted:
+        assert np.allclose(px, ideal, rtol=0.0, atol=1e-10)
+
+
+def test_ideal_pixel_map_undistorts_every_pixel_once():
+    small = CameraModel(K=K * [[0.1], [0.1], [1]], D=D, width=64, height=48)
+    m = small.ideal_pixel_map
+    assert m.shape == (48 * 64, 2) and not m.flags.writeable
+    assert small.ideal_pixel_map is m  # cached: the model is immutable
+    v, u = 17, 40  # row v·width + u is pixel (u, v)
+    xn = small.undistort([[u, v]])[0]
+    expected = small.K[:2, :2] @ xn + small.K[:2, 2]
+    assert np.allclose(m[v * 64 + u], expected, rtol=0.0, atol=1e-12)
+    # and back: the map's ideal pixels distort onto the pixel grid
+    back = np.array(small.ideal_to_pixels([tuple(p) for p in m.tolist()]))
+    grid = np.stack(np.meshgrid(np.arange(64), np.arange(48)), axis=-1).reshape(-1, 2)
+    assert np.abs(back - grid).max() < 1e-9
