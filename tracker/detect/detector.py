@@ -1,0 +1,300 @@
+"""The triangle detector: acquisition, then tracking through the subpixel edge pass.
+
+With a previous detection, the lines are predicted (constant velocity of the vertices)
+and only scan lines near them are read: the cost is set by the mark's size, not the
+image's. Without one, acquisition (:mod:`tracker.detect.acquire`) finds candidates to
+±½ px. Either way the edge pass (:mod:`tracker.detect.edges`) fits the three edges to
+hundredths of a pixel, its lines meet in the vertices, and the result is validated.
+
+Coordinates are pixels, OpenCV's convention (pixel centres at integers). Vertices are
+labelled P0 (apex: the vertex opposite the base of the configured geometry), P1, P2 in
+the order that gives a front view of the configured points a positive image orientation.
+A frame gives no detection — not a wrong one — when the mark is partly outside the image,
+occluded, too small, too blurred, or when two candidates are equally good.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from tracker.camera import CameraModel
+from tracker.detect import acquire
+from tracker.detect.config import DetectorConfig
+from tracker.detect.edges import EdgeFit, corners_ok, fit_edges
+from tracker.detect.labels import Labeller
+from tracker.detect.lines import lines_from_vertices, vertices_from_lines
+from tracker.detect.score import MarkScore
+
+F64 = NDArray[np.float64]
+
+#: The coarse acquisition mask must be at least this many coarse pixels each way.
+_MIN_COARSE_PX = 4
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One triangle found in one frame.
+
+    vertices: (3, 2) pixels, rows P0 (apex), P1, P2.
+    residuals: (3,) RMS distance of edge points to their line (px; undistorted px when the
+    detector has a lens model), edge i opposite Pi.
+    n_points: (3,) edge points used per edge. edge_width: (3,) 10–90 % width (px).
+    contrast: mark − plate score. score: 0–1. tracked: found from the previous frame's
+    prediction (else full-frame acquisition). label_margin: how much better the chosen
+    labelling fits the configured shape than the next (0 = any labelling fits).
+    """
+
+    vertices: F64
+    residuals: F64
+    n_points: NDArray[np.int64]
+    edge_width: F64
+    contrast: float
+    score: float
+    tracked: bool
+    label_margin: float
+    #: (3, 3) a x + b y + c = 0, (a, b) unit, inside > 0 (undistorted px with a lens model)
+    lines: F64 = field(repr=False)
+    #: (3, 2) undistorted normalised coordinates (x/z, y/z) of the vertices, when the
+    #: detector has a camera model; P3P takes these.
+    normalized: F64 | None = None
+
+
+class TriangleDetector:
+    """Finds the tool triangle; keeps the last detection to track it in the next frame.
+
+    Not thread-safe: one instance per camera stream.
+    """
+
+    def __init__(
+        self, config: DetectorConfig | None = None, camera: CameraModel | None = None
+    ) -> None:
+        """camera: with lens distortion, edge points are undistorted before the line fits
+        (edges are straight only in the undistorted image), and detections carry
+        normalised vertex coordinates. Raises ValueError for a colour-mode mark colour
+        too close to grey."""
+        self.config = cfg = config or DetectorConfig()
+        self.camera = camera
+        self._score = MarkScore(cfg)
+        self._labeller = Labeller(cfg.model_points, cfg.front)
+        # Built now, not in the first frame (and shared by detectors of the same model).
+        self._ideal_map = (
+            camera.ideal_pixel_map if camera is not None and camera.has_distortion else None
+        )
+        self._last: Detection | None = None
+        self._prev_vertices: F64 | None = None
+        self._last_t: int | None = None
+        self._prev_t: int | None = None
+
+    def reset(self) -> None:
+        """Forget the track: the next frame is acquired afresh."""
+        self._last = self._prev_vertices = None
+        self._last_t = self._prev_t = None
+
+    def relabel(self, shift: int) -> None:
+        """Rotate the tracked labels by ``shift`` (new Pi = old P(i + shift)): when the
+        pose stage finds, from a prior, that the acquisition labelled the mark wrongly."""
+        if self._last is None or shift % 3 == 0:
+            return
+        order = [(i + shift) % 3 for i in range(3)]
+        d = self._last
+        self._last = replace(
+            d,
+            vertices=d.vertices[order],
+            residuals=d.residuals[order],
+            n_points=d.n_points[order],
+            edge_width=d.edge_width[order],
+            lines=d.lines[order],
+            normalized=None if d.normalized is None else d.normalized[order],
+            label_margin=math.inf,
+        )
+        if self._prev_vertices is not None:
+            self._prev_vertices = self._prev_vertices[order]
+
+    def detect(self, image: NDArray, t_ns: int | None = None) -> Detection | None:
+        """Detect in one frame (H, W, 3) BGR or (H, W) grey uint8; None if not found.
+
+        t_ns: the frame's capture time (ns), for the prediction of a late or early frame;
+        without it frames are taken as evenly spaced. Never raises for a bad image: wrong
+        shapes or types give None.
+        """
+        img = self._check(image)
+        if img is None:
+            self.reset()
+            return None
+        det = None
+        if self._last is not None:
+            det = self._refine(img, self._predict(t_ns), tracked=True)
+        if det is None:
+            det = self._acquire(img)
+        if det is None:
+            self.reset()
+            return None
+        self._prev_vertices = None if self._last is None else self._last.vertices
+        self._prev_t, self._last_t = self._last_t, t_ns
+        self._last = det
+        return det
+
+    # ---------------------------------------------------------------- internals
+
+    def _check(self, image: object) -> NDArray | None:
+        """The image to work on, (H, W, 3) BGR in colour mode or (H, W) grey, or None if
+        it is not a usable uint8 frame (of this camera's size, when there is one)."""
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            return None
+        cfg = self.config
+        if image.ndim not in (2, 3) or min(image.shape[:2]) < max(
+            2 * cfg.min_side_px, _MIN_COARSE_PX * cfg.acquire_scale
+        ):
+            return None
+        if image.ndim == 3 and image.shape[2] in (3, 4):
+            img = image[:, :, :3]
+            if cfg.mode == "grey":
+                img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY)
+        elif image.ndim == 2:
+            if cfg.mode == "color":
+                return None  # colour mark, mono image: nothing to find
+            img = image
+        else:
+            return None
+        if self.camera is not None and img.shape[:2] != (self.camera.height, self.camera.width):
+            return None  # not the image this camera model describes
+        return img
+
+    def _predict(self, t_ns: int | None) -> F64:
+        """The vertices (3, 2) expected in the frame at t_ns: constant velocity from the
+        last two detections, over the ratio of frame intervals when times are known."""
+        v = self._last.vertices
+        if self._prev_vertices is None:
+            return v
+        f = 1.0
+        if t_ns is not None and self._last_t is not None and self._prev_t is not None:
+            dt_prev = self._last_t - self._prev_t
+            if dt_prev > 0:
+                f = min(self.config.max_extrapolation, max(0.0, (t_ns - self._last_t) / dt_prev))
+        return v + f * (v - self._prev_vertices)
+
+    def _acquire(self, img: NDArray) -> Detection | None:
+        """Full-frame search: the best refined candidate, unless another is nearly as good."""
+        cfg = self.config
+        found = []
+        for box in acquire.candidate_boxes(img, self._score, cfg):
+            v0 = acquire.scan_triangle(img, box, self._score, cfg)
+            if v0 is None:
+                continue
+            det = self._refine(img, v0, tracked=False)
+            if det is not None:
+                found.append(det)
+        if not found:
+            return None
+        found.sort(key=lambda d: -d.score)
+        if len(found) > 1 and found[1].score >= cfg.ambiguity_ratio * found[0].score:
+            return None  # two equally good triangles: refuse to guess
+        return found[0]
+
+    def _refine(self, img: NDArray, vertices: F64, tracked: bool) -> Detection | None:
+        """Fit the three edges near the triangle ``vertices`` (3, 2), image px; validate."""
+        cfg = self.config
+        H, W = img.shape[:2]
+        v = [(float(x), float(y)) for x, y in vertices]
+        m = cfg.border_px + cfg.window_px + 1
+        for x, y in v:
+            if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
+                return None  # partly outside the image (or about to be), or not finite
+        L = lines_from_vertices(v)
+        if L is None:
+            return None
+        lens = self._ideal_map is not None
+        for _ in range(cfg.max_passes):
+            result = fit_edges(img, L, v, cfg, self._score, self._ideal_map)
+            if result is None:
+                return None
+            L_fit, fit = result  # in ideal pixels when there is a lens model
+            v_ideal = vertices_from_lines(L_fit)
+            if v_ideal is None:
+                return None
+            v_new = self.camera.ideal_to_pixels(v_ideal) if lens else v_ideal
+            moved = max(
+                max(abs(p[0] - q[0]), abs(p[1] - q[1])) for p, q in zip(v, v_new, strict=True)
+            )
+            v = v_new
+            L = lines_from_vertices(v) if lens else L_fit  # scan windows follow the chords
+            if L is None:
+                return None
+            if moved < cfg.rescan_px:
+                break
+        if not corners_ok(img, v, fit, self._score, cfg):
+            return None
+        normalized = None
+        if self.camera is not None:
+            normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
+        return self._validate(np.array(v), np.array(L_fit), fit, tracked, H, W, normalized)
+
+    def _validate(
+        self,
+        v: F64,
+        L: F64,
+        fit: EdgeFit,
+        tracked: bool,
+        H: int,
+        W: int,
+        normalized: F64 | None,
+    ) -> Detection | None:
+        """Reject what is not a clean, whole, sharp triangle; label; score.
+
+        v: (3, 2) vertices, image px; L: (3, 3) their lines; normalized: (3, 2) or None.
+        """
+        cfg = self.config
+        m = cfg.border_px
+        if (
+            v[:, 0].min() < m
+            or v[:, 1].min() < m
+            or v[:, 0].max() > W - 1 - m
+            or v[:, 1].max() > H - 1 - m
+        ):
+            return None
+        (x0, y0), (x1, y1), (x2, y2) = v.tolist()
+        sides = (
+            math.hypot(x2 - x1, y2 - y1),
+            math.hypot(x0 - x2, y0 - y2),
+            math.hypot(x1 - x0, y1 - y0),
+        )
+        coverage, rms, width = fit.coverage.tolist(), fit.rms.tolist(), fit.width.tolist()
+        contrast = fit.contrast.tolist()
+        if (
+            min(sides) < cfg.min_side_px
+            or min(coverage) < cfg.min_coverage  # part of an edge missing: occluded, cut
+            or max(rms) > cfg.max_residual_px
+            or max(width) > cfg.max_edge_width_px  # blurred beyond use
+            or min(contrast) <= 0
+            or min(contrast) < cfg.min_contrast_ratio * max(contrast)
+        ):
+            return None
+        plate = fit.plate.tolist()
+        if min(plate) < cfg.plate_consistency * max(plate):
+            return None  # something other than the plate beside one of the edges
+        if tracked:
+            margin = self._last.label_margin if self._last is not None else math.inf
+        else:
+            labelling = self._labeller.label(v)
+            if labelling.mirrored:
+                return None
+            order = labelling.order
+            margin = labelling.margin
+            v, L, fit = v[order], L[order], fit.reordered(order)
+            if normalized is not None:
+                normalized = normalized[order]
+        score = (
+            max(0.0, min(1.0, min(coverage)))
+            * math.exp(-max(rms) / cfg.score_rms_px)
+            * math.exp(-max(0.0, max(width) - cfg.sharp_width_px) / cfg.score_width_px)
+        )
+        return Detection(
+            vertices=v, residuals=fit.rms, n_points=fit.n, edge_width=fit.width,
+            contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
+            label_margin=float(margin), lines=L, normalized=normalized,
+        )  # fmt: skip

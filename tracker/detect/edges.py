@@ -1,0 +1,383 @@
+"""The subpixel edge pass: edge points of the three edges near the current lines, their
+line fits, and the check that the three corners are really there.
+
+Each edge is read along the scan lines — image columns or rows, whichever is nearer the
+edge's normal, so near-vertical edges are as exact as horizontal ones — that cross it
+away from the vertices, in a window of ±window_px around its current line. Along each
+scan line the score crosses the level halfway between plate and mark, both measured
+beside that edge (so gradients in the light do not bias it); the linear interpolation
+of that crossing is the edge point. Total least squares with one round of outlier
+rejection fits each edge's points.
+
+The per-edge set-up is plain float arithmetic (three edges do not pay for NumPy's call
+overhead); NumPy does the pixel reads and the crossings, all edges at once. Pixels and
+lines are in image pixels, except the edge points and so the fitted lines when there is
+a lens model: those are ideal (undistorted) pixels, where edges are straight.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tracker.detect.config import WINDOW_PX_RANGE, DetectorConfig
+from tracker.detect.lines import Line, Point, point_moments, tls_lines
+from tracker.detect.score import MarkScore
+
+F64 = NDArray[np.float64]
+
+# ---- level samples: the plate's and the mark's score beside each edge
+_EDGES = 3
+_SIDES = 2  # inside (the mark), outside (the plate)
+#: Samples per edge and side, spread over the middle half of the edge, clear of the
+#: corners' blur.
+_LEVEL_SAMPLES = 7
+_LEVEL_T = np.linspace(0.25, 0.75, _LEVEL_SAMPLES)[None, :]
+#: Level samples, read first in the pass's one pixel gather: 3 × 2 × 7 = 42.
+_N_LEVEL = _EDGES * _SIDES * _LEVEL_SAMPLES
+#: On a small mark the mark's samples go no deeper than this fraction of the inradius,
+#: so that they stay clear of the other two edges.
+_MARK_DEPTH_OF_INRADIUS = 0.6
+
+# ---- scan lines
+#: Scan offsets −w … w of each window width.
+_OFFSETS = {w: np.arange(-w, w + 1) for w in range(WINDOW_PX_RANGE[0], WINDOW_PX_RANGE[1] + 1)}
+#: Floor of sin φ in the vertex keep-out (w + 1) / sin φ: a sharper corner than 11.5°
+#: would keep the whole edge out.
+_MIN_SIN_CORNER = 0.2
+#: Fewest scan lines an edge may have.
+_MIN_SCAN_LINES = 3
+#: Fewest points per edge for a line fit with an outlier round.
+_MIN_EDGE_POINTS = 4
+#: A linear ramp rises from 10 % to 90 % over 0.8 of its length.
+_RAMP_10_90 = 0.8
+
+# ---- corners
+#: Floor of sin(half the corner angle): a needle corner's sample would run far inside.
+_MIN_SIN_HALF = 0.1
+#: The corner's mark sample is at most this fraction of the way to the centroid.
+_MAX_CORNER_DEPTH = 0.45
+
+
+class EdgeScan(NamedTuple):
+    """How one edge is read: consecutive parallel scan lines across it.
+
+    A scan line is an image column (``columns``: the edge is nearer horizontal, the
+    position along the line is y) or row (position x); line k of an edge is column or
+    row ``first + k``.
+    """
+
+    columns: bool
+    first: int  #: the first scan line's column (x) or row (y) index
+    count: int  #: scan lines
+    a: float  #: the edge's current line a x + b y + c = 0, (a, b) unit, inside > 0
+    b: float
+    c: float
+    inward: float  #: +1 if the inside is towards larger position along the scan, else −1
+    cos: float  #: |cosine| of scan line and normal: 1 px along the scan is cos px across
+
+
+@dataclass(frozen=True)
+class EdgeFit:
+    """What the edge pass measured; each (3,), edge i opposite vertex i."""
+
+    #: Edge points kept for the line fit.
+    n: NDArray[np.int64]
+    #: RMS distance of the kept points to their line, px (ideal px with a lens model).
+    rms: F64
+    #: 10–90 % width of the edge's ramp across it, px (inf: no slope).
+    width: F64
+    #: Kept points per scan line, 0–1.
+    coverage: F64
+    #: Mark − plate score beside the edge (> 0), BGR levels.
+    contrast: F64
+    #: The crossing level: halfway between the mark's and the plate's score.
+    level: F64
+    #: Brightness of the plate beside the edge: mean B + G + R (grey: the grey level).
+    plate: F64
+
+    def reordered(self, order: Sequence[int]) -> EdgeFit:
+        """The same fit with edge i taken from edge order[i]."""
+        return EdgeFit(*(getattr(self, f.name)[order] for f in fields(self)))
+
+
+def fit_edges(
+    img: NDArray,
+    L: Sequence[Line],
+    v: Sequence[Point],
+    config: DetectorConfig,
+    score: MarkScore,
+    ideal_map: F64 | None = None,
+) -> tuple[list[Line], EdgeFit] | None:
+    """Edge points of all three edges in one vectorised pass, then one TLS fit per edge.
+
+    img: (H, W, 3) BGR or (H, W) grey uint8; L: three (a, b, c) lines, inside positive,
+    and v: three (x, y) vertices, the current triangle in image px; ideal_map: the
+    camera's ideal pixel map (height·width, 2) when it has distortion. Returns the three
+    fitted lines (ideal px with a lens model, else image px), oriented like L, and what
+    was measured; None when an edge is not there or the window leaves the image.
+    """
+    H, W = img.shape[:2]
+    w = config.window_px
+    sides = [
+        math.hypot(v[(i + 2) % 3][0] - v[(i + 1) % 3][0], v[(i + 2) % 3][1] - v[(i + 1) % 3][1])
+        for i in range(3)
+    ]
+    plan = _plan(L, v, sides, W, H, config)
+    if plan is None:
+        return None
+    area2 = abs(
+        (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0])
+    )
+    # twice the area over the perimeter: the inradius
+    mark_depth = min(config.level_offset_px, _MARK_DEPTH_OF_INRADIUS * area2 / sum(sides))
+    level_index = _level_pixels(L, v, mark_depth, config.level_offset_px, W, H)
+    if level_index is None:
+        return None
+
+    # Scan lines of all three edges, one row per scan line: pixel (row, col) is read at
+    # flat index pos·stride_pos + k·stride_k, k the scan line's own coordinate (its column
+    # or row) and pos the position along it (row or column).
+    counts = [s.count for s in plan]
+    n = sum(counts)
+    scan_coef, first = [], []
+    o = 0
+    for s in plan:
+        # The line's position along the scan is −(A k + C) / B: y(x) on columns, x(y) on
+        # rows. Per scan line: A, B, C, stride_pos, stride_k.
+        scan_coef.append((s.a, s.b, s.c, W, 1.0) if s.columns else (s.b, s.a, s.c, 1.0, W))
+        first.append(s.first - o)
+        o += s.count
+    coef = np.repeat(np.array(scan_coef), counts, axis=0).T  # (5, n)
+    k = np.arange(n, dtype=np.float64) + np.repeat(np.array(first, dtype=np.float64), counts)
+    pos = np.rint(-(coef[0] * k + coef[2]) / coef[1])[:, None] + _OFFSETS[w]  # (n, 2w + 1)
+    index = (pos * coef[3][:, None] + (k * coef[4])[:, None]).astype(np.int64)
+
+    pix = np.take(img.reshape(H * W, -1), np.concatenate([level_index, index.ravel()]), axis=0)
+    pix = pix.squeeze()
+    scores = score.of(pix)
+    by_side = (_EDGES, _SIDES, _LEVEL_SAMPLES)
+    levels = scores[:_N_LEVEL].reshape(by_side).sum(axis=2) * (1.0 / _LEVEL_SAMPLES)
+    # Brightness of the plate beside each edge: the same plate all round, unless one
+    # "edge" is really an occluder's.
+    bright = pix[:_N_LEVEL].sum(axis=1) if pix.ndim == 2 else pix[:_N_LEVEL]
+    plate = bright.reshape(by_side)[:, 1].sum(axis=1) * (1.0 / _LEVEL_SAMPLES)
+    mark, plate_score = levels[:, 0], levels[:, 1]
+    contrast = mark - plate_score
+    if min(contrast.tolist()) <= 0.0:
+        return None  # the mark must score above its plate beside every edge
+    level = 0.5 * (mark + plate_score)
+
+    # Signed so that inside is positive and the level 0: per edge the sign, level·sign,
+    # the edge's index and its cos, repeated onto its scan lines (contrast > 0: the
+    # sign is the scan direction's).
+    sign = np.array([s.inward for s in plan])
+    per_edge = np.stack([sign, level * sign, np.arange(float(_EDGES)), [s.cos for s in plan]])
+    per_line = np.repeat(per_edge, counts, axis=1)  # (4, n)
+    K = 2 * w + 1
+    d = scores[_N_LEVEL:].reshape(n, K) * per_line[0][:, None] - per_line[1][:, None]
+    # First crossing from outside (d < 0) to inside (d ≥ 0) along each scan line.
+    cross = (d[:, :-1] < 0) & (d[:, 1:] >= 0)
+    j = np.argmax(cross, axis=1)
+    hit = np.flatnonzero(cross.ravel()[np.arange(n) * (K - 1) + j])  # lines with a crossing
+    j = j[hit]
+    before = hit * K + j  # flat index of each crossing's sample before the level
+    d0, d1 = np.take(d, before), np.take(d, before + 1)
+    frac = d0 / (d0 - d1)
+    edge = per_line[2, hit].astype(np.int64)
+    # Score per px across the edge: a scan line is within 45° of the normal (cos ≥ 0.7).
+    slope = (d1 - d0) / per_line[3, hit]
+    if ideal_map is not None:
+        # Undistort by the dense map: each point lies between two pixel centres on its
+        # scan line, so one linear interpolation along that line is enough.
+        i0 = np.take(index, before)
+        step = coef[3][hit].astype(np.int64)  # the next pixel along the scan line
+        p0, p1 = ideal_map[i0], ideal_map[i0 + step]
+        ideal = p0 + frac[:, None] * (p1 - p0)
+        x, y = ideal[:, 0], ideal[:, 1]
+    else:
+        along = np.take(pos, before) + frac  # position along the scan line
+        at = k[hit]  # the scan line's own coordinate
+        on_column = coef[3][hit] != 1.0
+        x = np.where(on_column, at, along)
+        y = np.where(on_column, along, at)
+    return _fit_three(x, y, edge, np.asarray(counts), L, slope, contrast, level, plate, config)
+
+
+def _plan(
+    L: Sequence[Line],
+    v: Sequence[Point],
+    sides: list[float],
+    W: int,
+    H: int,
+    config: DetectorConfig,
+) -> list[EdgeScan] | None:
+    """The scan lines of each edge (side i opposite vertex i, length sides[i] px), or None
+    if an edge has too few clear of its vertices or its window would leave the image."""
+    w = config.window_px
+    plan = []
+    for i in range(3):
+        a, b, c = L[i]
+        p, q = v[(i + 1) % 3], v[(i + 2) % 3]
+        columns = abs(b) >= abs(a)  # edge more horizontal than vertical: scan columns
+        lo, hi = (p[0], q[0]) if columns else (p[1], q[1])
+        if lo > hi:
+            lo, hi = hi, lo
+        # Keep the window off the neighbouring edges: near a vertex of interior angle
+        # φ they are within w px of this edge for (w + 1) / sin φ px along it.
+        ux, uy = (q[0] - p[0]) / sides[i], (q[1] - p[1]) / sides[i]
+        clear = config.vertex_clearance_px
+        for j in ((i + 1) % 3, (i + 2) % 3):
+            ox, oy = v[j][0] - v[i][0], v[j][1] - v[i][1]
+            sin_phi = abs(ux * oy - uy * ox) / math.hypot(ox, oy)
+            clear = max(clear, (w + 1) / max(sin_phi, _MIN_SIN_CORNER))
+        clear *= (hi - lo) / sides[i]  # along the edge → along the scan axis
+        start, stop = math.ceil(lo + clear), math.floor(hi - clear)
+        if stop - start + 1 < _MIN_SCAN_LINES:
+            return None
+        # The window must stay in the image: its ends are at the line's extremes.
+        A, B = (a, b) if columns else (b, a)
+        ends = (-(A * start + c) / B, -(A * stop + c) / B)
+        if round(min(ends)) - w < 0 or round(max(ends)) + w >= (H if columns else W):
+            return None
+        inward = (1.0 if b > 0 else -1.0) if columns else (1.0 if a > 0 else -1.0)
+        cos = abs(b) if columns else abs(a)
+        plan.append(EdgeScan(columns, start, stop - start + 1, a, b, c, inward, cos))
+    return plan
+
+
+def _level_pixels(
+    L: Sequence[Line],
+    v: Sequence[Point],
+    mark_depth: float,
+    plate_offset: float,
+    W: int,
+    H: int,
+) -> NDArray[np.int64] | None:
+    """Flat pixel indices (42,) of the level samples, in (edge, side: mark then plate,
+    sample along the edge) order: mark_depth px inside and plate_offset px outside each
+    edge. None if one is outside the image."""
+    # Per edge: base point p, direction q − p, inward normal (a, b).
+    G = np.array(
+        [
+            (
+                v[(i + 1) % 3][0],
+                v[(i + 1) % 3][1],
+                v[(i + 2) % 3][0] - v[(i + 1) % 3][0],
+                v[(i + 2) % 3][1] - v[(i + 1) % 3][1],
+                L[i][0],
+                L[i][1],
+            )
+            for i in range(3)
+        ]
+    )
+    # (edge, x/y, side, sample)
+    pts = np.rint(
+        G[:, 0:2, None, None]
+        + G[:, 2:4, None, None] * _LEVEL_T[:, None, :]
+        + G[:, 4:6, None, None] * np.array([mark_depth, -plate_offset])[:, None]
+    )
+    if pts.min() < 0 or pts[:, 0].max() >= W or pts[:, 1].max() >= H:
+        return None
+    return (pts[:, 1] * W + pts[:, 0]).astype(np.int64).ravel()
+
+
+def _fit_three(
+    x: F64,
+    y: F64,
+    edge: NDArray[np.int64],
+    n_lines: NDArray[np.int64],
+    L_ref: Sequence[Line],
+    slope: F64,
+    contrast: F64,
+    level: F64,
+    plate: F64,
+    config: DetectorConfig,
+) -> tuple[list[Line], EdgeFit] | None:
+    """Fit lines 0, 1, 2 to their points (x, y) (N,), sorted by edge id ``edge``, with
+    one round of outlier rejection; n_lines: (3,) scan lines per edge; slope: (N,)
+    score per px across the edge at each point. Lines come oriented like L_ref."""
+    n = np.bincount(edge, minlength=3).tolist()
+    least = config.min_hit_fraction
+    if any(c < max(_MIN_EDGE_POINTS, least * m) for c, m in zip(n, n_lines.tolist(), strict=True)):
+        return None
+    starts = np.array([0, n[0], n[0] + n[1]])  # each edge's points are together
+    moments = point_moments(x, y)
+    fitted = tls_lines(np.add.reduceat(moments, starts, axis=1))
+    if fitted is None:
+        return None
+    lines, rms = fitted
+    res = np.abs(lines[edge, 0] * x + lines[edge, 1] * y + lines[edge, 2])
+    keep = res <= np.maximum(config.outlier_rms * rms, config.min_outlier_px)[edge]
+    kept = np.bincount(edge, keep, 3)
+    if min(kept.tolist()) < _MIN_EDGE_POINTS:
+        return None
+    if not keep.all():
+        fitted = tls_lines(np.add.reduceat(moments * keep, starts, axis=1))
+        if fitted is None:
+            return None
+        lines, rms = fitted
+    out = []
+    for i, (a, b, c) in enumerate(lines.tolist()):
+        if a * L_ref[i][0] + b * L_ref[i][1] < 0:
+            a, b, c = -a, -b, -c
+        out.append((a, b, c))
+    # Edge width from the mean slope at the crossings, as if the ramp were linear.
+    mean_slope = (np.bincount(edge, slope * keep, 3) / np.maximum(kept, 1)).tolist()
+    width = np.array(
+        [
+            _RAMP_10_90 * abs(c) / s if s > 0 else math.inf
+            for c, s in zip(contrast.tolist(), mean_slope, strict=True)
+        ]
+    )
+    fit = EdgeFit(
+        n=kept.astype(np.int64),
+        rms=rms,
+        width=width,
+        coverage=kept / np.maximum(n_lines, 1),
+        contrast=contrast,
+        level=level,
+        plate=plate,
+    )
+    return out, fit
+
+
+def corners_ok(
+    img: NDArray, v: Sequence[Point], fit: EdgeFit, score: MarkScore, config: DetectorConfig
+) -> bool:
+    """Whether each corner of the fitted triangle v (three (x, y), image px) is really
+    there: mark just inside it, plate just beyond it. An occluder that cuts a corner
+    leaves three good lines (two edges and its own) but an empty corner."""
+    H, W = img.shape[:2]
+    gx, gy = (v[0][0] + v[1][0] + v[2][0]) / 3.0, (v[0][1] + v[1][1] + v[2][1]) / 3.0
+    level, contrast = sum(fit.level.tolist()) / 3.0, sum(fit.contrast.tolist()) / 3.0
+    rows, cols = [], []  # per corner: its mark sample, then its plate sample
+    for i in range(3):
+        px, py = v[i]
+        dx, dy = gx - px, gy - py  # towards the centroid: inside the corner
+        dist = math.hypot(dx, dy)
+        # Half the interior angle at this vertex, from the two adjacent edges.
+        a = v[(i + 1) % 3][0] - px, v[(i + 1) % 3][1] - py
+        b = v[(i + 2) % 3][0] - px, v[(i + 2) % 3][1] - py
+        cosang = (a[0] * b[0] + a[1] * b[1]) / (math.hypot(*a) * math.hypot(*b))
+        half = 0.5 * math.acos(max(-1.0, min(1.0, cosang)))
+        # corner_inset_px off both edges on the bisector (the centroid is near it), and
+        # short of the centroid
+        depth = min(
+            config.corner_inset_px / max(math.sin(half), _MIN_SIN_HALF), _MAX_CORNER_DEPTH * dist
+        )
+        for t in (depth, -config.corner_outset_px):
+            qx, qy = round(px + t * dx / dist), round(py + t * dy / dist)
+            if not (0 <= qx < W and 0 <= qy < H):
+                return False
+            rows.append(qy)
+            cols.append(qx)
+    s = (score.of(img[rows, cols]) - level) / contrast  # mark +½, plate −½
+    inside, beyond = s[0::2], s[1::2]
+    m = config.corner_margin
+    return bool(inside.min() > m and beyond.max() < -m)
