@@ -202,7 +202,9 @@ def test_uniform_images_and_blocks_give_nothing():
         np.tile(np.array(rd.MARK_BGR, np.uint8), (480, 640, 1)),  # all mark
     ):
         assert det.detect(img) is None
-    blocks = np.kron(np.random.default_rng(0).integers(0, 2, (12, 16)), np.ones((40, 40)))
-    img = np.where(blocks[..., None] > 0, np.array(rd.MARK_BGR, np.uint8), 128).astype(np.uint8)
-    d = det.detect(img)
-    assert d is None or np.all(np.isfinite(d.vertices))
+    # Random blocks of mark colour: straight edges and right angles everywhere, no triangle.
+    for seed, size in ((0, 40), (1, 40), (2, 16), (3, 80)):
+        grid = np.random.default_rng(seed).integers(0, 2, (480 // size, 640 // size))
+        blocks = np.kron(grid, np.ones((size, size)))
+        img = np.where(blocks[..., None] > 0, np.array(rd.MARK_BGR, np.uint8), 128)
+        assert det.detect(img.astype(np.uint8)) is None, (seed, size)
