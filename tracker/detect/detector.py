@@ -32,7 +32,9 @@ from tracker.detect.score import MarkScore
 
 F64 = NDArray[np.float64]
 
-#: The coarse acquisition mask must be at least this many coarse pixels each way.
+#: A usable image is at least this many smallest marks across, each way ...
+_MIN_IMAGE_OF_SIDE = 2
+#: ... and its coarse acquisition mask at least this many coarse pixels.
 _MIN_COARSE_PX = 4
 
 
@@ -148,7 +150,7 @@ class TriangleDetector:
             return None
         cfg = self.config
         if image.ndim not in (2, 3) or min(image.shape[:2]) < max(
-            2 * cfg.min_side_px, _MIN_COARSE_PX * cfg.acquire_scale
+            _MIN_IMAGE_OF_SIDE * cfg.min_side_px, _MIN_COARSE_PX * cfg.acquire_scale
         ):
             return None
         if image.ndim == 3 and image.shape[2] in (3, 4):

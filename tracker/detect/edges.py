@@ -167,11 +167,11 @@ def fit_edges(
     # "edge" is really an occluder's.
     bright = pix[:_N_LEVEL].sum(axis=1) if pix.ndim == 2 else pix[:_N_LEVEL]
     plate = bright.reshape(by_side)[:, 1].sum(axis=1) * (1.0 / _LEVEL_SAMPLES)
-    mark, plate_score = levels[:, 0], levels[:, 1]
-    contrast = mark - plate_score
+    mark_score, plate_score = levels[:, 0], levels[:, 1]
+    contrast = mark_score - plate_score
     if min(contrast.tolist()) <= 0.0:
         return None  # the mark must score above its plate beside every edge
-    level = 0.5 * (mark + plate_score)
+    level = 0.5 * (mark_score + plate_score)
 
     # Signed so that inside is positive and the level 0: per edge the sign, level·sign,
     # the edge's index and its cos, repeated onto its scan lines (contrast > 0: the
@@ -263,7 +263,7 @@ def _level_pixels(
     sample along the edge) order: mark_depth px inside and plate_offset px outside each
     edge. None if one is outside the image."""
     # Per edge: base point p, direction q − p, inward normal (a, b).
-    G = np.array(
+    geometry = np.array(
         [
             (
                 v[(i + 1) % 3][0],
@@ -278,9 +278,9 @@ def _level_pixels(
     )
     # (edge, x/y, side, sample)
     pts = np.rint(
-        G[:, 0:2, None, None]
-        + G[:, 2:4, None, None] * _LEVEL_T[:, None, :]
-        + G[:, 4:6, None, None] * np.array([mark_depth, -plate_offset])[:, None]
+        geometry[:, 0:2, None, None]
+        + geometry[:, 2:4, None, None] * _LEVEL_T[:, None, :]
+        + geometry[:, 4:6, None, None] * np.array([mark_depth, -plate_offset])[:, None]
     )
     if pts.min() < 0 or pts[:, 0].max() >= W or pts[:, 1].max() >= H:
         return None
