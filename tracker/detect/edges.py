@@ -33,6 +33,7 @@ F64 = NDArray[np.float64]
 
 # ---- level samples: the plate's and the mark's score beside each edge
 _EDGES = 3
+_EDGE_IDS = np.arange(float(_EDGES))
 _SIDES = 2  # inside (the mark), outside (the plate)
 #: Samples per edge and side, spread over the middle half of the edge, clear of the
 #: corners' blur.
@@ -177,7 +178,7 @@ def fit_edges(
     # the edge's index and its cos, repeated onto its scan lines (contrast > 0: the
     # sign is the scan direction's).
     sign = np.array([s.inward for s in plan])
-    per_edge = np.stack([sign, level * sign, np.arange(float(_EDGES)), [s.cos for s in plan]])
+    per_edge = np.stack([sign, level * sign, _EDGE_IDS, [s.cos for s in plan]])
     per_line = np.repeat(per_edge, counts, axis=1)  # (4, n)
     K = 2 * w + 1
     d = scores[_N_LEVEL:].reshape(n, K) * per_line[0][:, None] - per_line[1][:, None]
@@ -206,7 +207,7 @@ def fit_edges(
         on_column = coef[3][hit] != 1.0
         x = np.where(on_column, at, along)
         y = np.where(on_column, along, at)
-    return _fit_three(x, y, edge, np.asarray(counts), L, slope, contrast, level, plate, config)
+    return _fit_three(x, y, edge, counts, L, slope, contrast, level, plate, config)
 
 
 def _plan(
@@ -291,7 +292,7 @@ def _fit_three(
     x: F64,
     y: F64,
     edge: NDArray[np.int64],
-    n_lines: NDArray[np.int64],
+    counts: list[int],
     L_ref: Sequence[Line],
     slope: F64,
     contrast: F64,
@@ -300,11 +301,11 @@ def _fit_three(
     config: DetectorConfig,
 ) -> tuple[list[Line], EdgeFit] | None:
     """Fit lines 0, 1, 2 to their points (x, y) (N,), sorted by edge id ``edge``, with
-    one round of outlier rejection; n_lines: (3,) scan lines per edge; slope: (N,)
+    one round of outlier rejection; counts: scan lines per edge (≥ 3); slope: (N,)
     score per px across the edge at each point. Lines come oriented like L_ref."""
     n = np.bincount(edge, minlength=3).tolist()
     least = config.min_hit_fraction
-    if any(c < max(_MIN_EDGE_POINTS, least * m) for c, m in zip(n, n_lines.tolist(), strict=True)):
+    if any(c < max(_MIN_EDGE_POINTS, least * m) for c, m in zip(n, counts, strict=True)):
         return None
     starts = np.array([0, n[0], n[0] + n[1]])  # each edge's points are together
     moments = point_moments(x, y)
@@ -328,22 +329,15 @@ def _fit_three(
             a, b, c = -a, -b, -c
         out.append((a, b, c))
     # Edge width from the mean slope at the crossings, as if the ramp were linear.
-    mean_slope = (np.bincount(edge, slope * keep, 3) / np.maximum(kept, 1)).tolist()
+    mean_slope = (np.bincount(edge, slope * keep, 3) / kept).tolist()  # kept ≥ 4
     width = np.array(
         [
             _RAMP_10_90 * abs(c) / s if s > 0 else math.inf
             for c, s in zip(contrast.tolist(), mean_slope, strict=True)
         ]
     )
-    fit = EdgeFit(
-        n=kept.astype(np.int64),
-        rms=rms,
-        width=width,
-        coverage=kept / np.maximum(n_lines, 1),
-        contrast=contrast,
-        level=level,
-        plate=plate,
-    )
+    coverage = kept / np.array(counts)
+    fit = EdgeFit(kept.astype(np.int64), rms, width, coverage, contrast, level, plate)
     return out, fit
 
 
