@@ -15,9 +15,9 @@ from functools import cached_property
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-F64 = NDArray[np.float64]
+from tracker._types import F64
 
 # Fixed-point undistortion in OpenCV converges linearly. Stopping at a step of 1e-12
 # leaves ~1e-15 of error (measured, k1 = −0.31 over the whole image); an unreachable

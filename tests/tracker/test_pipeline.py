@@ -66,11 +66,3 @@ def test_prior_chooses_and_reports_through_the_schema():
         assert np.allclose(res.T_base_tool, T_base_cam @ res.T_cam_tool)
         msg = pose_message(res, "cam", 0)
         assert validate(msg) == []
-
-
-@pytest.mark.parametrize(
-    "field,value", [("window_px", 0), ("window_px", 9), ("acquire_scale", 0), ("min_side_px", 1)]
-)
-def test_impossible_detector_settings_are_refused(field, value):
-    with pytest.raises(ValueError, match=field):
-        DetectorConfig(**{field: value})

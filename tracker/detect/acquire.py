@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.detect.config import DetectorConfig
 from tracker.detect.lines import (
     Line,
@@ -32,7 +33,6 @@ from tracker.detect.lines import (
 )
 from tracker.detect.score import MarkScore
 
-F64 = NDArray[np.float64]
 Box = tuple[int, int, int, int]
 
 #: Area of an equilateral triangle per side² (√3/4, rounded as tuned).

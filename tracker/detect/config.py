@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.marks import TOOL_TRIANGLE, front_orientation
+from tracker.marks import MIN_CHROMA, TOOL_TRIANGLE, front_orientation
 
 _DEFAULT_POINTS = tuple(map(tuple, TOOL_TRIANGLE.tolist()))
 
@@ -65,7 +65,7 @@ class DetectorConfig:
 
     # ---- acquisition
     #: Colour mode: least distance of color_bgr from grey, BGR levels (0–255 scale).
-    min_chroma: float = 20.0
+    min_chroma: float = MIN_CHROMA
     #: Coarse blobs filling less of their bounding box than this are not a triangle,
     #: 0–1. A triangle fills at most ½ of its box (½ with a side along an axis), less
     #: when foreshortened: 0.34 for the tool mark tilted 60° at its worst rotation.

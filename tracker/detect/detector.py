@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.detect import acquire
 from tracker.detect.config import DetectorConfig
@@ -29,8 +30,6 @@ from tracker.detect.edges import EdgeFit, corners_ok, fit_edges
 from tracker.detect.labels import Labeller
 from tracker.detect.lines import lines_from_vertices, vertices_from_lines
 from tracker.detect.score import MarkScore
-
-F64 = NDArray[np.float64]
 
 #: A usable image is at least this many smallest marks across, each way ...
 _MIN_IMAGE_OF_SIDE = 2

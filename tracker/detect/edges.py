@@ -25,11 +25,10 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.detect.config import WINDOW_PX_RANGE, DetectorConfig
 from tracker.detect.lines import Line, Point, point_moments, tls_lines
 from tracker.detect.score import MarkScore
-
-F64 = NDArray[np.float64]
 
 # ---- level samples: the plate's and the mark's score beside each edge
 _EDGES = 3

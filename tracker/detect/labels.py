@@ -12,12 +12,10 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
+from tracker._types import F64
 from tracker.detect.lines import signed_area
 from tracker.marks import front_orientation
-
-F64 = NDArray[np.float64]
 
 #: A mirrored order is what is seen when it fits better by this much (squared log of
 #: proportions), so that near-perfect fits, whose ratio is noise, never count ...

@@ -13,9 +13,9 @@ from collections.abc import Sequence
 from typing import TypeVar
 
 import numpy as np
-from numpy.typing import NDArray
 
-F64 = NDArray[np.float64]
+from tracker._types import F64
+
 Point = tuple[float, float]
 Line = tuple[float, float, float]
 #: A float, or an array of them (the moment helpers work elementwise on either).

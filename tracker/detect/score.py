@@ -15,8 +15,6 @@ from numpy.typing import NDArray
 
 from tracker.detect.config import DetectorConfig
 
-F64 = NDArray[np.float64]
-
 
 class MarkScore:
     """The score of one configured mark; scores are in BGR levels (0–255 scale)."""

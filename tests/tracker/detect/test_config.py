@@ -26,6 +26,10 @@ def test_every_field_is_documented_by_a_comment_above_it():
 @pytest.mark.parametrize(
     "field,value",
     [
+        ("window_px", 0),
+        ("window_px", 9),
+        ("acquire_scale", 0),
+        ("min_side_px", 1),
         ("min_blob_fill", 0.8),
         ("max_candidates", 0),
         ("max_passes", 0),
