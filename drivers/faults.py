@@ -10,7 +10,9 @@ way real cameras do, keyed by the source's frame ``seq``:
   ``open()`` fails for ``disconnect_s``; what was captured meanwhile is lost.
 
 Lost frames count as ``dropped`` in the health the wrapper reports (on top of the
-wrapped camera's own counts). Each stall and disconnect happens once.
+wrapped camera's own counts), including those a ``read_latest`` jumped over while the
+fault lasted (the wrapped camera calls them ``skipped``). Faults match the ``seq`` the
+source delivers — a looped replay's keeps counting — so each happens once.
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ class FaultyCamera:
         self._lost_before: int | None = None  # frames captured before this are lost
         self._stalled = self._disconnected = False
         self._error: str | None = None
+        self._skipped_at_loss: int | None = None  # the camera's skipped count then
+        self._skipped_lost = 0  # of the camera's skipped, those that were lost
 
     def open(self) -> None:
         if self._down_until is not None:
@@ -62,6 +66,7 @@ class FaultyCamera:
             h,
             connected=h.connected and self._down_until is None,
             dropped=h.dropped + self._dropped,
+            skipped=h.skipped - self._skipped_lost,
             reconnects=h.reconnects + self._reconnects,
             last_error=self._error or h.last_error,
         )
@@ -71,6 +76,18 @@ class FaultyCamera:
 
     def read_latest(self, timeout: float) -> Frame | None:
         return self._read(timeout, self.camera.read_latest)
+
+    def _start_loss(self, until_ns: int) -> None:
+        self._lost_before = until_ns
+        self._skipped_at_loss = self.camera.health().skipped
+
+    def _end_loss(self) -> None:
+        """The first frame after a loss window: what the camera skipped meanwhile was lost."""
+        if self._skipped_at_loss is not None:
+            moved = self.camera.health().skipped - self._skipped_at_loss
+            self._dropped += moved
+            self._skipped_lost += moved
+            self._skipped_at_loss = None
 
     def _read(self, timeout: float, read) -> Frame | None:
         if self._down_until is not None:
@@ -88,14 +105,15 @@ class FaultyCamera:
                 self._disconnected = True
                 self._dropped += 1
                 self._down_until = time.monotonic_ns() + int(f.disconnect_s * 1e9)
-                self._lost_before = self._down_until
+                self._start_loss(self._down_until)
                 self._error = "disconnected (injected)"
                 raise CameraDisconnected("camera disconnected (injected)")
             if frame.seq == f.stall_at and not self._stalled:
                 self._stalled = True
-                self._lost_before = time.monotonic_ns() + int(f.stall_s * 1e9)
+                self._start_loss(time.monotonic_ns() + int(f.stall_s * 1e9))
                 lost = True
             if not lost:
+                self._end_loss()
                 return frame
             self._dropped += 1
             if time.monotonic_ns() > deadline:

@@ -1,8 +1,10 @@
 """The small typed protocols every driver implements, and the records they exchange.
 
-- :class:`Camera`: frames with capture timestamps (OpenCV/V4L2, DepthAI, replay).
+- :class:`Camera`: frames with capture timestamps (OpenCV/V4L2 and replay today;
+  DepthAI next).
 - :class:`Robot`: the arm's state with timestamps and modes, motion commands, health
-  (ur-rtde; the UR controller simulator is reached through the same ur-rtde driver).
+  (no implementation yet: the ur-rtde driver, which the UR controller simulator will be
+  tested through, comes next).
 - :class:`PoseSink`: where each frame's ``tracker.pose/1`` goes (Zenoh; serial next).
 
 The service builds drivers from a table (``tracker.app.service``), so a new driver is a

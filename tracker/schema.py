@@ -67,7 +67,8 @@ def keys(prefix: str, camera: str) -> dict[str, str]:
     }
 
 
-def _m(a: np.ndarray | None) -> list | None:
+def listed(a: np.ndarray | None) -> list | None:
+    """An array as nested lists of floats (JSON), None as None."""
     return None if a is None else np.asarray(a, dtype=np.float64).tolist()
 
 
@@ -87,15 +88,15 @@ def pose_message(result: PoseResult, camera: str, t_publish_ns: int) -> dict:
         "t_capture_ns": int(result.t_capture_ns),
         "t_publish_ns": int(t_publish_ns),
         "status": str(result.status),
-        "T_cam_tool": _m(result.T_cam_tool),
-        "T_base_tool": _m(result.T_base_tool),
+        "T_cam_tool": listed(result.T_cam_tool),
+        "T_base_tool": listed(result.T_base_tool),
         "position": None if T_frame_tool is None else np.asarray(T_frame_tool)[:3, 3].tolist(),
         "quaternion_xyzw": None
         if T_frame_tool is None
         else quat_xyzw(np.asarray(T_frame_tool)[:3, :3]),
         "frame": frame,
-        "vertices_px": _m(result.vertices_px),
-        "candidates": [_m(c) for c in result.candidates],
+        "vertices_px": listed(result.vertices_px),
+        "candidates": [listed(c) for c in result.candidates],
         "quality": result.quality,
     }
 

@@ -85,3 +85,22 @@ def test_disconnect_then_come_back(small_recording):
     assert h.connected and h.reconnects == 1
     assert f.seq >= 5 + 12  # what played during the 0.2 s outage is gone
     assert h.dropped == f.seq - 5
+
+
+def test_what_read_latest_jumps_over_during_an_outage_counts_as_dropped(small_recording):
+    cam = FaultyCamera(
+        ReplayCamera(small_recording, speed=1.0, loop=True, preload=True),
+        CameraFaults(disconnect_at=5, disconnect_s=0.3),
+    )
+    cam.open()
+    first = cam.read_latest(1.0)
+    with pytest.raises(CameraDisconnected):
+        for _ in range(10):
+            cam.read_latest(1.0)
+    time.sleep(0.35)
+    cam.open()
+    f = cam.read_latest(1.0)
+    h = cam.health()
+    # 0.35 s at 60 fps: about 21 frames went by; all lost, none merely skipped.
+    assert first.seq == 0 and f.seq - 5 >= 18
+    assert h.dropped == f.seq - 5 and h.skipped == 0

@@ -109,3 +109,13 @@ def test_read_latest_far_behind_a_looped_replay_jumps_to_the_newest(small_record
     # 30 frames per loop, one loop = 0.5 s recorded = 5 ms here
     assert f.seq - first.seq > 30 * 80
     assert cam.health().skipped == f.seq - first.seq - 1
+
+
+def test_read_latest_past_the_end_gives_the_last_frame_then_the_end(small_recording):
+    cam = ReplayCamera(small_recording, speed=1.0, loop=False, preload=True)
+    cam.open()
+    time.sleep(0.7)  # the 30 frames (0.5 s) are all due
+    f = cam.read_latest(1.0)
+    assert f.seq == 29 and cam.health().skipped == 29
+    with pytest.raises(EndOfStream):
+        cam.read_latest(0.1)

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from tracker.errors import InputError
-from tracker.schema import DEFAULT_ENDPOINT
+from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -177,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"Zenoh endpoint (repeatable; default {DEFAULT_ENDPOINT})",
     )
     subp.add_argument("--key", help="key expression (default <prefix>/*/pose)")
-    subp.add_argument("--prefix", default="tracker")
+    subp.add_argument("--prefix", default=DEFAULT_PREFIX)
     subp.add_argument("--count", type=int, default=0, help="stop after N messages")
     subp.add_argument("--timeout", type=float, default=None, help="give up after S s of silence")
     subp.set_defaults(func=_subscribe)

@@ -36,6 +36,7 @@ from tracker.marks import (
     front_orientation,
     points_problem,
 )
+from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX
 from tracker.transforms import rigid_problem
 
 Problem = Callable[[Any], str | None]
@@ -124,7 +125,7 @@ def _fourcc_problem(v: str) -> str | None:
 
 def _endpoints_problem(v: tuple[str, ...]) -> str | None:
     bad = [e for e in v if "/" not in e]
-    return f'expected endpoints like "tcp/127.0.0.1:7447", got {bad[0]!r}' if bad else None
+    return f'expected endpoints like "{DEFAULT_ENDPOINT}", got {bad[0]!r}' if bad else None
 
 
 def _key_expr_problem(v: str) -> str | None:
@@ -248,7 +249,7 @@ class RobotConfig:
 class ZenohConfig:
     mode: ZenohMode = field(default=ZenohMode.PEER, metadata=_meta("peer, client or router"))
     listen: tuple[str, ...] = field(
-        default=("tcp/127.0.0.1:7447",),
+        default=(DEFAULT_ENDPOINT,),
         metadata=_meta("endpoints to listen on", check=_endpoints_problem),
     )
     connect: tuple[str, ...] = field(
@@ -256,7 +257,7 @@ class ZenohConfig:
     )
     multicast_scouting: bool = field(default=False, metadata=_meta("find peers by multicast"))
     key_prefix: str = field(
-        default="tracker", metadata=_meta("every key's first part", check=_key_expr_problem)
+        default=DEFAULT_PREFIX, metadata=_meta("every key's first part", check=_key_expr_problem)
     )
 
 

@@ -5,8 +5,9 @@ mailbox (:class:`tracker.app.slot.LatestSlot`: a frame still there when a newer 
 arrives is dropped and counted — stale frames are never queued); the main thread takes
 it, runs the pipeline and hands the pose to every sink. A bad frame is logged and
 skipped; a lost camera is reopened with exponential backoff; SIGINT/SIGTERM stop
-everything within a second. Logs are JSON lines on stderr (:mod:`tracker.app.logs`); a
-status line (and a ``status`` message to the sinks) every ``daemon.status_interval_s``.
+everything within a second. Logs go through :mod:`logging` (JSON lines on stderr once
+:func:`tracker.app.logs.configure` ran, as the `tracker` command does); a status line
+(and a ``status`` message to the sinks) every ``daemon.status_interval_s``.
 
 Drivers are built from tables (:data:`CAMERA_DRIVERS`, :data:`ROBOT_DRIVERS`): a new
 driver is a class that follows its protocol in :mod:`drivers.protocols` plus one entry.
@@ -14,7 +15,6 @@ driver is a class that follows its protocol in :mod:`drivers.protocols` plus one
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 import time
@@ -32,7 +32,7 @@ from tracker.app.slot import LatestSlot
 from tracker.camera import CameraModel
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline, PoseResult
-from tracker.schema import Status, encode, pose_message
+from tracker.schema import Status, encode, listed, pose_message
 
 log = logging.getLogger("tracker.daemon")
 
@@ -174,8 +174,8 @@ class Daemon:
         )
         calibration = {
             "camera_info": camera_info.to_dict(self.model),
-            "T_base_cam": _listed(setup.T_base_cam),
-            "T_tcp_tool": _listed(setup.T_tcp_tool),
+            "T_base_cam": listed(setup.T_base_cam),
+            "T_tcp_tool": listed(setup.T_tcp_tool),
             "marker": {"points": [list(p) for p in m.points], "color_bgr": list(m.color_bgr)},
         }
         self.sinks = build_sinks(cfg, calibration)
@@ -226,9 +226,10 @@ class Daemon:
     # ------------------------------------------------------------------ processing
 
     def stop(self) -> None:
-        """Ask the daemon to stop (safe from a signal handler: sets flags only)."""
+        """Ask the daemon to stop. Safe from a signal handler: it only sets an Event (the
+        handler interrupts the main thread, which may hold any other lock); the loops
+        see it within ``IDLE_WAIT_S`` / ``READ_TIMEOUT_S``."""
         self._stop.set()
-        self._slot.close()
 
     def run(self) -> int:
         """Process frames until stopped or the camera's stream ends; returns 0."""
@@ -242,10 +243,13 @@ class Daemon:
         try:
             while not self._stop.is_set():
                 frame = self._slot.take(IDLE_WAIT_S)
+                if frame is None and self._slot.closed:
+                    # The capture thread puts its last frame before it closes the slot.
+                    frame = self._slot.take(0.0)
+                    if frame is None:
+                        break
                 if frame is not None:
                     self._process(frame, use_recorded_prior)
-                elif self._slot.closed:
-                    break
                 if time.monotonic() >= next_status:
                     self._status(last)
                     next_status += self.cfg.status_interval_s
@@ -292,7 +296,11 @@ class Daemon:
         if self.observers:
             report = FrameReport(frame, res, t_enc, t_pub, t_done)
             for observe in self.observers:
-                observe(report)
+                try:
+                    observe(report)
+                except Exception as e:  # an observer must not stop the frame path
+                    event(log, "error", "observer failed", observer=repr(observe),
+                          error=repr(e))  # fmt: skip
 
     def _status(self, last: dict, final: bool = False) -> None:
         s = self.stats
@@ -323,9 +331,7 @@ class Daemon:
         event(log, "info", "final status" if final else "status", **status)
         if not final:
             for sink in self.sinks:
-                with contextlib.suppress(Exception):  # a status is not worth a crash
+                try:
                     sink.publish_status(status)
-
-
-def _listed(T: F64 | None) -> list | None:
-    return None if T is None else np.asarray(T).tolist()
+                except Exception as e:  # a status is not worth a crash, but say so
+                    event(log, "warning", "status not sent", sink=sink.name, error=repr(e))

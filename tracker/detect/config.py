@@ -10,9 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.marks import MIN_CHROMA, TOOL_TRIANGLE, front_orientation
+from tracker.marks import MARK_BGR, MIN_CHROMA, TOOL_FRONT, TOOL_TRIANGLE, front_orientation
 
 _DEFAULT_POINTS = tuple(map(tuple, TOOL_TRIANGLE.tolist()))
+_DEFAULT_FRONT = tuple(float(v) for v in TOOL_FRONT)
 
 #: window_px's range: the edge pass precomputes its scan offsets for these widths.
 WINDOW_PX_RANGE = (1, 8)
@@ -25,7 +26,7 @@ class DetectorConfig:
     # ---- the mark
     #: The mark's colour, (B, G, R) 0–255; in colour mode it must be far enough from
     #: grey (min_chroma).
-    color_bgr: tuple[int, int, int] = (20, 110, 240)
+    color_bgr: tuple[int, int, int] = MARK_BGR
     #: "color" (chroma projection), or "grey" for mono cameras.
     mode: str = "color"
     #: In grey mode: is the mark "dark"er or "bright"er than its plate?
@@ -33,7 +34,7 @@ class DetectorConfig:
     #: The mark's three points in the tool frame (m), P0 first; used to label vertices.
     model_points: tuple[tuple[float, float, float], ...] = _DEFAULT_POINTS
     #: The side the mark is seen from, as a tool-frame direction (its printed face).
-    front: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    front: tuple[float, float, float] = _DEFAULT_FRONT
 
     # ---- acquisition and validation (fields in their historical order)
     #: A pixel is "mark" in the coarse mask when its chroma ratio is above this fraction

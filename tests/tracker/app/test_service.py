@@ -301,3 +301,28 @@ def test_a_lost_camera_is_reopened_and_the_stream_goes_on(tmp_path, small_record
     h = d.camera.health()
     assert h.reconnects == 1 and "camera lost, reconnecting" in log.getvalue()
     assert d.stats.frames >= 40  # frames before and after the outage
+    # ≥ 0.3 s of a 60 fps stream (plus the reconnect backoff) is lost, and counted so.
+    assert h.dropped >= 18
+
+
+@pytest.mark.parametrize("speed", [0.0, 1.0])
+def test_a_finite_recording_is_processed_to_its_end_and_every_frame_accounted(
+    tmp_path, small_recording, json_log, speed
+):
+    from tracker.app import config
+    from tracker.app.service import Daemon as InProcess
+
+    replay = f'path = "{small_recording}"\nspeed = {speed}\nloop = false'
+    cfg = write_config(tmp_path, small_recording, free_port(), sections={"camera.replay": replay})
+    d = InProcess(config.load(cfg))
+    th = threading.Thread(target=d.run)
+    th.start()
+    th.join(timeout=20)
+    assert not th.is_alive(), "run() did not return at the end of the recording"
+    s, h = d.stats, d.camera.health()
+    assert h.delivered + h.skipped == 30
+    # Every frame the camera delivered was processed, replaced in the mailbox, or bad.
+    assert s.frames + s.drops + s.bad_frames == h.delivered
+    assert "end of stream" in json_log.getvalue()
+    if speed == 1.0:
+        assert s.frames >= 25  # paced at 60 fps, the processor keeps up
