@@ -88,6 +88,19 @@ def T_from_rotvec(rv: ArrayLike, t: ArrayLike) -> F64:
     return make_T(R_from_rotvec(rv), t)
 
 
+def interpolate(T_ref_obj_start: ArrayLike, T_ref_obj_end: ArrayLike, f: ArrayLike) -> F64:
+    """Poses ``T_ref_obj`` a fraction f (scalar or (N,); 0 = start, 1 = end, beyond = the
+    same motion extrapolated) of the way between two poses (4, 4) of the same frames:
+    translation linearly, rotation along the geodesic. Returns (4, 4) or (N, 4, 4)."""
+    T0 = np.asarray(T_ref_obj_start, dtype=np.float64)
+    T1 = np.asarray(T_ref_obj_end, dtype=np.float64)
+    f = np.asarray(f, dtype=np.float64)
+    dR = rotvec_from_R(T0[:3, :3].T @ T1[:3, :3])
+    R = T0[:3, :3] @ R_from_rotvec(f[..., None] * dR)
+    p = (1 - f)[..., None] * T0[:3, 3] + f[..., None] * T1[:3, 3]
+    return make_T(R, p)
+
+
 def quat_from_R(R: ArrayLike) -> F64:
     """Unit quaternion (..., 4) as (x, y, z, w), w ≥ 0, of a rotation (..., 3, 3).
 

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.marks import BASE_MARK_BGR, BASE_RECTANGLE, MARK_BGR, TOOL_TRIANGLE
-from tracker.transforms import apply
+from tracker.transforms import apply, interpolate
 
 PLATE_BGR = (178, 178, 178)  # neutral light grey
 BASE_PLATE_BGR = (205, 205, 200)
@@ -453,8 +453,6 @@ def render(scene: Scene, quantize: bool = True) -> NDArray:
 
 def _motion_blurred_tool(img: F64, scene: Scene, rng: np.random.Generator) -> None:
     """Average of the tool layer over the exposure, poses interpolated start → end."""
-    from tracker.sim.trajectory import interpolate
-
     T_start, T_end = scene.T_cam_tool, scene.T_cam_tool_end
     tri = scene.tool.points
     uv0 = scene.camera.project(apply(T_start, tri))

@@ -16,7 +16,7 @@ from tracker.errors import InputError
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
 from tracker.sim.robot_model import Rig
-from tracker.transforms import R_from_rotvec, make_T
+from tracker.transforms import R_from_rotvec, interpolate, make_T
 
 TRAJECTORIES = ("smooth", "approach", "fronto", "cylinder")
 
@@ -101,7 +101,7 @@ def frames(opt: RenderOptions, cam: CameraModel, rig: Rig):
         T_end = None
         if opt.motion_blur > 0:
             # The exposure covers this fraction of the way to the next frame's pose.
-            T_end = tj.interpolate(T[i], T[min(i + 1, opt.frames - 1)], opt.motion_blur)
+            T_end = interpolate(T[i], T[min(i + 1, opt.frames - 1)], opt.motion_blur)
         scene = rd.Scene(
             cam,
             T_cam_tool=T[i],

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from tracker._types import F64
 from tracker.marks import TOOL_TRIANGLE
 from tracker.singularity import circumcircle
-from tracker.transforms import R_from_rotvec, make_T, rotvec_from_R
+from tracker.transforms import R_from_rotvec, interpolate, make_T
 
 _FLIP = np.diag([1.0, -1.0, -1.0])  # tool z → camera −z: the mark faces the camera
 
@@ -72,18 +72,6 @@ def smooth_random(
     spin = _smooth(rng, t, -np.pi, np.pi, fm * 0.5)
     a = _anchor(anchor)
     return facing_pose(np.stack([x, y, z], 1), tilt, tilt_dir, spin, a)
-
-
-def interpolate(T_ref_obj_start: F64, T_ref_obj_end: F64, f: F64 | float) -> F64:
-    """Poses ``T_ref_obj`` a fraction f (scalar or (N,)) of the way from the start pose to
-    the end pose (both (4, 4), the same frames): translation linearly, rotation along the
-    geodesic. Returns (4, 4) or (N, 4, 4)."""
-    f = np.asarray(f, dtype=np.float64)
-    R0, R1 = T_ref_obj_start[:3, :3], T_ref_obj_end[:3, :3]
-    dR = rotvec_from_R(R0.T @ R1)
-    R = R0 @ R_from_rotvec(f[..., None] * dR)
-    p = (1 - f)[..., None] * T_ref_obj_start[:3, 3] + f[..., None] * T_ref_obj_end[:3, 3]
-    return make_T(R, p)
 
 
 def approach(

@@ -4,6 +4,7 @@ import pytest
 from tracker.camera import CameraModel
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
+from tracker.transforms import interpolate
 
 CAM = CameraModel.ideal(800.0, 320, 240)
 FLAT = np.full((240, 320, 3), 60, dtype=np.uint8)
@@ -143,7 +144,7 @@ def test_effects_change_what_they_should():
         rd.Scene(CAM, T_cam_tool=T, background=FLAT, effects=rd.Effects(gain=1.5, gradient=0.4))
     )
     assert lit[120, 300, 0] > lit[120, 20, 0] > FLAT[0, 0, 0]
-    T_end = tj.interpolate(T, _pose(pos=(0.01, 0.0, 0.45)), 1.0)
+    T_end = interpolate(T, _pose(pos=(0.01, 0.0, 0.45)), 1.0)
     moving = rd.render(rd.Scene(CAM, T_cam_tool=T, T_cam_tool_end=T_end, background=FLAT))
     # The blurred mark's centroid sits halfway along the motion (1 cm sideways ≈ 18 px).
     uv_end = rd.project_points(CAM, T_end, rd.TOOL_TRIANGLE)

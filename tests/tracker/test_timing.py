@@ -1,0 +1,74 @@
+"""Putting the robot's reports on the camera's clock and reading them at capture time."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from tracker.timing import ClockMap, PoseHistory
+from tracker.transforms import R_from_rotvec, make_T, pose_error
+
+
+def _moving(t_s, v=(0.25, 0.0, 0.0), w=(0.0, 0.0, 0.5)):
+    """A TCP moving at constant twist: position v·t (m), rotation w·t (rad)."""
+    return make_T(R_from_rotvec(np.array(w) * t_s), np.array(v) * t_s)
+
+
+def test_interpolated_at_capture_time_beats_the_latest_report():
+    h = PoseHistory()
+    for k in range(100):  # 500 Hz reports
+        h.add(k * 2_000_000, _moving(k * 0.002))
+    t_capture = 190_000_000 + 1_000_000  # between two reports, 10 ms before the newest
+    got = h.at(t_capture)
+    dt, dr = pose_error(got.T, _moving(t_capture / 1e9))
+    assert got.reason is None and dt < 1e-6 and dr < 1e-6
+    assert got.age_ns == t_capture - 198_000_000
+    latest_error = pose_error(h._T[-1], _moving(t_capture / 1e9))[0]
+    assert latest_error == pytest.approx(0.25 * 0.007, rel=1e-6)  # 1.75 mm
+
+
+def test_lookups_outside_what_is_known_are_refused_with_a_reason():
+    h = PoseHistory(max_gap_ns=10_000_000, max_extrapolation_ns=3_000_000, max_age_ns=50_000_000)
+    assert h.at(0).reason == "empty"
+    h.add(100_000_000, _moving(0.1))
+    h.add(102_000_000, _moving(0.102))
+    h.add(130_000_000, _moving(0.13))  # a 28 ms hole in the reports
+    assert h.at(99_000_000).reason == "past"
+    assert h.at(115_000_000).reason == "gap"
+    assert h.at(101_000_000).reason is None
+    assert h.at(131_000_000).reason == "gap"  # nor extrapolated from across the hole
+    h.add(131_000_000, _moving(0.131))
+    got = h.at(133_000_000)  # a little extrapolation is fine
+    assert got.reason is None and pose_error(got.T, _moving(0.133))[0] < 1e-9
+    assert h.at(135_000_000).reason == "future"
+    assert h.at(182_000_000).reason == "stale"
+
+
+def test_repeated_or_out_of_order_reports_are_ignored():
+    h = PoseHistory()
+    h.add(10, _moving(0.0))
+    h.add(10, _moving(1.0))
+    h.add(5, _moving(2.0))
+    assert len(h) == 1 and np.allclose(h.at(10).T, _moving(0.0))
+
+
+@given(
+    delays=st.lists(st.integers(0, 3_000_000), min_size=5, max_size=200),
+    offset=st.integers(-(10**12), 10**12),
+)
+def test_clock_map_takes_the_least_delayed_report(delays, offset):
+    c = ClockMap(window=1000)
+    for k, d in enumerate(delays):
+        device_s = 12.5 + k * 0.002
+        c.observe(device_s, round(device_s * 1e9) + offset + d)
+    # The estimate is off by exactly the smallest transport delay seen.
+    assert c.to_host_ns(20.0) == round(20.0 * 1e9) + offset + min(delays)
+
+
+def test_clock_map_window_forgets_old_reports():
+    c = ClockMap(window=3)
+    for k, d in enumerate([0, 9, 9, 9]):  # the one fast report falls out of the window
+        c.observe(k * 1.0, round(k * 1e9) + d)
+    assert c.to_host_ns(0.0) == 9
+    with pytest.raises(ValueError):
+        c.observe(float("nan"), 0)

@@ -1,0 +1,149 @@
+"""Time alignment of a second sensor (the robot) with the camera's frames.
+
+A robot reports its TCP pose a few hundred times per second, stamped by its own clock;
+a frame is stamped at capture on this host's ``time.monotonic_ns()``. To use the robot's
+pose as the prior for a frame, both are put on one clock (:class:`ClockMap`) and the
+pose is interpolated at the frame's capture time (:class:`PoseHistory`): at 0.25 m/s,
+taking "the latest" pose 10 ms after capture is 2.5 mm off.
+
+Pure: no threads (a driver guards these with its own lock), no I/O. Times are int
+nanoseconds unless a name says ``_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker._types import F64
+from tracker.transforms import interpolate
+
+
+class ClockMap:
+    """Maps a device's clock (seconds since it started) onto this host's monotonic ns.
+
+    Each report gives ``host_ns − device_s·1e9`` = the offset plus the transport delay,
+    which is never negative: the smallest value over a sliding window is the best offset
+    estimate (it follows a slow drift between the two clocks, and a delay spike never
+    drags it late).
+    """
+
+    def __init__(self, window: int = 500) -> None:
+        if window < 1:
+            raise ValueError(f"ClockMap: window must be ≥ 1, got {window}")
+        self._offsets: deque[int] = deque(maxlen=window)
+        self._min: int | None = None
+
+    def observe(self, device_s: float, host_ns: int) -> None:
+        """One report: the device's stamp (s) and when this host received it (ns)."""
+        if not math.isfinite(device_s):
+            raise ValueError(f"ClockMap: device time {device_s} is not finite")
+        offset = host_ns - round(device_s * 1e9)
+        full = len(self._offsets) == self._offsets.maxlen
+        dropped = self._offsets[0] if full else None
+        self._offsets.append(offset)
+        if self._min is None or offset <= self._min:
+            self._min = offset
+        elif dropped is not None and dropped == self._min:
+            self._min = min(self._offsets)
+
+    def reset(self) -> None:
+        """Forget the estimate (the device restarted: its clock starts again)."""
+        self._offsets.clear()
+        self._min = None
+
+    @property
+    def ready(self) -> bool:
+        return self._min is not None
+
+    def to_host_ns(self, device_s: float) -> int:
+        """The host time (monotonic ns) of a device stamp; needs one observation."""
+        if self._min is None:
+            raise RuntimeError("ClockMap: no observation yet")
+        return round(device_s * 1e9) + self._min
+
+
+@dataclass(frozen=True)
+class PoseAt:
+    """A pose looked up at a time: the pose (4, 4) or None, and why not when None
+    (``"empty"``, ``"stale"``, ``"gap"``, ``"future"``, ``"past"``)."""
+
+    T: F64 | None
+    reason: str | None = None
+    #: Age (ns) of the newest report at the time asked (how far the history lags it).
+    age_ns: int | None = None
+
+
+class PoseHistory:
+    """The last ``capacity`` poses with their host times, looked up at any time between
+    them by SE(3) interpolation (translation linearly, rotation on the geodesic).
+
+    A lookup is refused rather than guessed: before the oldest report (``past``), more
+    than ``max_extrapolation_ns`` after the newest (``future``), across a gap longer than
+    ``max_gap_ns`` between two reports (``gap``), or when the newest report is older
+    than ``max_age_ns`` at the time asked (``stale``).
+    """
+
+    def __init__(
+        self,
+        capacity: int = 1000,
+        max_gap_ns: int = 50_000_000,
+        max_extrapolation_ns: int = 5_000_000,
+        max_age_ns: int = 100_000_000,
+    ) -> None:
+        if capacity < 2:
+            raise ValueError(f"PoseHistory: capacity must be ≥ 2, got {capacity}")
+        self._t: deque[int] = deque(maxlen=capacity)
+        self._T: deque[F64] = deque(maxlen=capacity)
+        self.max_gap_ns = max_gap_ns
+        self.max_extrapolation_ns = max_extrapolation_ns
+        self.max_age_ns = max_age_ns
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def add(self, t_ns: int, T: F64) -> None:
+        """Append a report taken at host time ``t_ns``; out-of-order or repeated stamps
+        are ignored (a device re-sending its last package)."""
+        if self._t and t_ns <= self._t[-1]:
+            return
+        self._t.append(int(t_ns))
+        self._T.append(np.asarray(T, dtype=np.float64))
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._T.clear()
+
+    @property
+    def newest_ns(self) -> int | None:
+        return self._t[-1] if self._t else None
+
+    def at(self, t_ns: int) -> PoseAt:
+        """The pose at host time ``t_ns``, or why there is none."""
+        if not self._t:
+            return PoseAt(None, "empty")
+        newest = self._t[-1]
+        age = t_ns - newest
+        if age > self.max_age_ns:
+            return PoseAt(None, "stale", age)
+        if t_ns < self._t[0]:
+            return PoseAt(None, "past", age)
+        if t_ns >= newest:
+            if age == 0:
+                return PoseAt(self._T[-1], None, 0)
+            if age > self.max_extrapolation_ns or len(self._t) < 2:
+                return PoseAt(None, "future", age)
+            i = len(self._t) - 1  # extrapolate the last segment a little
+        else:
+            i = bisect_left(self._t, t_ns)
+            if self._t[i] == t_ns:
+                return PoseAt(self._T[i], None, age)
+        t0, t1 = self._t[i - 1], self._t[i]
+        if t1 - t0 > self.max_gap_ns:
+            return PoseAt(None, "gap", age)
+        f = (t_ns - t0) / (t1 - t0)
+        return PoseAt(interpolate(self._T[i - 1], self._T[i], f), None, age)
