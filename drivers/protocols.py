@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tracker._types import F64
+from tracker.timing import PoseAt
 
 # ---------------------------------------------------------------------------- camera
 
@@ -174,22 +175,42 @@ class RobotHealth:
     commands: int = 0  # motion commands sent
     reconnects: int = 0
     last_error: str | None = None
+    #: Age (s) of the newest state report when health() was called; None before one.
+    state_age_s: float | None = None
 
 
 @runtime_checkable
-class Robot(Protocol):
-    """Read the arm's state, command TCP motion, stop, report health.
+class RobotLink(Protocol):
+    """The read side of an arm: its state reports, its TCP pose at any recent time (for
+    the prior), its health. What the tracker needs to use the robot as a prior."""
+
+    def connect(self) -> None:
+        """Start reading (in the background: returns at once; ``health()`` says when
+        the link is up)."""
+        ...
+
+    def read_state(self, timeout: float) -> RobotState | None:
+        """The newest state report; None if none arrives within ``timeout`` seconds."""
+        ...
+
+    def pose_at(self, t_ns: int) -> PoseAt:
+        """``T_base_tcp`` at host time ``t_ns`` (monotonic ns), interpolated between
+        reports, or why there is none (stale, a gap, not connected)."""
+        ...
+
+    def close(self) -> None: ...
+
+    def health(self) -> RobotHealth: ...
+
+
+@runtime_checkable
+class Robot(RobotLink, Protocol):
+    """An arm that also takes motion commands: TCP servo and speed, stop.
 
     Commands are in the base frame. A driver checks every number it is given is finite
     and refuses (``RobotError``) rather than sending a bad one; speed and acceleration
     limits are the caller's safety layer's job and are enforced there, not here.
     """
-
-    def connect(self) -> None: ...
-
-    def read_state(self, timeout: float) -> RobotState | None:
-        """The newest state report; None if none arrives within ``timeout`` seconds."""
-        ...
 
     def servo_pose(self, T_base_tcp: F64, lookahead_s: float, gain: float) -> None:
         """Track the TCP target (4, 4) from now on (UR ``servoL``): one call per cycle."""
@@ -203,10 +224,6 @@ class Robot(Protocol):
     def stop(self, deceleration: float) -> None:
         """Decelerate to rest at ``deceleration`` m/s² and leave servo/speed mode."""
         ...
-
-    def close(self) -> None: ...
-
-    def health(self) -> RobotHealth: ...
 
 
 # ---------------------------------------------------------------------------- pose sink
