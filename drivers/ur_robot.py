@@ -17,6 +17,7 @@ import contextlib
 import logging
 import math
 import multiprocessing as mp
+import os
 import threading
 import time
 from dataclasses import replace
@@ -46,6 +47,11 @@ _BACKOFF_S = (0.1, 2.0)
 
 
 def _reader(host: str, frequency_hz: float, conn: Connection, stop) -> None:  # child process
+    # ur-rtde prints its own complaints from C++ straight to fd 1/2; what matters reaches
+    # the parent through the pipe (and its log), so the daemon's stderr stays JSON lines.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
     import rtde_receive
 
     backoff = _BACKOFF_S[0]

@@ -44,6 +44,7 @@ class TrackerPublisher:
             express=True,
         )
         self._status = self.session.declare_publisher(self.keys["status"], encoding=json_enc)
+        self._robot = self.session.declare_publisher(self.keys["robot"], encoding=json_enc)
         self._token = self.session.liveliness().declare_token(self.keys["alive"])
         self._latest: bytes | None = None
         self._lock = threading.Lock()
@@ -88,6 +89,13 @@ class TrackerPublisher:
             self._health.errors += 1
             self._health.last_error = str(e)
 
+    def publish_robot(self, robot: dict) -> None:
+        try:
+            self._robot.put(json.dumps(robot).encode())
+        except zenoh.ZError as e:
+            self._health.errors += 1
+            self._health.last_error = str(e)
+
     def health(self) -> SinkHealth:
         return self._health
 
@@ -95,7 +103,8 @@ class TrackerPublisher:
         return bool(self._pose.matching_status.matching)
 
     def close(self) -> None:
-        for ent in (self._q_latest, self._q_calib, self._token, self._status, self._pose):
+        ents = (self._q_latest, self._q_calib, self._token, self._robot, self._status, self._pose)
+        for ent in ents:
             with contextlib.suppress(Exception):  # closing anyway
                 ent.undeclare()
         self.session.close()

@@ -62,6 +62,7 @@ def keys(prefix: str, camera: str) -> dict[str, str]:
         "pose": f"{base}/pose",
         "status": f"{base}/status",
         "alive": f"{base}/alive",
+        "robot": f"{base}/robot",
         "latest": f"{base}/pose/latest",
         "calibration": f"{base}/calibration",
     }

@@ -55,6 +55,7 @@ def test_keys_are_the_documented_layout():
         "pose": "tracker/demo/pose",
         "status": "tracker/demo/status",
         "alive": "tracker/demo/alive",
+        "robot": "tracker/demo/robot",
         "latest": "tracker/demo/pose/latest",
         "calibration": "tracker/demo/calibration",
     }

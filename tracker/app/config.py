@@ -82,6 +82,13 @@ class RobotDriver(_Choice):
     UR_RTDE = "ur_rtde"
 
 
+class Unreachable(_Choice):
+    """What the daemon does when the robot does not answer at start."""
+
+    EXIT = "exit"  # one line naming it, exit code 2
+    WAIT = "wait"  # start, report the robot lost, use it once it answers
+
+
 class ZenohMode(_Choice):
     PEER = "peer"
     CLIENT = "client"
@@ -112,6 +119,11 @@ def _meta(
 
 def _is_file(p: Path) -> str | None:
     return None if p.is_file() else f"{p}: file not found"
+
+
+def _host_problem(v: str) -> str | None:
+    ok = bool(v) and not any(c.isspace() for c in v) and "/" not in v and ":" not in v
+    return None if ok else f"a host name or IPv4 address, got {v!r}"
 
 
 def _name_problem(v: str) -> str | None:
@@ -239,9 +251,22 @@ class PriorConfig:
 @dataclass(frozen=True, kw_only=True)
 class RobotConfig:
     driver: RobotDriver = field(default=RobotDriver.UR_RTDE, metadata=_meta("the interface"))
-    host: str = field(default="127.0.0.1", metadata=_meta("the controller's address"))
+    host: str = field(
+        default="127.0.0.1", metadata=_meta("the controller's address", check=_host_problem)
+    )
     frequency_hz: float = field(
         default=500.0, metadata=_meta("TCP pose rate", lo=1, hi=1000, unit="Hz")
+    )
+    max_pose_age_s: float = field(
+        default=0.1,
+        metadata=_meta("a robot pose older than this is never a prior", lo=0.005, hi=5, unit="s"),
+    )
+    connect_timeout_s: float = field(
+        default=5.0,
+        metadata=_meta("how long to wait for the robot at start", lo=0.1, hi=120, unit="s"),
+    )
+    on_unreachable: Unreachable = field(
+        default=Unreachable.EXIT, metadata=_meta("exit, or wait (start and report it lost)")
     )
 
 

@@ -26,7 +26,14 @@ import numpy as np
 
 from tracker import camera_info
 from tracker._types import F64
-from tracker.app.config import CameraDriver, Config, ExtrinsicsSource, PriorSource
+from tracker.app.config import (
+    CameraDriver,
+    Config,
+    ExtrinsicsSource,
+    PriorSource,
+    RobotDriver,
+    Unreachable,
+)
 from tracker.app.logs import event
 from tracker.app.slot import LatestSlot
 from tracker.camera import CameraModel
@@ -94,8 +101,41 @@ CAMERA_DRIVERS: dict[CameraDriver, Callable[[Config], CameraSetup]] = {
     CameraDriver.REPLAY: _replay_camera,
     CameraDriver.OPENCV: _opencv_camera,
 }
-#: robot.driver → factory. ur_rtde lands here with its driver (and the simulator).
-ROBOT_DRIVERS: dict[str, Callable[[Config], object]] = {}
+
+
+def _ur_rtde_robot(cfg: Config) -> object:
+    from drivers.ur_robot import URRobot
+
+    r = cfg.robot
+    return URRobot(r.host, r.frequency_hz, max_age_s=r.max_pose_age_s)
+
+
+#: robot.driver → factory of a drivers.protocols.RobotLink.
+ROBOT_DRIVERS: dict[RobotDriver, Callable[[Config], object]] = {
+    RobotDriver.UR_RTDE: _ur_rtde_robot,
+}
+
+
+def connect_robot(cfg: Config):
+    """The configured robot link, connected; when it does not answer within
+    ``robot.connect_timeout_s``: exit 2 naming it, or (``on_unreachable = "wait"``) go on
+    and let the status say it is lost."""
+    robot = ROBOT_DRIVERS[cfg.robot.driver](cfg)
+    robot.connect()
+    deadline = time.monotonic() + cfg.robot.connect_timeout_s
+    while not robot.health().connected and time.monotonic() < deadline:
+        time.sleep(0.02)
+    h = robot.health()
+    if not h.connected:
+        if cfg.robot.on_unreachable == Unreachable.EXIT:
+            robot.close()
+            raise InputError(
+                f"{cfg.path}: robot.host: no robot answers at {cfg.robot.host} within "
+                f"{cfg.robot.connect_timeout_s:g} s ({h.last_error or 'no reply'})"
+            )
+        event(log, "warning", "robot lost: starting without it", host=cfg.robot.host,
+              error=h.last_error)  # fmt: skip
+    return robot
 
 
 def build_camera(cfg: Config) -> CameraSetup:
@@ -135,6 +175,8 @@ class Stats:
     by_status: dict[Status, int] = field(default_factory=lambda: dict.fromkeys(Status, 0))
     drops: int = 0  # frames the processor was too slow for (replaced in the mailbox)
     bad_frames: int = 0  # frames whose processing raised
+    #: Frames without a robot prior, by why (stale, gap, disconnected, …).
+    prior_missing: dict[str, int] = field(default_factory=dict)
     latency_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
 
 
@@ -155,13 +197,6 @@ class Daemon:
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
-        if cfg.prior == PriorSource.ROBOT and (
-            cfg.robot is None or cfg.robot.driver not in ROBOT_DRIVERS
-        ):
-            # Never run without the prior the config asked for.
-            raise InputError(
-                f"{cfg.path}: prior.source: 'robot' needs the ur-rtde driver, not in this build yet"
-            )
         setup = build_camera(cfg)
         self.camera, self.model = setup.camera, setup.model
         m = cfg.marker
@@ -179,6 +214,15 @@ class Daemon:
             "marker": {"points": [list(p) for p in m.points], "color_bgr": list(m.color_bgr)},
         }
         self.sinks = build_sinks(cfg, calibration)
+        #: The robot link whose TCP pose is the prior (prior.source = "robot").
+        self.robot = None
+        if cfg.prior == PriorSource.ROBOT:
+            try:
+                self.robot = connect_robot(cfg)
+            except BaseException:
+                for sink in self.sinks:
+                    sink.close()
+                raise
         self.stats = Stats()
         #: Called with a FrameReport after each frame reached the sinks.
         self.observers: list[Callable[[FrameReport], None]] = []
@@ -258,6 +302,8 @@ class Daemon:
             t_cap.join(timeout=2 * READ_TIMEOUT_S + 0.1)
             self.camera.close()
             self._status(last, final=True)
+            if self.robot is not None:
+                self.robot.close()
             for s in self.sinks:
                 try:
                     s.close()
@@ -275,7 +321,7 @@ class Daemon:
                   frame=f"{shape[1]}×{shape[0]}",
                   calibration=f"{self.model.width}×{self.model.height}")  # fmt: skip
         try:
-            prior = frame.T_base_tcp if use_recorded_prior else None
+            prior = frame.T_base_tcp if use_recorded_prior else self._robot_prior(frame.t_ns)
             res = self.pipeline.process(frame.image, frame.t_ns, frame.seq, prior)
             t_enc = time.monotonic_ns()
             msg = pose_message(res, self.cfg.camera.name, t_enc)
@@ -302,6 +348,33 @@ class Daemon:
                     event(log, "error", "observer failed", observer=repr(observe),
                           error=repr(e))  # fmt: skip
 
+    def _robot_prior(self, t_ns: int):
+        """The robot's T_base_tcp at the frame's capture time, or None (counted by why:
+        a stale, missing or disconnected robot pose is never a prior)."""
+        if self.robot is None:
+            return None
+        at = self.robot.pose_at(t_ns)
+        if at.T is None:
+            self.stats.prior_missing[at.reason] = self.stats.prior_missing.get(at.reason, 0) + 1
+        return at.T
+
+    def _robot_status(self) -> dict:
+        h = self.robot.health()
+        state = self.robot.latest()
+        return {
+            "camera": self.cfg.camera.name,
+            "host": self.cfg.robot.host,
+            "connected": h.connected,
+            "state_age_ms": None if h.state_age_s is None else round(h.state_age_s * 1e3, 1),
+            "robot_mode": None if state is None else state.robot_mode.name,
+            "safety_mode": None if state is None else state.safety_mode.name,
+            "program_running": None if state is None else state.program_running,
+            "states": h.states,
+            "reconnects": h.reconnects,
+            "last_error": h.last_error,
+            "prior_missing": dict(self.stats.prior_missing),
+        }
+
     def _status(self, last: dict, final: bool = False) -> None:
         s = self.stats
         now = time.monotonic()
@@ -327,11 +400,16 @@ class Daemon:
             "bad_frames": s.bad_frames,
             "publish_errors": sum(sink.health().errors for sink in self.sinks),
         }
+        robot = self._robot_status() if self.robot is not None else None
+        if robot is not None:
+            status["robot"] = robot
         last.update(frames=s.frames, t=now, detected=s.detected)
         event(log, "info", "final status" if final else "status", **status)
         if not final:
             for sink in self.sinks:
                 try:
                     sink.publish_status(status)
+                    if robot is not None:
+                        sink.publish_robot(robot)
                 except Exception as e:  # a status is not worth a crash, but say so
                     event(log, "warning", "status not sent", sink=sink.name, error=repr(e))

@@ -238,6 +238,10 @@ MORE_BAD = {
     "unknown nested table": ({"camera.replay2": "x = 1"}, "camera.replay2", "unknown key"),
     "the renamed robot rate": ({"robot": "frequency = 500"}, "robot.frequency", "now frequency_hz"),
     "robot rate out of range": ({"robot": "frequency_hz = 0"}, "robot.frequency_hz", "1–1000 Hz"),
+    "robot host with a space": ({"robot": 'host = "ur 5"'}, "robot.host", "a host name"),
+    "robot host as a URL": ({"robot": 'host = "tcp://10.0.0.2"'}, "robot.host", "a host name"),
+    "robot pose age zero": ({"robot": "max_pose_age_s = 0"}, "robot.max_pose_age_s", "0.005–5 s"),
+    "robot policy": ({"robot": 'on_unreachable = "later"'}, "robot.on_unreachable", "exit, wait"),
     "status interval below its range": (
         {"daemon": "status_interval_s = 0.01"},
         "daemon.status_interval_s",
@@ -377,7 +381,9 @@ def test_every_shipped_config_loads(tmp_path):
     loaded = {f.name: load(f) for f in shipped}
     assert loaded["default.toml"].camera.replay.path == tmp_path / "var" / "demo"
     ur = loaded["example-ur.toml"]
-    assert ur.robot == RobotConfig(host="192.168.1.20", frequency_hz=500.0)
+    assert ur.robot == RobotConfig(
+        host="192.168.1.20", frequency_hz=500.0, max_pose_age_s=0.1, connect_timeout_s=5.0
+    )
     assert ur.prior == "robot" and ur.T_tcp_tool is not None
     assert loaded["example-depthai.toml"].camera.depthai == DepthAIConfig(socket="CAM_B", mono=True)
 

@@ -190,13 +190,47 @@ def test_unusable_zenoh_endpoint_and_unreadable_config_exit_2(tmp_path, small_re
     assert p.returncode == 2 and str(tmp_path) in p.stderr
 
 
-def test_shipped_configs_whose_drivers_are_not_in_this_build_refuse_to_start():
-    for name, key in (
-        ("example-depthai.toml", "camera.driver"),
-        ("example-ur.toml", "prior.source"),
-    ):
-        p = run_cli("run", "--config", ROOT / "config" / name, timeout=30)
-        assert p.returncode == 2 and key in p.stderr, p.stderr
+def test_the_shipped_depthai_config_refuses_to_start_without_its_driver():
+    p = run_cli("run", "--config", ROOT / "config" / "example-depthai.toml", timeout=30)
+    assert p.returncode == 2 and "camera.driver" in p.stderr, p.stderr
+
+
+# The shipped example-ur.toml names a robot on a cell network: never run it here.
+ROBOT_PRIOR = '[prior]\nsource = "robot"\n[robot]\nhost = "127.0.0.9"\nconnect_timeout_s = 0.5\n'
+
+
+def test_a_robot_that_does_not_answer_at_start_is_one_line_and_exit_2(tmp_path, small_recording):
+    cfg = write_config(tmp_path, small_recording, free_port(), extra=ROBOT_PRIOR)
+    t0 = time.monotonic()
+    p = run_cli("run", "--config", cfg, timeout=30)
+    assert p.returncode == 2, p.stderr
+    assert "robot.host" in p.stderr and "127.0.0.9" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert time.monotonic() - t0 < 15
+
+
+def test_with_on_unreachable_wait_the_daemon_starts_and_says_the_robot_is_lost(
+    tmp_path, small_recording
+):
+    extra = ROBOT_PRIOR + 'on_unreachable = "wait"\n'
+    port = free_port()
+    d = Daemon(write_config(tmp_path, small_recording, port, extra=extra))
+    try:
+        d.wait_started()
+        with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+            robot = next(c.messages("tracker/testcam/robot", timeout=5.0))
+            assert robot["connected"] is False and "127.0.0.9" in robot["last_error"]
+            msgs = []
+            for m in c.messages("tracker/testcam/pose", timeout=5.0):
+                msgs.append(m)
+                if len(msgs) >= 10:
+                    break
+            # No robot pose, no prior: nothing is chosen, every frame is honest.
+            assert msgs and all(m["status"] in ("ambiguous", "lost") for m in msgs)
+            status = next(c.messages("tracker/testcam/status", timeout=3.0))
+            assert status["robot"]["prior_missing"].get("disconnected", 0) > 0
+    finally:
+        d.close()
 
 
 def test_subscribe_command_prints_json_lines(daemon):
