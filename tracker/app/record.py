@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.app.config import load
-from tracker.app.service import build_camera
+from tracker.app.config import PriorSource, load
+from tracker.app.service import build_camera, connect_robot
 from tracker.errors import InputError
 
 
@@ -29,6 +29,10 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
         raise InputError(f"{out_path}: exists (choose a new directory)")
     setup = build_camera(cfg)
     camera = setup.camera
+    # With a robot configured, each frame keeps the robot's pose at its capture time, so
+    # the session replays with its prior.
+    robot = connect_robot(cfg) if cfg.prior == PriorSource.ROBOT else None
+    no_robot_pose = 0
     stop = {"flag": False}
 
     def on_signal(signum, _frame) -> None:
@@ -58,15 +62,22 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
                     raise InputError(f"{cfg.path}: camera: {e}") from None
                 if f is None:
                     continue
-                writer.write(f.image, f.t_ns, seq=f.seq, T_base_tcp=f.T_base_tcp)
+                T_base_tcp = f.T_base_tcp
+                if robot is not None:
+                    T_base_tcp = robot.pose_at(f.t_ns).T
+                    no_robot_pose += T_base_tcp is None
+                writer.write(f.image, f.t_ns, seq=f.seq, T_base_tcp=T_base_tcp)
                 n += 1
         dropped = writer.dropped
     finally:
         camera.close()
+        if robot is not None:
+            robot.close()
         for s, h in old.items():
             signal.signal(s, h)
     elapsed = time.monotonic() - t0
+    robot_note = f"; {no_robot_pose} without a robot pose" if robot is not None else ""
     return (
         f"recorded {n - dropped} frames ({dropped} dropped by the writer) in {elapsed:.1f} s "
-        f"to {out_path}"
+        f"to {out_path}{robot_note}"
     )
