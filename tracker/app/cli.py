@@ -131,6 +131,12 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sim_robot(args: argparse.Namespace) -> int:
+    from tracker.app import sim_robot
+
+    return sim_robot.main(args.host, args.version, args.rate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -200,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="use the recorded robot pose as the prior (default) or not",
     )
     rep.set_defaults(func=_replay)
+
+    simr = sub.add_parser("sim-robot", help="a simulated UR controller that ur-rtde drives")
+    simr.add_argument("--host", default="127.0.0.1", help="IPv4 address to bind (ports fixed)")
+    simr.add_argument("--version", default="5.11.1", help="controller version, 3.x or 5.x")
+    simr.add_argument("--rate", help="cycle rate in Hz (default 125 for 3.x, 500 for 5.x)")
+    simr.set_defaults(func=_sim_robot)
     return parser
 
 
