@@ -186,8 +186,11 @@ def field_count(rtde_type: str) -> int:
 
 def decode_inputs(recipe: Recipe, payload_after_id: bytes) -> dict[str, object]:
     """A client ``U`` (without its recipe id byte) as {name: value}; vectors as tuples.
-    Raises ValueError when the size does not match the recipe (struct.error is one)."""
-    values = recipe.fmt.unpack(payload_after_id)
+    Raises ValueError when the size does not match the recipe."""
+    try:
+        values = recipe.fmt.unpack(payload_after_id)
+    except struct.error as e:
+        raise ValueError(f"input recipe {recipe.recipe_id}: {e}") from None
     out: dict[str, object] = {}
     i = 0
     for name, t in zip(recipe.names, recipe.types, strict=True):
