@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import itertools
+import json
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
+#: Controller versions of the two UR families the simulator speaks.
+CB3, ESERIES = "3.15.7", "5.11.1"
+# Each simulator binds its own loopback address (the library's ports are fixed).
+_hosts = itertools.count(20)
 
 
 def run_cli(*args: object, timeout: float = 60) -> subprocess.CompletedProcess[str]:
@@ -25,3 +34,59 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+class URSim:
+    """A simulator subprocess and a dashboard connection to it."""
+
+    def __init__(self, host: str, version: str, log_path) -> None:
+        self.host, self.version = host, version
+        self._log = open(log_path, "w")  # noqa: SIM115 (closed in stop())
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host,
+             "--version", version],
+            stdout=subprocess.DEVNULL, stderr=self._log,
+        )  # fmt: skip
+        self.log_path = log_path
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                self.dash = socket.create_connection((host, 29999), timeout=2)
+                self._rfile = self.dash.makefile("r")
+                assert "Dashboard" in self._rfile.readline()
+                return
+            except OSError:
+                if self.proc.poll() is not None or time.monotonic() > deadline:
+                    self.stop()
+                    raise RuntimeError(f"no simulator: {log_path.read_text()}") from None
+                time.sleep(0.05)
+
+    def cmd(self, line: str) -> str:
+        self.dash.sendall(line.encode() + b"\n")
+        return self._rfile.readline().strip()
+
+    def true_pose(self) -> np.ndarray:
+        return np.array(json.loads(self.cmd("sim true_pose")))
+
+    def stop(self) -> None:
+        if hasattr(self, "dash"):
+            self._rfile.close()
+            self.dash.close()
+        self.proc.terminate()
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+        self._log.close()
+
+    def events(self) -> list[dict]:
+        return [json.loads(line) for line in self.log_path.read_text().splitlines()]
+
+
+def start_ursim(version: str, tmp_path, request) -> URSim:
+    """A simulator on its own 127.0.0.x, stopped when the test ends."""
+    host = f"127.0.0.{next(_hosts)}"
+    sim = URSim(host, version, tmp_path / f"sim-{host}.log")
+    request.addfinalizer(sim.stop)
+    return sim

@@ -9,6 +9,7 @@ process would deadlock.
 
 from __future__ import annotations
 
+import bisect
 import json
 import logging
 import math
@@ -17,11 +18,15 @@ import signal
 import socket
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from drivers.ur_sim import rtde_wire as w
 from drivers.ur_sim.controller import Controller, encode_pose, flatten
 from tracker.sim.ur_model import SAFETY_PROTECTIVE_STOP, URModel
+from tracker.transforms import T_from_rotvec, interpolate, rotvec_from_R
 
 log = logging.getLogger("drivers.ur_sim")
 
@@ -81,6 +86,8 @@ class URSimServer:
         self._stop = False
         self._frozen_until = 0.0
         self.cycles = 0
+        #: (host monotonic ns, true pose vector) of the last 2 s of cycles.
+        self._truth: deque = deque(maxlen=int(2 * cfg.rate) + 1)
         for port, kind in ((RTDE_PORT, "rtde"), (DASHBOARD_PORT, "dashboard"),
                            (SCRIPT_PORT, "script")):  # fmt: skip
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -102,12 +109,15 @@ class URSimServer:
         period = 1.0 / self.cfg.rate
         v = ".".join(map(str, self.cfg.version))
         _event("listening", host=self.cfg.host, version=v, rate_hz=self.cfg.rate)
-        next_t = time.monotonic()
+        next_t = last = time.monotonic()
         try:
             while not self._stop:
                 now = time.monotonic()
                 if now >= next_t:
-                    self._cycle(period)
+                    # The model (and so the RTDE timestamp) follows this host's clock, as a
+                    # real controller's does, even when a loaded host runs a cycle late.
+                    self._cycle(min(max(now - last, 1e-6), 10 * period))
+                    last = now
                     next_t += period
                     if now - next_t > 10 * period:  # overran (suspended): resynchronise
                         next_t = now + period
@@ -128,10 +138,11 @@ class URSimServer:
         self.sel.close()
         _event("stopped", cycles=self.cycles)
 
-    def _cycle(self, period: float) -> None:
+    def _cycle(self, dt_s: float) -> None:
         self.ctl.cycle()
-        self.ctl.model.step(period)
+        self.ctl.model.step(dt_s)
         self.cycles += 1
+        self._truth.append((time.monotonic_ns(), self.ctl.model.true_pose()))
         if time.monotonic() < self._frozen_until:
             return
         snap = None
@@ -332,6 +343,20 @@ class URSimServer:
             return self._sim_command(cmd[4:].strip())
         return f"could not understand: '{cmd}'"
 
+    def _true_pose_at(self, t_ns: int) -> str:
+        """The true TCP pose vector at host time ``t_ns`` (monotonic ns), interpolated
+        between the last 2 s of cycles: the ground truth for time-alignment tests."""
+        pts = list(self._truth)
+        times = [t for t, _ in pts]
+        i = bisect.bisect_left(times, t_ns)
+        if not pts or i == 0 or i == len(pts):
+            return "error: time outside the last 2 s of cycles"
+        (t0, p0), (t1, p1) = pts[i - 1], pts[i]
+        T = interpolate(
+            T_from_rotvec(p0[3:], p0[:3]), T_from_rotvec(p1[3:], p1[:3]), (t_ns - t0) / (t1 - t0)
+        )
+        return encode_pose(np.concatenate([T[:3, 3], rotvec_from_R(T[:3, :3])]))
+
     def _sim_command(self, cmd: str) -> str:
         m = self.ctl.model
         parts = cmd.split()
@@ -362,6 +387,8 @@ class URSimServer:
             m.set_offset(nums[:6], nums[6:] or None)
         elif op == "true_pose":
             return encode_pose(m.true_pose())
+        elif op == "true_pose_at" and len(nums) == 1:
+            return self._true_pose_at(int(nums[0]))
         elif op == "reported_pose":
             return encode_pose(m.reported_pose())
         elif op == "state":

@@ -9,77 +9,17 @@ not interruptible by a signal.
 
 from __future__ import annotations
 
-import itertools
-import json
 import math
-import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
+import rtde_control
+import rtde_receive
+from helpers import CB3, ESERIES, URSim, start_ursim
 
-rtde_control = pytest.importorskip("rtde_control")
-rtde_receive = pytest.importorskip("rtde_receive")
-
-CB3, ESERIES = "3.15.7", "5.11.1"
-_hosts = itertools.count(20)
-
-
-class Sim:
-    """A simulator subprocess and a dashboard connection to it."""
-
-    def __init__(self, host: str, version: str, log_path) -> None:
-        self.host, self.version = host, version
-        self._log = open(log_path, "w")  # noqa: SIM115 (closed in stop())
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host,
-             "--version", version],
-            stdout=subprocess.DEVNULL, stderr=self._log,
-        )  # fmt: skip
-        self.log_path = log_path
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                self.dash = socket.create_connection((host, 29999), timeout=2)
-                self._rfile = self.dash.makefile("r")
-                assert "Dashboard" in self._rfile.readline()
-                return
-            except OSError:
-                if self.proc.poll() is not None or time.monotonic() > deadline:
-                    self.stop()
-                    raise RuntimeError(f"no simulator: {log_path.read_text()}") from None
-                time.sleep(0.05)
-
-    def cmd(self, line: str) -> str:
-        self.dash.sendall(line.encode() + b"\n")
-        return self._rfile.readline().strip()
-
-    def true_pose(self) -> np.ndarray:
-        return np.array(json.loads(self.cmd("sim true_pose")))
-
-    def stop(self) -> None:
-        if hasattr(self, "dash"):
-            self._rfile.close()
-            self.dash.close()
-        self.proc.terminate()
-        try:
-            self.proc.wait(5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
-        self._log.close()
-
-    def events(self) -> list[dict]:
-        return [json.loads(line) for line in self.log_path.read_text().splitlines()]
-
-
-def _start(version: str, tmp_path, request) -> Sim:
-    host = f"127.0.0.{next(_hosts)}"
-    sim = Sim(host, version, tmp_path / f"sim-{host}.log")
-    request.addfinalizer(sim.stop)
-    return sim
+Sim = URSim
+_start = start_ursim
 
 
 @pytest.fixture(params=[CB3, ESERIES])
@@ -286,7 +226,8 @@ def test_data_rate_and_period_jitter_at_500_hz(sim5):
         r.disconnect()
     ctl = np.diff([s[0] for s in seen])
     host = np.diff([s[1] for s in seen])
-    # Controller timestamps step by one period; the host sees ~500 of them a second.
-    assert np.median(ctl) == pytest.approx(0.002, rel=1e-6)
+    # Controller timestamps follow the host clock, one period a step (to its jitter);
+    # the host sees ~500 of them a second.
+    assert np.median(ctl) == pytest.approx(0.002, abs=0.0002)
     assert len(seen) > 400
     assert np.percentile(host, 50) == pytest.approx(0.002, abs=0.0005)
