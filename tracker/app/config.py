@@ -54,6 +54,7 @@ class CameraDriver(_Choice):
     REPLAY = "replay"
     OPENCV = "opencv"
     DEPTHAI = "depthai"
+    SIM = "sim"  # rendered at the UR simulator's true TCP
 
 
 class MarkerMode(_Choice):
@@ -183,15 +184,28 @@ class DepthAIConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SimCameraConfig:
+    robot_host: str = field(
+        default="127.0.0.1", metadata=_meta("the UR simulator's address", check=_host_problem)
+    )
+    fps: float = field(default=30.0, metadata=_meta("frame rate", lo=1, hi=200, unit="fps"))
+    noise: float = field(
+        default=2.0, metadata=_meta("image noise σ", lo=0, hi=50, unit="grey levels")
+    )
+    seed: int = field(default=0, metadata=_meta("background and noise seed", lo=0, hi=2**31))
+
+
+@dataclass(frozen=True, kw_only=True)
 class CameraConfig:
     name: str = field(metadata=_meta("the camera's name in the keys", check=_name_problem))
-    driver: CameraDriver = field(metadata=_meta("replay, opencv or depthai"))
+    driver: CameraDriver = field(metadata=_meta("replay, opencv, depthai or sim"))
     calibration: Path | None = field(
         default=None, metadata=_meta("camera_info YAML (replay: the recording's)", check=_is_file)
     )
     replay: ReplayConfig | None = field(default=None, metadata=_meta("the replay settings"))
     opencv: OpenCVConfig | None = field(default=None, metadata=_meta("the opencv settings"))
     depthai: DepthAIConfig | None = field(default=None, metadata=_meta("the depthai settings"))
+    sim: SimCameraConfig | None = field(default=None, metadata=_meta("the sim camera's settings"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -454,6 +468,7 @@ def _check(cfg: Config) -> None:
     """The rules between keys (each key alone is checked as it is read)."""
     _check_camera_and_marker(cfg)
     _check_extrinsics_and_prior(cfg)
+    _check_sim_camera(cfg)
     if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
         raise _bad(cfg, "zenoh.connect", "missing (client mode needs a router to connect to)")
 
@@ -477,6 +492,16 @@ def _check_camera_and_marker(cfg: Config) -> None:
         ) from None
     if m.mode == MarkerMode.COLOR and (p := bgr_problem(m.color_bgr, chromatic=True)):
         raise _bad(cfg, "marker.color_bgr", f'{p}: use mode = "grey"')
+
+
+def _check_sim_camera(cfg: Config) -> None:
+    if cfg.camera.driver != CameraDriver.SIM:
+        return
+    if cfg.extrinsics_source != ExtrinsicsSource.INLINE or cfg.T_tcp_tool is None:
+        raise _bad(
+            cfg, "camera.driver", 'sim renders the mark at the simulated TCP: it needs '
+            'extrinsics.source = "inline" with T_base_cam and T_tcp_tool'
+        )  # fmt: skip
 
 
 def _check_extrinsics_and_prior(cfg: Config) -> None:
@@ -524,6 +549,8 @@ def load(path: str | Path) -> Config:
         cam = replace(cam, opencv=OpenCVConfig())
     if cam.driver == CameraDriver.DEPTHAI and cam.depthai is None:
         cam = replace(cam, depthai=DepthAIConfig())
+    if cam.driver == CameraDriver.SIM and cam.sim is None:
+        cam = replace(cam, sim=SimCameraConfig())
     cfg = Config(
         path=path,
         camera=cam,

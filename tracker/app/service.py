@@ -96,10 +96,25 @@ def _opencv_camera(cfg: Config) -> CameraSetup:
     )
 
 
+def _sim_camera(cfg: Config) -> CameraSetup:
+    from drivers.sim_camera import SimCamera
+    from tracker.sim.render import ToolMark
+
+    o, m = cfg.camera.sim, cfg.marker
+    model = camera_info.load(cfg.camera.calibration)
+    mark = ToolMark(points=np.array(m.points), color=tuple(m.color_bgr))
+    cam = SimCamera(
+        o.robot_host, model, cfg.T_base_cam, cfg.T_tcp_tool,
+        fps=o.fps, noise=o.noise, seed=o.seed, mark=mark,
+    )  # fmt: skip
+    return CameraSetup(cam, model, cfg.T_base_cam, cfg.T_tcp_tool)
+
+
 #: camera.driver → factory. DepthAI lands here with its driver.
 CAMERA_DRIVERS: dict[CameraDriver, Callable[[Config], CameraSetup]] = {
     CameraDriver.REPLAY: _replay_camera,
     CameraDriver.OPENCV: _opencv_camera,
+    CameraDriver.SIM: _sim_camera,
 }
 
 

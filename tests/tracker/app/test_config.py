@@ -112,7 +112,7 @@ BAD = {
     "bad driver": (
         {"sections": {"camera": 'name = "x"\ndriver = "firewire"'}},
         "camera.driver",
-        "expected one of replay, opencv, depthai, got 'firewire'",
+        "expected one of replay, opencv, depthai, sim, got 'firewire'",
     ),
     "bad endpoint": (
         {"sections": {"zenoh": 'listen = ["localhost"]'}},

@@ -1,0 +1,145 @@
+"""The whole cell on loopback: the UR simulator (another process, real ur-rtde on our
+side), a camera rendering the mark at the simulator's TRUE TCP, and the daemon taking
+the simulator's REPORTED TCP — with kinematic error — as its prior."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import rtde_control
+from helpers import ESERIES, REPO, free_port, start_ursim
+
+from tracker.transforms import R_from_rotvec, make_T, pose_error, rotation_angle
+
+# The simulator's TCP starts at (0.3, -0.2, 0.4) pointing down; the camera looks up at it
+# from 0.5 m, tilted 30° (a tilt far from fronto-parallel, where P3P stays ambiguous).
+_TILT = math.radians(30.0)
+_Z_CAM = np.array([0.0, -math.sin(_TILT), math.cos(_TILT)])
+T_BASE_CAM = make_T(R_from_rotvec([_TILT, 0.0, 0.0]), np.array([0.3, -0.2, 0.4]) - 0.5 * _Z_CAM)
+T_TCP_TOOL = make_T(np.eye(3), [0.0, 0.0, 0.0])
+
+
+def _matrix(T) -> str:
+    return "[" + ", ".join("[" + ", ".join(repr(float(x)) for x in row) + "]" for row in T) + "]"
+
+
+def _config(tmp_path, host: str, port: int) -> str:
+    p = tmp_path / "cell.toml"
+    p.write_text(
+        f'[camera]\nname = "cell"\ndriver = "sim"\ncalibration = "{REPO}/config/camera-demo.yaml"\n'
+        f'[camera.sim]\nrobot_host = "{host}"\nfps = 30\nnoise = 2.0\n'
+        "[marker]\ncolor_bgr = [20, 110, 240]\n"
+        f'[extrinsics]\nsource = "inline"\nT_base_cam = {_matrix(T_BASE_CAM)}\n'
+        f"T_tcp_tool = {_matrix(T_TCP_TOOL)}\n"
+        f'[prior]\nsource = "robot"\n[robot]\nhost = "{host}"\nconnect_timeout_s = 10\n'
+        f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n[daemon]\nstatus_interval_s = 0.1\n'
+    )
+    return p
+
+
+def _run_daemon(cfg_path, seconds: float, during=None):
+    from tracker.app import config
+    from tracker.app.service import Daemon
+
+    d = Daemon(config.load(cfg_path))
+    seen, statuses = [], []
+    d.observers.append(lambda r: seen.append((r.result, r.frame)))
+    real_status = d._status
+
+    def keep_status(last, final=False):
+        real_status(last, final)
+        if d.robot is not None:
+            statuses.append((time.monotonic_ns(), d._robot_status()))
+
+    d._status = keep_status
+    th = threading.Thread(target=d.run)
+    th.start()
+    if during is not None:
+        during(d)
+    time.sleep(seconds)
+    d.stop()
+    th.join(timeout=10)
+    assert not th.is_alive()
+    return seen, statuses
+
+
+def _wander(host: str, stop: threading.Event) -> None:
+    """Move the TCP ±4 cm in x and y at 5 cm/s, turning every 0.4 s."""
+    ctl = rtde_control.RTDEControlInterface(host)
+    try:
+        for k in range(1000):
+            if stop.is_set():
+                break
+            d = [(0.05, 0.0), (0.0, 0.05), (-0.05, 0.0), (0.0, -0.05)][k % 4]
+            ctl.speedL([d[0], d[1], 0.0, 0.0, 0.0, 0.1 * (-1) ** k], 0.5)
+            stop.wait(0.4)
+        ctl.speedStop(1.0)
+    finally:
+        ctl.stopScript()
+        ctl.disconnect()
+
+
+@pytest.mark.timeout(90, method="thread")
+def test_with_5_mm_1_deg_kinematic_error_every_frame_is_ok_with_the_right_branch(
+    tmp_path, request, json_log
+):
+    sim = start_ursim(ESERIES, tmp_path, request)
+    e = math.radians(1.0) / math.sqrt(3)
+    d = 0.005 / math.sqrt(3)
+    assert not sim.cmd(f"sim offset {d} {d} {d} {e} {e} {e}").startswith("error")
+    stop = threading.Event()
+    mover = threading.Thread(target=_wander, args=(sim.host, stop))
+    mover.start()
+    try:
+        seen, _ = _run_daemon(_config(tmp_path, sim.host, free_port()), 4.0)
+    finally:
+        stop.set()
+        mover.join(timeout=10)
+    assert len(seen) >= 60, json_log.getvalue()[-2000:]
+    right = 0
+    pos_err, rot_err = [], []
+    for res, frame in seen:
+        truth = frame.T_cam_tool_true
+        if res.status != "ok" or res.selected_by != "prior":
+            continue
+        nearest = min(res.all_candidates, key=lambda T: rotation_angle(T[:3, :3].T @ truth[:3, :3]))
+        if np.allclose(nearest, res.T_cam_tool):
+            right += 1
+            dt, dr = pose_error(res.T_cam_tool, truth)
+            pos_err.append(dt)
+            rot_err.append(dr)
+    share = right / len(seen)
+    print(
+        f"{len(seen)} frames, ok with the right branch {100 * share:.1f} %, position error "
+        f"median {1e3 * np.median(pos_err):.2f} mm, rotation {np.degrees(np.median(rot_err)):.2f}°"
+    )
+    assert share >= 0.995
+
+
+@pytest.mark.timeout(90, method="thread")
+def test_with_the_robot_link_cut_the_status_says_so_and_no_stale_prior_is_used(
+    tmp_path, request, json_log
+):
+    sim = start_ursim(ESERIES, tmp_path, request)
+    cut = {}
+
+    def cut_later(_daemon):
+        time.sleep(1.5)
+        cut["t_ns"] = time.monotonic_ns()
+        sim.cmd("sim freeze 3.0")  # the controller's stream stops for 3 s
+
+    # The daemon runs 1.5 s with the robot, then 1.5 s into the outage.
+    seen, statuses = _run_daemon(_config(tmp_path, sim.host, free_port()), 1.5, during=cut_later)
+    assert "t_ns" in cut
+    t_cut = cut["t_ns"]
+    after = [(r, f) for r, f in seen if f.t_ns > t_cut + 100_000_000]  # past max_pose_age
+    before = [(r, f) for r, f in seen if f.t_ns < t_cut]
+    assert before and any(r.selected_by == "prior" for r, _ in before)
+    assert after, "no frames after the cut"
+    assert not any(r.selected_by == "prior" for r, _ in after)
+    stale = [t for t, s in statuses if t > t_cut and (s["state_age_ms"] or 0) > 100]
+    assert stale and (stale[0] - t_cut) / 1e9 < 0.5
