@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -69,30 +68,19 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import signal
-
     from tracker.app import config as cfgmod
     from tracker.app import logs
-    from tracker.app.service import Daemon
+    from tracker.app.service import Daemon, run_until_signal
 
     cfg = cfgmod.load(args.config)
     logs.configure(cfg.log_level)
-    daemon = Daemon(cfg)
+    return run_until_signal(Daemon(cfg))
 
-    got: list[str] = []
 
-    def stop(signum, _frame) -> None:
-        # Only set the flag here: the handler interrupts the main thread, which may hold
-        # the log's or the mailbox's lock at that moment.
-        got.append(signal.Signals(signum).name)
-        daemon.stop()
+def _demo(args: argparse.Namespace) -> int:
+    from tracker.app import demo
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
-    rc = daemon.run()
-    if got:
-        logs.event(logging.getLogger("tracker.daemon"), "info", "stopped by signal", signal=got[0])
-    return rc
+    return demo.main(args.config, args.host, args.port, args.seconds)
 
 
 def _subscribe(args: argparse.Namespace) -> int:
@@ -212,6 +200,13 @@ def build_parser() -> argparse.ArgumentParser:
     simr.add_argument("--version", default="5.11.1", help="controller version, 3.x or 5.x")
     simr.add_argument("--rate", help="cycle rate in Hz (default 125 for 3.x, 500 for 5.x)")
     simr.set_defaults(func=_sim_robot)
+
+    dem = sub.add_parser("demo", help="the whole cell on loopback: simulator, camera, daemon")
+    dem.add_argument("--config", default=None, help="default: config/sim-cell.toml")
+    dem.add_argument("--host", default="127.0.0.1", help="the simulator's IPv4 address")
+    dem.add_argument("--port", type=int, default=7447, help="the daemon's Zenoh port")
+    dem.add_argument("--seconds", type=float, default=None, help="stop after S s")
+    dem.set_defaults(func=_demo)
     return parser
 
 

@@ -428,3 +428,31 @@ class Daemon:
                         sink.publish_robot(robot)
                 except Exception as e:  # a status is not worth a crash, but say so
                     event(log, "warning", "status not sent", sink=sink.name, error=repr(e))
+
+
+def run_until_signal(daemon: Daemon, seconds: float | None = None) -> int:
+    """Run ``daemon`` in this (the main) thread until SIGINT/SIGTERM, the end of its
+    stream, or ``seconds``; returns its exit code."""
+    import signal
+
+    got: list[str] = []
+
+    def stop(signum, _frame) -> None:
+        # Only set the flag here: the handler interrupts the main thread, which may hold
+        # any lock at that moment.
+        got.append(signal.Signals(signum).name)
+        daemon.stop()
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    timer = None
+    if seconds is not None:
+        timer = threading.Timer(seconds, daemon.stop)
+        timer.daemon = True
+        timer.start()
+    rc = daemon.run()
+    if timer is not None:
+        timer.cancel()
+    if got:
+        event(log, "info", "stopped by signal", signal=got[0])
+    return rc

@@ -10,34 +10,21 @@ import time
 
 import numpy as np
 import pytest
-import rtde_control
 from helpers import ESERIES, REPO, free_port, start_ursim
 
-from tracker.transforms import R_from_rotvec, make_T, pose_error, rotation_angle
-
-# The simulator's TCP starts at (0.3, -0.2, 0.4) pointing down; the camera looks up at it
-# from 0.5 m, tilted 30° (a tilt far from fronto-parallel, where P3P stays ambiguous).
-_TILT = math.radians(30.0)
-_Z_CAM = np.array([0.0, -math.sin(_TILT), math.cos(_TILT)])
-T_BASE_CAM = make_T(R_from_rotvec([_TILT, 0.0, 0.0]), np.array([0.3, -0.2, 0.4]) - 0.5 * _Z_CAM)
-T_TCP_TOOL = make_T(np.eye(3), [0.0, 0.0, 0.0])
+from tracker.app.demo import wander
+from tracker.transforms import pose_error, rotation_angle
 
 
-def _matrix(T) -> str:
-    return "[" + ", ".join("[" + ", ".join(repr(float(x)) for x in row) + "]" for row in T) + "]"
-
-
-def _config(tmp_path, host: str, port: int) -> str:
+def _config(tmp_path, host: str, port: int):
+    """The shipped config/sim-cell.toml on this test's simulator address and Zenoh port."""
+    text = (REPO / "config" / "sim-cell.toml").read_text()
+    text = text.replace('"127.0.0.1"', f'"{host}"')
+    text = text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}")
+    text = text.replace('"camera-demo.yaml"', f'"{REPO}/config/camera-demo.yaml"')
+    text += "\n[daemon]\nstatus_interval_s = 0.1\n"
     p = tmp_path / "cell.toml"
-    p.write_text(
-        f'[camera]\nname = "cell"\ndriver = "sim"\ncalibration = "{REPO}/config/camera-demo.yaml"\n'
-        f'[camera.sim]\nrobot_host = "{host}"\nfps = 30\nnoise = 2.0\n'
-        "[marker]\ncolor_bgr = [20, 110, 240]\n"
-        f'[extrinsics]\nsource = "inline"\nT_base_cam = {_matrix(T_BASE_CAM)}\n'
-        f"T_tcp_tool = {_matrix(T_TCP_TOOL)}\n"
-        f'[prior]\nsource = "robot"\n[robot]\nhost = "{host}"\nconnect_timeout_s = 10\n'
-        f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n[daemon]\nstatus_interval_s = 0.1\n'
-    )
+    p.write_text(text)
     return p
 
 
@@ -67,22 +54,6 @@ def _run_daemon(cfg_path, seconds: float, during=None):
     return seen, statuses
 
 
-def _wander(host: str, stop: threading.Event) -> None:
-    """Move the TCP ±4 cm in x and y at 5 cm/s, turning every 0.4 s."""
-    ctl = rtde_control.RTDEControlInterface(host)
-    try:
-        for k in range(1000):
-            if stop.is_set():
-                break
-            d = [(0.05, 0.0), (0.0, 0.05), (-0.05, 0.0), (0.0, -0.05)][k % 4]
-            ctl.speedL([d[0], d[1], 0.0, 0.0, 0.0, 0.1 * (-1) ** k], 0.5)
-            stop.wait(0.4)
-        ctl.speedStop(1.0)
-    finally:
-        ctl.stopScript()
-        ctl.disconnect()
-
-
 @pytest.mark.timeout(90, method="thread")
 def test_with_5_mm_1_deg_kinematic_error_every_frame_is_ok_with_the_right_branch(
     tmp_path, request, json_log
@@ -92,7 +63,7 @@ def test_with_5_mm_1_deg_kinematic_error_every_frame_is_ok_with_the_right_branch
     d = 0.005 / math.sqrt(3)
     assert not sim.cmd(f"sim offset {d} {d} {d} {e} {e} {e}").startswith("error")
     stop = threading.Event()
-    mover = threading.Thread(target=_wander, args=(sim.host, stop))
+    mover = threading.Thread(target=wander, args=(sim.host, stop))
     mover.start()
     try:
         seen, _ = _run_daemon(_config(tmp_path, sim.host, free_port()), 4.0)
@@ -143,3 +114,35 @@ def test_with_the_robot_link_cut_the_status_says_so_and_no_stale_prior_is_used(
     assert not any(r.selected_by == "prior" for r, _ in after)
     stale = [t for t, s in statuses if t > t_cut and (s["state_age_ms"] or 0) > 100]
     assert stale and (stale[0] - t_cut) / 1e9 < 0.5
+
+
+@pytest.mark.timeout(90, method="thread")
+def test_the_demo_command_runs_the_cell_and_poses_come_out_ok(tmp_path):
+    import subprocess
+    import sys
+
+    from tracker.client import TrackerClient
+
+    host, port = "127.0.0.250", free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tracker.app.cli", "demo", "--host", host, "--port", str(port),
+         "--seconds", "8"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        assert "the cell is up" in proc.stdout.readline()
+        with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+            msgs = []
+            for m in c.messages("tracker/cell/pose", timeout=10.0):
+                msgs.append(m)
+                if len(msgs) >= 30:
+                    break
+        assert len(msgs) == 30
+        ok = [m for m in msgs if m["status"] in ("ok", "degraded")]
+        assert len(ok) >= 29 and all(m["frame"] == "base" for m in ok)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        proc.stdout.close()

@@ -1,0 +1,109 @@
+"""`tracker demo`: the whole cell on loopback, no hardware.
+
+Starts the UR controller simulator (`tracker sim-robot`, its own process), tells it to
+report its TCP with 5 mm / 1° of kinematic error, moves the arm about through the real
+ur-rtde control interface, and runs the daemon on ``config/sim-cell.toml``: a camera
+rendering the mark at the simulator's *true* TCP, the *reported* TCP as the prior.
+Poses go to Zenoh like any daemon's; the command prints where to subscribe.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from tracker.app import config as cfgmod
+from tracker.app import logs
+from tracker.app.service import Daemon, run_until_signal
+from tracker.errors import InputError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "sim-cell.toml"
+#: The kinematic error the simulated robot reports with: translation m, rotation rad.
+ERROR_M, ERROR_RAD = 0.005, math.radians(1.0)
+
+
+def _dashboard(host: str, timeout_s: float, proc: subprocess.Popen):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            sock = socket.create_connection((host, 29999), timeout=2.0)
+            rfile = sock.makefile("r")
+            rfile.readline()
+            return sock, rfile
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise InputError(f"demo: the simulator did not start on {host}") from None
+            time.sleep(0.05)
+
+
+def wander(host: str, stop: threading.Event, speed: float = 0.05, turn_s: float = 0.4) -> None:
+    """Move the simulated TCP around its start through ur-rtde's speedL: ±``speed`` m/s
+    along x then y, turning every ``turn_s`` s, a slow twist about z, until ``stop``."""
+    import rtde_control
+
+    ctl = rtde_control.RTDEControlInterface(host)
+    try:
+        k = 0
+        while not stop.is_set():
+            dx, dy = [(speed, 0.0), (0.0, speed), (-speed, 0.0), (0.0, -speed)][k % 4]
+            ctl.speedL([dx, dy, 0.0, 0.0, 0.0, 0.1 * (-1) ** k], 0.5)
+            stop.wait(turn_s)
+            k += 1
+        ctl.speedStop(1.0)
+        ctl.stopScript()
+    finally:
+        ctl.disconnect()
+
+
+def main(config: str | None, host: str, port: int, seconds: float | None) -> int:
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise InputError(f"demo: --host must be an IPv4 address, got {host!r}") from None
+    if not 1 <= port <= 65535:
+        raise InputError(f"demo: --port must be 1–65535, got {port}")
+    cfg = cfgmod.load(config or DEFAULT_CONFIG)
+    if cfg.camera.sim is None or cfg.robot is None:
+        raise InputError(f'{cfg.path}: demo needs camera.driver = "sim" and a [robot]')
+    cfg = replace(
+        cfg,
+        camera=replace(cfg.camera, sim=replace(cfg.camera.sim, robot_host=host)),
+        robot=replace(cfg.robot, host=host),
+        zenoh=replace(cfg.zenoh, listen=(f"tcp/127.0.0.1:{port}",)),
+    )
+    logs.configure(cfg.log_level)
+    sim = subprocess.Popen([sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host])
+    stop = threading.Event()
+    mover = None
+    try:
+        sock, rfile = _dashboard(host, 10.0, sim)
+        with sock, rfile:
+            d, e = ERROR_M / math.sqrt(3), ERROR_RAD / math.sqrt(3)
+            sock.sendall(f"sim offset {d} {d} {d} {e} {e} {e}\n".encode())
+            rfile.readline()
+        mover = threading.Thread(target=wander, args=(host, stop), name="wander", daemon=True)
+        mover.start()
+        daemon = Daemon(cfg)
+        print(
+            f"demo: the cell is up; watch it with\n  tracker subscribe --connect "
+            f"tcp/127.0.0.1:{port} --key 'tracker/{cfg.camera.name}/pose'",
+            flush=True,
+        )
+        return run_until_signal(daemon, seconds)
+    finally:
+        stop.set()
+        if mover is not None:
+            mover.join(timeout=5.0)
+        sim.terminate()
+        try:
+            sim.wait(5.0)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait(5.0)
