@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracker._types import F64
-from tracker.transforms import interpolate
+from tracker.transforms import interpolate_one
 
 
 class ClockMap:
@@ -146,4 +146,4 @@ class PoseHistory:
         if t1 - t0 > self.max_gap_ns:
             return PoseAt(None, "gap", age)
         f = (t_ns - t0) / (t1 - t0)
-        return PoseAt(interpolate(self._T[i - 1], self._T[i], f), None, age)
+        return PoseAt(interpolate_one(self._T[i - 1], self._T[i], f), None, age)

@@ -101,6 +101,36 @@ def interpolate(T_ref_obj_start: ArrayLike, T_ref_obj_end: ArrayLike, f: ArrayLi
     return make_T(R, p)
 
 
+def interpolate_one(T_ref_obj_start: F64, T_ref_obj_end: F64, f: float) -> F64:
+    """:func:`interpolate` for one pair of poses and a scalar f, in plain floats (a per-
+    frame path: the robot prior). The rotation by slerp of the two quaternions, which is
+    the same geodesic."""
+    x0, y0, z0, w0 = quat_xyzw(T_ref_obj_start[:3, :3])
+    x1, y1, z1, w1 = quat_xyzw(T_ref_obj_end[:3, :3])
+    d = x0 * x1 + y0 * y1 + z0 * z1 + w0 * w1
+    if d < 0.0:  # the shorter way round
+        x1, y1, z1, w1, d = -x1, -y1, -z1, -w1, -d
+    if d > 0.9999995:  # below ~0.1°: slerp's sin(θ) would lose digits, lerp does not
+        a, b = 1.0 - f, f
+    else:
+        theta = math.acos(min(d, 1.0))
+        s = math.sin(theta)
+        a, b = math.sin((1.0 - f) * theta) / s, math.sin(f * theta) / s
+    x, y, z, w = a * x0 + b * x1, a * y0 + b * y1, a * z0 + b * z1, a * w0 + b * w1
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    t0, t1 = T_ref_obj_start[:3, 3].tolist(), T_ref_obj_end[:3, 3].tolist()
+    t = [(1.0 - f) * p + f * q for p, q in zip(t0, t1, strict=True)]
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), t[0]],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w), t[1]],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y), t[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
 def quat_from_R(R: ArrayLike) -> F64:
     """Unit quaternion (..., 4) as (x, y, z, w), w ≥ 0, of a rotation (..., 3, 3).
 

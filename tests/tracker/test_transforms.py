@@ -85,3 +85,15 @@ def test_batched_shapes():
 def test_scalar_quaternion_matches_vectorised(rv):
     R = tf.R_from_rotvec(rv)
     assert np.allclose(tf.quat_xyzw(R), tf.quat_from_R(R), atol=1e-12)
+
+
+def test_the_plain_float_interpolation_is_the_array_one():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        T0 = tf.make_T(tf.R_from_rotvec(rng.normal(size=3)), rng.normal(size=3))
+        small = rng.random() < 0.5  # half of them a few mrad apart, like robot reports
+        step = rng.normal(size=3) * (1e-4 if small else 1.0)
+        T1 = T0 @ tf.make_T(tf.R_from_rotvec(step), rng.normal(size=3) * 0.01)
+        f = float(rng.uniform(-0.5, 1.5))
+        np.testing.assert_allclose(tf.interpolate_one(T0, T1, f), tf.interpolate(T0, T1, f),
+                                   atol=1e-9)  # fmt: skip
