@@ -29,6 +29,16 @@ def run_cli(*args: object, timeout: float = 60) -> subprocess.CompletedProcess[s
     )
 
 
+def wait_until(pred, timeout: float = 2.0, step: float = 0.01) -> bool:
+    """Poll ``pred`` until it is true or ``timeout`` s pass; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 nobody listens on right now."""
     with socket.socket() as s:

@@ -11,19 +11,11 @@ import numpy as np
 import pytest
 import rtde_control
 from helpers import CB3, ESERIES, start_ursim
+from helpers import wait_until as _wait
 
 from drivers.protocols import SafetyMode
 from drivers.ur_robot import URRobot
 from tracker.transforms import T_from_rotvec
-
-
-def _wait(pred, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 @pytest.fixture

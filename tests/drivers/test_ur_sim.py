@@ -17,6 +17,7 @@ import pytest
 import rtde_control
 import rtde_receive
 from helpers import CB3, ESERIES, URSim, start_ursim
+from helpers import wait_until as _wait
 
 Sim = URSim
 _start = start_ursim
@@ -30,15 +31,6 @@ def sim(request, tmp_path) -> Sim:
 @pytest.fixture
 def sim5(request, tmp_path) -> Sim:
     return _start(ESERIES, tmp_path, request)
-
-
-def _wait(pred, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def _control(sim: Sim):
