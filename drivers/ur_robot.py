@@ -147,6 +147,7 @@ class URRobot:
         if self._thread is not None:
             return
         self._closing = False
+        self._restart_s = _BACKOFF_S[0]
         self._start_child()
         self._thread = threading.Thread(target=self._receive, name="robot", daemon=True)
         self._thread.start()
@@ -217,6 +218,7 @@ class URRobot:
             if kind == "state":
                 self._on_state(payload)
             elif kind == "up":
+                self._restart_s = _BACKOFF_S[0]
                 self._on_link(True, None)
             elif kind in ("down", "error"):
                 self._on_link(False, payload)
@@ -264,7 +266,9 @@ class URRobot:
             )
 
     def _child_died(self) -> None:
+        # A reader that keeps dying (ur-rtde missing, a crash) is restarted ever slower.
         self._on_link(False, "reader process ended")
-        time.sleep(_BACKOFF_S[0])
+        time.sleep(self._restart_s)
+        self._restart_s = min(2 * self._restart_s, _BACKOFF_S[1])
         if not self._closing:
             self._start_child()
