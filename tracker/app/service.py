@@ -144,9 +144,10 @@ def connect_robot(cfg: Config):
     if not h.connected:
         if cfg.robot.on_unreachable == Unreachable.EXIT:
             robot.close()
+            why = (h.last_error or "no reply").strip().splitlines()[0]
             raise InputError(
                 f"{cfg.path}: robot.host: no robot answers at {cfg.robot.host} within "
-                f"{cfg.robot.connect_timeout_s:g} s ({h.last_error or 'no reply'})"
+                f"{cfg.robot.connect_timeout_s:g} s ({why})"
             )
         event(log, "warning", "robot lost: starting without it", host=cfg.robot.host,
               error=h.last_error)  # fmt: skip
