@@ -189,8 +189,9 @@ class RobotLink(Protocol):
         the link is up)."""
         ...
 
-    def read_state(self, timeout: float) -> RobotState | None:
-        """The newest state report; None if none arrives within ``timeout`` seconds."""
+    def latest(self) -> RobotState | None:
+        """The newest full state report, or None (none yet, or a source that sends poses
+        only, without modes)."""
         ...
 
     def pose_at(self, t_ns: int) -> PoseAt:
@@ -211,6 +212,10 @@ class Robot(RobotLink, Protocol):
     and refuses (``RobotError``) rather than sending a bad one; speed and acceleration
     limits are the caller's safety layer's job and are enforced there, not here.
     """
+
+    def read_state(self, timeout: float) -> RobotState | None:
+        """The newest state report; None if none arrives within ``timeout`` seconds."""
+        ...
 
     def servo_pose(self, T_base_tcp: F64, lookahead_s: float, gain: float) -> None:
         """Track the TCP target (4, 4) from now on (UR ``servoL``): one call per cycle."""

@@ -12,13 +12,16 @@ from __future__ import annotations
 import contextlib
 import json
 import threading
+import time
 from collections import deque
 from collections.abc import Iterator, Sequence
+from dataclasses import replace
 
 import zenoh
 
-from drivers.protocols import SinkHealth
-from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX, Pose, keys
+from drivers.protocols import RobotHealth, RobotState, SinkHealth
+from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX, Pose, keys, robot_pose_from_message
+from tracker.timing import ClockMap, PoseAt, PoseHistory
 
 
 class TrackerPublisher:
@@ -200,3 +203,66 @@ class TrackerClient:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class ZenohRobotLink:
+    """A robot pose prior from Zenoh: ``tracker.robot_pose/1`` messages on ``key`` (any
+    robot brand, a ROS bridge, a PLC), a :class:`drivers.protocols.RobotLink`.
+
+    It shares the daemon's session (so it reaches whatever the daemon's endpoints
+    reach). The sender's clock is mapped onto this host's by the least-delayed message;
+    a pose older than ``max_age_s`` is never a prior. Malformed messages are counted and
+    never used.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, max_age_s: float = 0.1) -> None:
+        self.session = session
+        self.key = key
+        self._history = PoseHistory(
+            capacity=2000, max_gap_ns=50_000_000, max_extrapolation_ns=5_000_000,
+            max_age_ns=int(max_age_s * 1e9),
+        )  # fmt: skip
+        self._clock = ClockMap(window=2000)
+        self._health = RobotHealth()
+        self._lock = threading.Lock()
+        self._sub = None
+
+    def connect(self) -> None:
+        if self._sub is None:
+            self._sub = self.session.declare_subscriber(self.key, self._on_sample)
+            with self._lock:
+                self._health.connected = True
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        t_recv = time.monotonic_ns()
+        try:
+            t_s, T_base_tcp = robot_pose_from_message(json.loads(sample.payload.to_bytes()))
+        except ValueError as e:  # JSON errors are ValueErrors too
+            with self._lock:
+                self._health.last_error = f"{self.key}: {e}"
+            return
+        with self._lock:
+            self._clock.observe(t_s, t_recv)
+            self._history.add(self._clock.to_host_ns(t_s), T_base_tcp)
+            self._health.states += 1
+
+    def latest(self) -> RobotState | None:
+        return None  # poses only: no modes come with them
+
+    def pose_at(self, t_ns: int) -> PoseAt:
+        with self._lock:
+            return self._history.at(t_ns)
+
+    def health(self) -> RobotHealth:
+        with self._lock:
+            newest = self._history.newest_ns
+            age = None if newest is None else (time.monotonic_ns() - newest) / 1e9
+            return replace(self._health, state_age_s=age)
+
+    def close(self) -> None:
+        if self._sub is not None:
+            with contextlib.suppress(Exception):  # the session may be closing too
+                self._sub.undeclare()
+            self._sub = None
+        with self._lock:
+            self._health.connected = False

@@ -198,3 +198,27 @@ class Pose:
             candidates=[np.array(c) for c in msg.get("candidates", [])],
             quality=msg.get("quality", {}), raw=msg,
         )  # fmt: skip
+
+
+ROBOT_POSE_SCHEMA = "tracker.robot_pose/1"
+
+
+def robot_pose_from_message(msg: Any) -> tuple[float, np.ndarray]:
+    """``(t_s, T_base_tcp)`` of a ``tracker.robot_pose/1`` message::
+
+        {"schema": "tracker.robot_pose/1", "t_s": float, "T_base_tcp": 4×4}
+
+    ``t_s``: when the pose was measured, in seconds on the sender's own steady clock
+    (any epoch; the tracker maps it onto its clock by the least-delayed message).
+    ValueError naming what is wrong."""
+    from tracker.transforms import rigid_problem
+
+    if not isinstance(msg, dict) or msg.get("schema") != ROBOT_POSE_SCHEMA:
+        raise ValueError(f"not a {ROBOT_POSE_SCHEMA} message")
+    t_s = msg.get("t_s")
+    if not isinstance(t_s, int | float) or isinstance(t_s, bool) or not np.isfinite(t_s):
+        raise ValueError(f"t_s: expected a finite number, got {t_s!r}")
+    problem = rigid_problem(msg.get("T_base_tcp"))
+    if problem is not None:
+        raise ValueError(f"T_base_tcp: {problem}")
+    return float(t_s), np.array(msg["T_base_tcp"], dtype=np.float64)

@@ -76,6 +76,7 @@ class ExtrinsicsSource(_Choice):
 class PriorSource(_Choice):
     RECORDING = "recording"
     ROBOT = "robot"
+    ZENOH = "zenoh"  # tracker.robot_pose/1 messages on prior.key (any robot, a bridge, a PLC)
     NONE = "none"
 
 
@@ -260,6 +261,16 @@ class PriorConfig:
     source: PriorSource | None = field(
         default=None, metadata=_meta("default: recording for replay, else none")
     )
+    key: str | None = field(
+        default=None,
+        metadata=_meta("source zenoh: the key of the tracker.robot_pose/1 messages",
+                       check=_key_expr_problem),
+    )  # fmt: skip
+    max_age_s: float = field(
+        default=0.1,
+        metadata=_meta("source zenoh: a pose older than this is never a prior", lo=0.005, hi=5,
+                       unit="s"),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -334,6 +345,9 @@ class Config:
     T_base_cam: np.ndarray | None
     T_tcp_tool: np.ndarray | None
     prior: PriorSource
+    #: prior.source = zenoh: the key, and the oldest pose (s) still used.
+    prior_key: str | None
+    prior_max_age_s: float
     zenoh: ZenohConfig
     status_interval_s: float
     log_level: LogLevel
@@ -528,6 +542,10 @@ def _check_extrinsics_and_prior(cfg: Config) -> None:
         )
     if prior == PriorSource.ROBOT and cfg.robot is None:
         raise _bad(cfg, "robot", "missing section (prior.source is robot)")
+    if prior == PriorSource.ZENOH and not cfg.prior_key:
+        raise _bad(cfg, "prior.key", "missing (prior.source is zenoh)")
+    if prior != PriorSource.ZENOH and cfg.prior_key:
+        raise _bad(cfg, "prior.key", f'given, but source is "{prior}" (set source = "zenoh")')
 
 
 def load(path: str | Path) -> Config:
@@ -560,6 +578,8 @@ def load(path: str | Path) -> Config:
         T_base_cam=f.extrinsics.T_base_cam,
         T_tcp_tool=f.extrinsics.T_tcp_tool,
         prior=f.prior.source or (PriorSource.RECORDING if replay else PriorSource.NONE),
+        prior_key=f.prior.key,
+        prior_max_age_s=f.prior.max_age_s,
         zenoh=f.zenoh,
         status_interval_s=f.daemon.status_interval_s,
         log_level=f.daemon.log_level,

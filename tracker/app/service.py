@@ -239,6 +239,12 @@ class Daemon:
                 for sink in self.sinks:
                     sink.close()
                 raise
+        elif cfg.prior == PriorSource.ZENOH:
+            from drivers.zenoh_io import ZenohRobotLink
+
+            zenoh_sink = self.sink("zenoh")
+            self.robot = ZenohRobotLink(zenoh_sink.session, cfg.prior_key, cfg.prior_max_age_s)
+            self.robot.connect()
         self.stats = Stats()
         #: Called with a FrameReport after each frame reached the sinks.
         self.observers: list[Callable[[FrameReport], None]] = []
@@ -379,7 +385,7 @@ class Daemon:
         state = self.robot.latest()
         return {
             "camera": self.cfg.camera.name,
-            "host": self.cfg.robot.host,
+            "source": self.cfg.robot.host if self.cfg.robot else self.cfg.prior_key,
             "connected": h.connected,
             "state_age_ms": None if h.state_age_s is None else round(h.state_age_s * 1e3, 1),
             "robot_mode": None if state is None else state.robot_mode.name,

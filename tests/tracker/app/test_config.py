@@ -215,7 +215,11 @@ MORE_BAD = {
         "extrinsics.source",
         "one of recording, inline, none",
     ),
-    "prior source": ({"prior": 'source = "gps"'}, "prior.source", "one of recording, robot, none"),
+    "prior source": (
+        {"prior": 'source = "gps"'},
+        "prior.source",
+        "one of recording, robot, zenoh, none",
+    ),
     "marker mode": ({"marker": 'mode = "colour"'}, "marker.mode", "one of color, grey"),
     "grey polarity": (
         {"marker": 'grey_polarity = "light"'},
@@ -242,6 +246,11 @@ MORE_BAD = {
     "robot host as a URL": ({"robot": 'host = "tcp://10.0.0.2"'}, "robot.host", "a host name"),
     "robot pose age zero": ({"robot": "max_pose_age_s = 0"}, "robot.max_pose_age_s", "0.005–5 s"),
     "robot policy": ({"robot": 'on_unreachable = "later"'}, "robot.on_unreachable", "exit, wait"),
+    "zenoh prior key with a wildcard": (
+        {"prior": 'source = "zenoh"\nkey = "cell/*/pose"'},
+        "prior.key",
+        "wildcard",
+    ),
     "status interval below its range": (
         {"daemon": "status_interval_s = 0.01"},
         "daemon.status_interval_s",

@@ -360,3 +360,23 @@ def test_a_finite_recording_is_processed_to_its_end_and_every_frame_accounted(
     assert "end of stream" in json_log.getvalue()
     if speed == 1.0:
         assert s.frames >= 25  # paced at 60 fps, the processor keeps up
+
+
+def test_a_zenoh_prior_with_no_sender_is_said_and_never_used(tmp_path, small_recording, json_log):
+    from tracker.app import config
+    from tracker.app.service import Daemon as InProcess
+
+    extra = '[prior]\nsource = "zenoh"\nkey = "cell/robot/pose"\n'
+    cfg = config.load(write_config(tmp_path, small_recording, free_port(), extra=extra))
+    assert cfg.prior == "zenoh" and cfg.prior_key == "cell/robot/pose"
+    d = InProcess(cfg)
+    seen = []
+    d.observers.append(lambda r: seen.append(r.result))
+    th = threading.Thread(target=d.run)
+    th.start()
+    time.sleep(1.0)
+    d.stop()
+    th.join(timeout=5)
+    assert seen and not any(r.selected_by == "prior" for r in seen)
+    robot = d._robot_status()
+    assert robot["source"] == "cell/robot/pose" and robot["prior_missing"].get("empty", 0) > 0
