@@ -50,7 +50,8 @@ def test_a_protective_stop_is_seen_within_100_ms_of_the_next_read(linked):
     sim, robot = linked
     t0 = time.monotonic()
     assert sim.cmd("sim protective_stop").lower().startswith(("ok", "protective"))
-    assert _wait(lambda: robot.latest().safety_mode == SafetyMode.PROTECTIVE_STOP, 1.0)
+    assert _wait(lambda: robot.latest().safety_mode == SafetyMode.PROTECTIVE_STOP, 1.0, 0.002)
+    print(f"protective stop seen after {(time.monotonic() - t0) * 1e3:.0f} ms")
     assert time.monotonic() - t0 < 0.1
     assert not robot.latest().can_move
 
@@ -71,13 +72,14 @@ def test_a_dropped_connection_is_seen_and_the_driver_reconnects(linked):
     sim, robot = linked
     t0 = time.monotonic()
     assert sim.cmd("sim drop_connection").startswith("ok")
-    assert _wait(lambda: not robot.health().connected, 3.0)
+    assert _wait(lambda: not robot.health().connected, 3.0, step=0.002)
     seen = time.monotonic() - t0
     assert robot.pose_at(time.monotonic_ns()).T is None
     assert _wait(lambda: robot.health().connected and robot.health().reconnects >= 1, 20.0)
     assert _wait(lambda: robot.pose_at(time.monotonic_ns()).reason is None, 5.0)
-    # ur-rtde notices a closed socket on its next receive: well under a second here.
-    assert seen < 1.0
+    # ur-rtde notices a closed socket on its next receive; the child polls isConnected.
+    print(f"dropped connection seen after {seen * 1e3:.0f} ms")
+    assert seen < 0.1
 
 
 @pytest.mark.timeout(60, method="thread")
