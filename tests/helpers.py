@@ -49,12 +49,12 @@ def free_port() -> int:
 class URSim:
     """A simulator subprocess and a dashboard connection to it."""
 
-    def __init__(self, host: str, version: str, log_path) -> None:
+    def __init__(self, host: str, version: str, log_path, args: tuple[str, ...] = ()) -> None:
         self.host, self.version = host, version
         self._log = open(log_path, "w")  # noqa: SIM115 (closed in stop())
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host,
-             "--version", version],
+             "--version", version, *args],
             stdout=subprocess.DEVNULL, stderr=self._log,
         )  # fmt: skip
         self.log_path = log_path
@@ -94,9 +94,10 @@ class URSim:
         return [json.loads(line) for line in self.log_path.read_text().splitlines()]
 
 
-def start_ursim(version: str, tmp_path, request) -> URSim:
-    """A simulator on its own 127.0.0.x, stopped when the test ends."""
+def start_ursim(version: str, tmp_path, request, args: tuple[str, ...] = ()) -> URSim:
+    """A simulator on its own 127.0.0.x (``args``: more sim-robot options), stopped when
+    the test ends."""
     host = f"127.0.0.{next(_hosts)}"
-    sim = URSim(host, version, tmp_path / f"sim-{host}.log")
+    sim = URSim(host, version, tmp_path / f"sim-{host}.log", args)
     request.addfinalizer(sim.stop)
     return sim

@@ -15,7 +15,7 @@ from helpers import wait_until as _wait
 
 from drivers.protocols import SafetyMode
 from drivers.ur_robot import URRobot
-from tracker.transforms import T_from_rotvec
+from tracker.transforms import T_from_rotvec, pose_error
 
 
 @pytest.fixture
@@ -110,3 +110,16 @@ def test_the_prior_at_capture_time_is_where_the_robot_was_then(linked):
     print(f"prior at capture time {at_capture_mm:.3f} mm, latest {latest_mm:.3f} mm")
     assert at_capture_mm <= 0.5
     assert 1.5 <= latest_mm <= 3.5  # ≈ 0.25 m/s × 10 ms
+
+
+@pytest.mark.timeout(40, method="thread")
+def test_the_command_line_kinematic_error_is_in_what_the_driver_reads(request, tmp_path):
+    sim = start_ursim(ESERIES, tmp_path, request, ("--error-mm", "5", "--error-deg", "1"))
+    robot = URRobot(sim.host)
+    request.addfinalizer(robot.close)
+    robot.connect()
+    assert _wait(lambda: robot.latest() is not None, 15.0)
+    true = T_from_rotvec(sim.true_pose()[3:], sim.true_pose()[:3])
+    reported = robot.latest().T_base_tcp
+    dt, dr = pose_error(reported, true)
+    assert dt == pytest.approx(0.005, abs=1e-9) and dr == pytest.approx(np.radians(1.0), abs=1e-9)

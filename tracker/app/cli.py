@@ -122,7 +122,7 @@ def _replay(args: argparse.Namespace) -> int:
 def _sim_robot(args: argparse.Namespace) -> int:
     from tracker.app import sim_robot
 
-    return sim_robot.main(args.host, args.version, args.rate)
+    return sim_robot.main(args.host, args.version, args.rate, error=(args.error_mm, args.error_deg))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,6 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     simr.add_argument("--host", default="127.0.0.1", help="IPv4 address to bind (ports fixed)")
     simr.add_argument("--version", default="5.11.1", help="controller version, 3.x or 5.x")
     simr.add_argument("--rate", help="cycle rate in Hz (default 125 for 3.x, 500 for 5.x)")
+    simr.add_argument("--error-mm", default="0", help="kinematic error of the reported TCP, mm")
+    simr.add_argument("--error-deg", default="0", help="and its rotation error, degrees")
     simr.set_defaults(func=_sim_robot)
 
     dem = sub.add_parser("demo", help="the whole cell on loopback: simulator, camera, daemon")

@@ -13,6 +13,9 @@ from tracker.app import cli
         ["--rate", "nan"],
         ["--rate", "0"],
         ["--host", "not-an-ip"],
+        ["--error-mm", "nan"],
+        ["--error-deg", "-1"],
+        ["--error-mm", "500"],
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(argv, capsys):
@@ -45,3 +48,15 @@ def test_wire_round_trip_and_types():
     }
     with pytest.raises(ValueError):
         w.decode_inputs(r, b"\x00")
+
+
+def test_the_kinematic_error_option_spreads_over_the_axes():
+    import math
+
+    import numpy as np
+
+    from tracker.app.sim_robot import kinematic_error
+
+    e = kinematic_error("5", "1")
+    assert np.linalg.norm(e[:3]) == pytest.approx(0.005)
+    assert np.linalg.norm(e[3:]) == pytest.approx(math.radians(1.0))
