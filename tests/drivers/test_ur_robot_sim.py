@@ -46,6 +46,7 @@ def test_the_driver_reads_the_simulated_pose_and_modes(linked):
 
 
 @pytest.mark.timeout(40, method="thread")
+@pytest.mark.parametrize("linked", [CB3, ESERIES], indirect=True)
 def test_a_protective_stop_is_seen_within_100_ms_of_the_next_read(linked):
     sim, robot = linked
     t0 = time.monotonic()
@@ -57,6 +58,7 @@ def test_a_protective_stop_is_seen_within_100_ms_of_the_next_read(linked):
 
 
 @pytest.mark.timeout(40, method="thread")
+@pytest.mark.parametrize("linked", [CB3, ESERIES], indirect=True)
 def test_a_frozen_stream_makes_the_pose_stale_and_then_comes_back(linked):
     sim, robot = linked
     sim.cmd("sim freeze 0.6")
@@ -68,6 +70,7 @@ def test_a_frozen_stream_makes_the_pose_stale_and_then_comes_back(linked):
 
 
 @pytest.mark.timeout(60, method="thread")
+@pytest.mark.parametrize("linked", [CB3, ESERIES], indirect=True)
 def test_a_dropped_connection_is_seen_and_the_driver_reconnects(linked):
     sim, robot = linked
     t0 = time.monotonic()

@@ -99,8 +99,8 @@ def test_control_speed_l_servo_l_and_stops_move_the_arm(sim):
 
 
 @pytest.mark.timeout(20, method="thread")
-def test_watchdog_stops_the_program_when_the_kicks_stop(sim5):
-    c = _control(sim5)
+def test_watchdog_stops_the_program_when_the_kicks_stop(sim):
+    c = _control(sim)
     try:
         assert c.setWatchdog(20.0)  # 50 ms
         for _ in range(10):
@@ -110,7 +110,7 @@ def test_watchdog_stops_the_program_when_the_kicks_stop(sim5):
         assert _wait(lambda: not c.isProgramRunning(), 1.0)
     finally:
         c.disconnect()
-    assert ("program stopped", "watchdog") in [(e["msg"], e.get("reason")) for e in sim5.events()]
+    assert ("program stopped", "watchdog") in [(e["msg"], e.get("reason")) for e in sim.events()]
 
 
 @pytest.mark.timeout(20, method="thread")
@@ -140,51 +140,51 @@ def test_protective_stop_shows_in_safety_mode_and_bits_until_unlocked(sim):
 
 
 @pytest.mark.timeout(20, method="thread")
-def test_emergency_stop_needs_power_on_and_brake_release(sim5):
-    r = rtde_receive.RTDEReceiveInterface(sim5.host)
+def test_emergency_stop_needs_power_on_and_brake_release(sim):
+    r = rtde_receive.RTDEReceiveInterface(sim.host)
     try:
-        sim5.cmd("sim estop")
+        sim.cmd("sim estop")
         assert _wait(lambda: r.getSafetyStatusBits() & (1 << 7))
         assert r.getRobotMode() == 3
-        sim5.cmd("sim estop_release")
-        assert sim5.cmd("power on") == "Powering on"
-        assert sim5.cmd("brake release") == "Brake releasing"
+        sim.cmd("sim estop_release")
+        assert sim.cmd("power on") == "Powering on"
+        assert sim.cmd("brake release") == "Brake releasing"
         assert _wait(lambda: r.getRobotMode() == 7 and r.getSafetyMode() == 1)
-        assert sim5.cmd("robotmode") == "Robotmode: RUNNING"
+        assert sim.cmd("robotmode") == "Robotmode: RUNNING"
     finally:
         r.disconnect()
 
 
 @pytest.mark.timeout(20, method="thread")
-def test_a_nan_servo_target_stops_the_program_and_does_not_move(sim5):
-    c = _control(sim5)
+def test_a_nan_servo_target_stops_the_program_and_does_not_move(sim):
+    c = _control(sim)
     try:
-        pose = sim5.true_pose()
+        pose = sim.true_pose()
         c.servoL([math.nan, 0, 0, 0, 0, 0], 0.5, 0.5, 0.002, 0.1, 300)
         assert _wait(lambda: not c.isProgramRunning())
-        np.testing.assert_array_equal(sim5.true_pose(), pose)
+        np.testing.assert_array_equal(sim.true_pose(), pose)
     finally:
         c.disconnect()
-    assert any(e["msg"] == "program stopped" and "fault" in e["reason"] for e in sim5.events())
+    assert any(e["msg"] == "program stopped" and "fault" in e["reason"] for e in sim.events())
 
 
 @pytest.mark.timeout(20, method="thread")
-def test_reported_pose_is_the_true_pose_plus_the_offset(sim5):
-    r = rtde_receive.RTDEReceiveInterface(sim5.host)
+def test_reported_pose_is_the_true_pose_plus_the_offset(sim):
+    r = rtde_receive.RTDEReceiveInterface(sim.host)
     try:
-        assert sim5.cmd("sim offset 0.001 -0.002 0.003 0 0 0") == "ok"
+        assert sim.cmd("sim offset 0.001 -0.002 0.003 0 0 0") == "ok"
         time.sleep(0.05)
-        diff = np.array(r.getActualTCPPose()) - sim5.true_pose()
+        diff = np.array(r.getActualTCPPose()) - sim.true_pose()
         np.testing.assert_allclose(diff[:3], [0.001, -0.002, 0.003], atol=1e-12)
     finally:
         r.disconnect()
 
 
 @pytest.mark.timeout(20, method="thread")
-def test_a_dropped_connection_and_a_frozen_stream_are_seen_by_the_client(sim5):
-    r = rtde_receive.RTDEReceiveInterface(sim5.host)
+def test_a_dropped_connection_and_a_frozen_stream_are_seen_by_the_client(sim):
+    r = rtde_receive.RTDEReceiveInterface(sim.host)
     try:
-        assert sim5.cmd("sim freeze 0.5").startswith("ok")
+        assert sim.cmd("sim freeze 0.5").startswith("ok")
         time.sleep(0.05)
         t0 = r.getTimestamp()
         time.sleep(0.3)
@@ -192,7 +192,7 @@ def test_a_dropped_connection_and_a_frozen_stream_are_seen_by_the_client(sim5):
         assert _wait(lambda: r.getTimestamp() > t0 + 0.3, 1.0)  # and it resumes
         assert r.isConnected()
 
-        assert sim5.cmd("sim drop_connection").startswith("ok dropped 1")
+        assert sim.cmd("sim drop_connection").startswith("ok dropped 1")
         assert _wait(lambda: not r.isConnected(), 2.0)
         assert r.reconnect()
         t1 = r.getTimestamp()
