@@ -15,7 +15,7 @@ COPY pyproject.toml README.md constraints.txt ./
 COPY tracker ./tracker
 COPY drivers ./drivers
 COPY config /config
-RUN pip install --no-cache-dir -c constraints.txt . && useradd --create-home tracker
+RUN pip install --no-cache-dir -c constraints.txt '.[robot]' && useradd --create-home tracker
 USER tracker
 
 # Zenoh endpoint of the daemon (set zenoh.listen to tcp/0.0.0.0:7447 in the mounted config
