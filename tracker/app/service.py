@@ -119,8 +119,14 @@ CAMERA_DRIVERS: dict[CameraDriver, Callable[[Config], CameraSetup]] = {
 
 
 def _ur_rtde_robot(cfg: Config) -> object:
+    import importlib.util
+
     from drivers.ur_robot import URRobot
 
+    if importlib.util.find_spec("rtde_receive") is None:
+        raise InputError(
+            f"{cfg.path}: robot.driver: ur_rtde needs ur-rtde (pip install 'marker-tracker[robot]')"
+        )
     r = cfg.robot
     return URRobot(r.host, r.frequency_hz, max_age_s=r.max_pose_age_s)
 
