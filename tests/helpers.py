@@ -59,6 +59,13 @@ class URSim:
         )  # fmt: skip
         self.log_path = log_path
         deadline = time.monotonic() + 10
+        # Ours must be the one listening (a simulator left over on this address would
+        # answer too): wait for its own "listening" line first.
+        while '"listening"' not in log_path.read_text():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"no simulator: {log_path.read_text()}")
+            time.sleep(0.02)
         while True:
             try:
                 self.dash = socket.create_connection((host, 29999), timeout=2)
