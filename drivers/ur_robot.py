@@ -26,7 +26,7 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from drivers.protocols import RobotHealth, RobotMode, RobotState, SafetyMode
-from tracker.timing import ClockMap, PoseAt, PoseHistory
+from tracker.timing import DevicePoses, PoseAt, PoseHistory
 from tracker.transforms import T_from_rotvec
 
 log = logging.getLogger("drivers.ur_robot")
@@ -125,13 +125,13 @@ class URRobot:
     ) -> None:
         self.host = host
         self.frequency_hz = frequency_hz
-        self._history = PoseHistory(
+        history = PoseHistory(
             capacity=max(2, int(history_s * frequency_hz)),
             max_gap_ns=int(max(0.05, 5.0 / frequency_hz) * 1e9),
             max_extrapolation_ns=int(2.0 / frequency_hz * 1e9),
             max_age_ns=int(max_age_s * 1e9),
         )
-        self._clock = ClockMap(window=max(1, int(10 * frequency_hz)))
+        self._poses = DevicePoses(history, clock_window=max(1, int(10 * frequency_hz)))
         self._health = RobotHealth()
         self._latest: RobotState | None = None
         self._cond = threading.Condition()
@@ -167,13 +167,11 @@ class URRobot:
         with self._cond:
             if not self._health.connected:
                 return PoseAt(None, "disconnected")
-            return self._history.at(t_ns)
+            return self._poses.at(t_ns)
 
     def health(self) -> RobotHealth:
         with self._cond:
-            newest = self._history.newest_ns
-            age = None if newest is None else (time.monotonic_ns() - newest) / 1e9
-            return replace(self._health, state_age_s=age)
+            return replace(self._health, state_age_s=self._poses.age_s(time.monotonic_ns()))
 
     def close(self) -> None:
         self._closing = True
@@ -228,20 +226,15 @@ class URRobot:
     def _on_state(self, report: tuple) -> None:
         host_ns, ts = report[0], report[1]
         try:
-            if not math.isfinite(ts):
-                raise ValueError("robot report: timestamp not finite")
-            with self._cond:
-                self._clock.observe(ts, host_ns)
-                t_ns = self._clock.to_host_ns(ts)
-            state = state_from_report(report, t_ns)
+            state = state_from_report(report, t_ns=0)  # checks every number, ts included
         except ValueError as e:
             with self._cond:
                 self._health.last_error = str(e)
             log.warning("robot report refused", extra={"fields": {"error": str(e)}})
             return
         with self._cond:
-            self._history.add(t_ns, state.T_base_tcp)
-            self._latest = state
+            t_ns = self._poses.add(ts, host_ns, state.T_base_tcp)
+            self._latest = replace(state, t_ns=t_ns)
             self._health.states += 1
             self._cond.notify_all()
 
@@ -255,8 +248,7 @@ class URRobot:
                 self._health.last_error = error
             if up:
                 # A controller that restarted starts its clock again.
-                self._clock.reset()
-                self._history.clear()
+                self._poses.clear()
         if up != was:
             fields = {"host": self.host, **({"error": error} if error else {})}
             log.log(

@@ -21,7 +21,7 @@ import zenoh
 
 from drivers.protocols import RobotHealth, RobotState, SinkHealth
 from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX, Pose, keys, robot_pose_from_message
-from tracker.timing import ClockMap, PoseAt, PoseHistory
+from tracker.timing import DevicePoses, PoseAt, PoseHistory
 
 
 class TrackerPublisher:
@@ -78,26 +78,24 @@ class TrackerPublisher:
         """Publish one pose (its JSON ``payload``; never blocks: DROP under congestion)."""
         with self._lock:
             self._latest = payload
-        try:
-            self._pose.put(payload)
+        if self._put(self._pose, payload):
             self._health.published += 1
-        except zenoh.ZError as e:
-            self._health.errors += 1
-            self._health.last_error = str(e)
 
     def publish_status(self, status: dict) -> None:
-        try:
-            self._status.put(json.dumps(status).encode())
-        except zenoh.ZError as e:
-            self._health.errors += 1
-            self._health.last_error = str(e)
+        self._put(self._status, json.dumps(status).encode())
 
     def publish_robot(self, robot: dict) -> None:
+        self._put(self._robot, json.dumps(robot).encode())
+
+    def _put(self, publisher: zenoh.Publisher, payload: bytes) -> bool:
+        """Put, counting a refusal as an error instead of raising; True if sent."""
         try:
-            self._robot.put(json.dumps(robot).encode())
+            publisher.put(payload)
         except zenoh.ZError as e:
             self._health.errors += 1
             self._health.last_error = str(e)
+            return False
+        return True
 
     def health(self) -> SinkHealth:
         return self._health
@@ -218,11 +216,11 @@ class ZenohRobotLink:
     def __init__(self, session: zenoh.Session, key: str, max_age_s: float = 0.1) -> None:
         self.session = session
         self.key = key
-        self._history = PoseHistory(
+        history = PoseHistory(
             capacity=2000, max_gap_ns=50_000_000, max_extrapolation_ns=5_000_000,
             max_age_ns=int(max_age_s * 1e9),
         )  # fmt: skip
-        self._clock = ClockMap(window=2000)
+        self._poses = DevicePoses(history, clock_window=2000)
         self._health = RobotHealth()
         self._lock = threading.Lock()
         self._sub = None
@@ -242,8 +240,7 @@ class ZenohRobotLink:
                 self._health.last_error = f"{self.key}: {e}"
             return
         with self._lock:
-            self._clock.observe(t_s, t_recv)
-            self._history.add(self._clock.to_host_ns(t_s), T_base_tcp)
+            self._poses.add(t_s, t_recv, T_base_tcp)
             self._health.states += 1
 
     def latest(self) -> RobotState | None:
@@ -251,13 +248,11 @@ class ZenohRobotLink:
 
     def pose_at(self, t_ns: int) -> PoseAt:
         with self._lock:
-            return self._history.at(t_ns)
+            return self._poses.at(t_ns)
 
     def health(self) -> RobotHealth:
         with self._lock:
-            newest = self._history.newest_ns
-            age = None if newest is None else (time.monotonic_ns() - newest) / 1e9
-            return replace(self._health, state_age_s=age)
+            return replace(self._health, state_age_s=self._poses.age_s(time.monotonic_ns()))
 
     def close(self) -> None:
         if self._sub is not None:

@@ -147,3 +147,33 @@ class PoseHistory:
             return PoseAt(None, "gap", age)
         f = (t_ns - t0) / (t1 - t0)
         return PoseAt(interpolate_one(self._T[i - 1], self._T[i], f), None, age)
+
+
+class DevicePoses:
+    """Poses a device stamps with its own clock, kept on this host's: a :class:`ClockMap`
+    feeding a :class:`PoseHistory` (what every robot link needs for the prior)."""
+
+    def __init__(self, history: PoseHistory, clock_window: int) -> None:
+        self.history = history
+        self.clock = ClockMap(window=clock_window)
+
+    def add(self, device_s: float, host_recv_ns: int, T: F64) -> int:
+        """One pose stamped ``device_s`` (device clock, s), received at ``host_recv_ns``;
+        returns its host time (ns). ValueError if the stamp is not finite."""
+        self.clock.observe(device_s, host_recv_ns)
+        t_ns = self.clock.to_host_ns(device_s)
+        self.history.add(t_ns, T)
+        return t_ns
+
+    def at(self, t_ns: int) -> PoseAt:
+        return self.history.at(t_ns)
+
+    def age_s(self, now_ns: int) -> float | None:
+        """How old the newest pose is at ``now_ns``, s; None before the first."""
+        newest = self.history.newest_ns
+        return None if newest is None else (now_ns - newest) / 1e9
+
+    def clear(self) -> None:
+        """Forget poses and the clock estimate (the device restarted)."""
+        self.clock.reset()
+        self.history.clear()
