@@ -95,6 +95,17 @@ class DetectorConfig:
     #: Another pass only when a vertex moved by this much, px: the crossings do not
     #: depend on where the window sits as long as it holds the edge.
     rescan_px: float = 1.0
+    #: Colour mode: weight of chroma against luma in the edge projection, 0–1. JPEG and
+    #: MJPG keep chroma at half resolution and quantise it coarsely, so their chroma
+    #: edges are smeared and blocky: 0.12 suits them and costs raw frames ≈ 10 % of
+    #: accuracy; 1 weighs both alike (the best for raw frames), 0 is luma only.
+    edge_chroma_weight: float = 0.12
+    #: Colour mode: how much of the edge projection is made blind to the light's level,
+    #: 0–1. At 1 a change of light along an edge cannot move its crossings, but the
+    #: projection is then mostly chroma (JPEG's weak part); at 0 the level's change along
+    #: each edge is measured instead, from the scan windows' ends. 1 suits raw frames
+    #: under uneven light.
+    edge_gain_invariance: float = 0.0
 
     # ---- corners
     #: Each corner's mark sample lies this far inside both of its edges, px.
@@ -146,5 +157,8 @@ class DetectorConfig:
         for name in ("level_offset_px", "outlier_rms", "score_rms_px", "score_width_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"detector {name}: {getattr(self, name)} (> 0)")
+        for name in ("edge_chroma_weight", "edge_gain_invariance"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"detector {name}: {getattr(self, name)} (0–1)")
         if not self.max_extrapolation >= 0:
             raise ValueError(f"detector max_extrapolation: {self.max_extrapolation} (≥ 0)")

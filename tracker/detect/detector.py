@@ -29,6 +29,7 @@ from tracker.detect.config import DetectorConfig
 from tracker.detect.edges import EdgeFit, corners_ok, fit_edges
 from tracker.detect.labels import Labeller
 from tracker.detect.lines import lines_from_vertices, vertices_from_lines
+from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 
 #: A usable image is at least this many smallest marks across, each way ...
@@ -63,6 +64,9 @@ class Detection:
     #: (3, 2) undistorted normalised coordinates (x/z, y/z) of the vertices, when the
     #: detector has a camera model; P3P takes these.
     normalized: F64 | None = None
+    #: A colour channel clipped beside an edge (overexposed): the vertices may be biased
+    #: by a few tenths of a pixel, more than the residuals show.
+    saturated: bool = False
 
 
 class TriangleDetector:
@@ -90,6 +94,8 @@ class TriangleDetector:
         self._prev_vertices: F64 | None = None
         self._last_t: int | None = None
         self._prev_t: int | None = None
+        #: Why the last frame gave no detection (None when it gave one).
+        self.last_reason: Reason | None = None
 
     def reset(self) -> None:
         """Forget the track: the next frame is acquired afresh."""
@@ -126,15 +132,18 @@ class TriangleDetector:
         img = self._check(image)
         if img is None:
             self.reset()
+            self.last_reason = Reason.BAD_IMAGE
             return None
-        det = None
+        det: Detection | Reason = Reason.NO_BLOB
         if self._last is not None:
             det = self._refine(img, self._predict(t_ns), tracked=True)
-        if det is None:
+        if not isinstance(det, Detection):
             det = self._acquire(img)
-        if det is None:
+        if not isinstance(det, Detection):
             self.reset()
+            self.last_reason = det
             return None
+        self.last_reason = None
         self._prev_vertices = None if self._last is None else self._last.vertices
         self._prev_t, self._last_t = self._last_t, t_ns
         self._last = det
@@ -179,25 +188,30 @@ class TriangleDetector:
                 f = min(self.config.max_extrapolation, max(0.0, (t_ns - self._last_t) / dt_prev))
         return v + f * (v - self._prev_vertices)
 
-    def _acquire(self, img: NDArray) -> Detection | None:
-        """Full-frame search: the best refined candidate, unless another is nearly as good."""
+    def _acquire(self, img: NDArray) -> Detection | Reason:
+        """Full-frame search: the best refined candidate, unless another is nearly as
+        good; or why there is none (the largest candidate's reason)."""
         cfg = self.config
         found = []
+        why: Reason | None = None
         for box in acquire.candidate_boxes(img, self._score, cfg):
             v0 = acquire.scan_triangle(img, box, self._score, cfg)
             if v0 is None:
+                why = why or Reason.SHAPE
                 continue
             det = self._refine(img, v0, tracked=False)
-            if det is not None:
+            if isinstance(det, Detection):
                 found.append(det)
+            elif why is None or why is Reason.SHAPE:
+                why = det
         if not found:
-            return None
+            return why or Reason.NO_BLOB
         found.sort(key=lambda d: -d.score)
         if len(found) > 1 and found[1].score >= cfg.ambiguity_ratio * found[0].score:
-            return None  # two equally good triangles: refuse to guess
+            return Reason.TWO_MARKS  # two equally good triangles: refuse to guess
         return found[0]
 
-    def _refine(self, img: NDArray, vertices: F64, tracked: bool) -> Detection | None:
+    def _refine(self, img: NDArray, vertices: F64, tracked: bool) -> Detection | Reason:
         """Fit the three edges near the triangle ``vertices`` (3, 2), image px; validate."""
         cfg = self.config
         H, W = img.shape[:2]
@@ -205,19 +219,19 @@ class TriangleDetector:
         m = cfg.border_px + cfg.window_px + 1
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
-                return None  # partly outside the image (or about to be), or not finite
+                return Reason.OUTSIDE  # partly outside the image (or about to be), or NaN
         L = lines_from_vertices(v)
         if L is None:
-            return None
+            return Reason.SHAPE
         lens = self._ideal_map is not None
         for _ in range(cfg.max_passes):
             result = fit_edges(img, L, v, cfg, self._score, self._ideal_map)
-            if result is None:
-                return None
+            if isinstance(result, Reason):
+                return result
             L_fit, fit = result  # in ideal pixels when there is a lens model
             v_ideal = vertices_from_lines(L_fit)
             if v_ideal is None:
-                return None
+                return Reason.SHAPE
             v_new = self.camera.ideal_to_pixels(v_ideal) if lens else v_ideal
             moved = max(
                 max(abs(p[0] - q[0]), abs(p[1] - q[1])) for p, q in zip(v, v_new, strict=True)
@@ -225,11 +239,11 @@ class TriangleDetector:
             v = v_new
             L = lines_from_vertices(v) if lens else L_fit  # scan windows follow the chords
             if L is None:
-                return None
+                return Reason.SHAPE
             if moved < cfg.rescan_px:
                 break
         if not corners_ok(img, v, fit, self._score, cfg):
-            return None
+            return Reason.OCCLUDED  # a corner cut off
         normalized = None
         if self.camera is not None:
             normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
@@ -244,7 +258,7 @@ class TriangleDetector:
         H: int,
         W: int,
         normalized: F64 | None,
-    ) -> Detection | None:
+    ) -> Detection | Reason:
         """Reject what is not a clean, whole, sharp triangle; label; score.
 
         v: (3, 2) vertices, image px; L: (3, 3) their lines; normalized: (3, 2) or None.
@@ -257,7 +271,7 @@ class TriangleDetector:
             or v[:, 0].max() > W - 1 - m
             or v[:, 1].max() > H - 1 - m
         ):
-            return None
+            return Reason.OUTSIDE
         (x0, y0), (x1, y1), (x2, y2) = v.tolist()
         sides = (
             math.hypot(x2 - x1, y2 - y1),
@@ -266,24 +280,25 @@ class TriangleDetector:
         )
         coverage, rms, width = fit.coverage.tolist(), fit.rms.tolist(), fit.width.tolist()
         contrast = fit.contrast.tolist()
-        if (
-            min(sides) < cfg.min_side_px
-            or min(coverage) < cfg.min_coverage  # part of an edge missing: occluded, cut
-            or max(rms) > cfg.max_residual_px
-            or max(width) > cfg.max_edge_width_px  # blurred beyond use
-            or min(contrast) <= 0
-            or min(contrast) < cfg.min_contrast_ratio * max(contrast)
-        ):
-            return None
+        if min(sides) < cfg.min_side_px:
+            return Reason.TOO_SMALL
+        if min(coverage) < cfg.min_coverage:
+            return Reason.OCCLUDED  # part of an edge missing: occluded, cut
+        if max(width) > cfg.max_edge_width_px:
+            return Reason.BLURRED  # blurred beyond use
+        if max(rms) > cfg.max_residual_px:
+            return Reason.EDGE_FIT
+        if min(contrast) <= 0 or min(contrast) < cfg.min_contrast_ratio * max(contrast):
+            return Reason.CONTRAST
         plate = fit.plate.tolist()
         if min(plate) < cfg.plate_consistency * max(plate):
-            return None  # something other than the plate beside one of the edges
+            return Reason.OCCLUDED  # something other than the plate beside one of the edges
         if tracked:
             margin = self._last.label_margin if self._last is not None else math.inf
         else:
             labelling = self._labeller.label(v)
             if labelling.mirrored:
-                return None
+                return Reason.BACK_FACE
             order = labelling.order
             margin = labelling.margin
             v, L, fit = v[order], L[order], fit.reordered(order)
@@ -298,4 +313,5 @@ class TriangleDetector:
             vertices=v, residuals=fit.rms, n_points=fit.n, edge_width=fit.width,
             contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
             label_margin=float(margin), lines=L, normalized=normalized,
+            saturated=bool(fit.saturated is not None and fit.saturated.any()),
         )  # fmt: skip

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from tracker._types import F64
 from tracker.detect.config import WINDOW_PX_RANGE, DetectorConfig
 from tracker.detect.lines import Line, Point, point_moments, tls_lines
+from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 
 # ---- level samples: the plate's and the mark's score beside each edge
@@ -43,6 +44,13 @@ _N_LEVEL = _EDGES * _SIDES * _LEVEL_SAMPLES
 #: On a small mark the mark's samples go no deeper than this fraction of the inradius,
 #: so that they stay clear of the other two edges.
 _MARK_DEPTH_OF_INRADIUS = 0.6
+
+#: A change of the level along an edge is taken when it is this many standard errors
+#: from zero.
+_SLOPE_SIGNIFICANCE = 3.0
+
+#: A level sample's mean at or above this (0–255) in some channel: the edge is clipped.
+_SATURATED = 250.0
 
 # ---- scan lines
 #: Scan offsets −w … w of each window width.
@@ -62,6 +70,8 @@ _RAMP_10_90 = 0.8
 _MIN_SIN_HALF = 0.1
 #: The corner's mark sample is at most this fraction of the way to the centroid.
 _MAX_CORNER_DEPTH = 0.45
+#: Each corner sample is a pair of pixels this far apart on the bisector, px.
+_CORNER_STEP = 1.0
 
 
 class EdgeScan(NamedTuple):
@@ -80,6 +90,7 @@ class EdgeScan(NamedTuple):
     c: float
     inward: float  #: +1 if the inside is towards larger position along the scan, else −1
     cos: float  #: |cosine| of scan line and normal: 1 px along the scan is cos px across
+    mid: float  #: the edge's midpoint on the scan axis (x on columns, y on rows)
 
 
 @dataclass(frozen=True)
@@ -100,10 +111,22 @@ class EdgeFit:
     level: F64
     #: Brightness of the plate beside the edge: mean B + G + R (grey: the grey level).
     plate: F64
+    #: Colour mode: the projection (1, 3) the scores are along (the same for all three
+    #: edges); None in grey mode.
+    direction: NDArray[np.float32] | None = None
+    #: Whether a channel is clipped (near 255) on the mark's or the plate's side: a clipped
+    #: ramp's crossing is biased towards the plate, so the edge is less exact than its
+    #: residuals say (overexposure).
+    saturated: NDArray[np.bool_] | None = None
 
     def reordered(self, order: Sequence[int]) -> EdgeFit:
         """The same fit with edge i taken from edge order[i]."""
-        return EdgeFit(*(getattr(self, f.name)[order] for f in fields(self)))
+        per_edge = {
+            f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[order]
+            for f in fields(self)
+            if f.name != "direction"
+        }
+        return EdgeFit(**per_edge, direction=self.direction)
 
 
 def fit_edges(
@@ -113,14 +136,14 @@ def fit_edges(
     config: DetectorConfig,
     score: MarkScore,
     ideal_map: F64 | None = None,
-) -> tuple[list[Line], EdgeFit] | None:
+) -> tuple[list[Line], EdgeFit] | Reason:
     """Edge points of all three edges in one vectorised pass, then one TLS fit per edge.
 
     img: (H, W, 3) BGR or (H, W) grey uint8; L: three (a, b, c) lines, inside positive,
     and v: three (x, y) vertices, the current triangle in image px; ideal_map: the
     camera's ideal pixel map (height·width, 2) when it has distortion. Returns the three
     fitted lines (ideal px with a lens model, else image px), oriented like L, and what
-    was measured; None when an edge is not there or the window leaves the image.
+    was measured; or why not (an edge not there, the window leaving the image).
     """
     H, W = img.shape[:2]
     w = config.window_px
@@ -129,8 +152,8 @@ def fit_edges(
         for i in range(3)
     ]
     plan = _plan(L, v, sides, W, H, config)
-    if plan is None:
-        return None
+    if isinstance(plan, Reason):
+        return plan
     area2 = abs(
         (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0])
     )
@@ -138,7 +161,7 @@ def fit_edges(
     mark_depth = min(config.level_offset_px, _MARK_DEPTH_OF_INRADIUS * area2 / sum(sides))
     level_index = _level_pixels(L, v, mark_depth, config.level_offset_px, W, H)
     if level_index is None:
-        return None
+        return Reason.OUTSIDE
 
     # Scan lines of all three edges, one row per scan line: pixel (row, col) is read at
     # flat index pos·stride_pos + k·stride_k, k the scan line's own coordinate (its column
@@ -160,27 +183,57 @@ def fit_edges(
 
     pix = np.take(img.reshape(H * W, -1), np.concatenate([level_index, index.ravel()]), axis=0)
     pix = pix.squeeze()
-    scores = score.of(pix)
     by_side = (_EDGES, _SIDES, _LEVEL_SAMPLES)
+    if pix.ndim == 2:
+        # Colour: the mark's colour must show beside every edge (its chroma above the
+        # plate's); the edges are then located along the luma-weighted difference.
+        mean_bgr = pix[:_N_LEVEL].reshape(*by_side, 3).mean(axis=2, dtype=np.float64)
+        delta = mean_bgr[:, 0] - mean_bgr[:, 1]  # (edge, bgr)
+        if min((delta @ score.direction).tolist()) <= 0.0:
+            return Reason.EDGE_MISSING
+        direction = score.edge_direction(mean_bgr[:, 0].mean(axis=0), mean_bgr[:, 1].mean(axis=0))
+        scores = score.project(pix, direction)
+        plate = mean_bgr[:, 1].sum(axis=1)  # brightness B + G + R
+        saturated = mean_bgr.max(axis=(1, 2)) >= _SATURATED
+    else:
+        direction = None
+        scores = score.of(pix)
+        grey = pix[:_N_LEVEL].reshape(by_side).mean(axis=2, dtype=np.float64)
+        plate = grey[:, 1]
+        saturated = grey.max(axis=1) >= _SATURATED
+    # The plate's brightness is the same all round, unless one "edge" is really an
+    # occluder's (checked by the detector).
     levels = scores[:_N_LEVEL].reshape(by_side).sum(axis=2) * (1.0 / _LEVEL_SAMPLES)
-    # Brightness of the plate beside each edge: the same plate all round, unless one
-    # "edge" is really an occluder's.
-    bright = pix[:_N_LEVEL].sum(axis=1) if pix.ndim == 2 else pix[:_N_LEVEL]
-    plate = bright.reshape(by_side)[:, 1].sum(axis=1) * (1.0 / _LEVEL_SAMPLES)
     mark_score, plate_score = levels[:, 0], levels[:, 1]
     contrast = mark_score - plate_score
     if min(contrast.tolist()) <= 0.0:
-        return None  # the mark must score above its plate beside every edge
+        return Reason.EDGE_MISSING  # the mark must score above its plate beside every edge
     level = 0.5 * (mark_score + plate_score)
-
     # Signed so that inside is positive and the level 0: per edge the sign, level·sign,
     # the edge's index and its cos, repeated onto its scan lines (contrast > 0: the
     # sign is the scan direction's).
     sign = np.array([s.inward for s in plan])
-    per_edge = np.stack([sign, level * sign, _EDGE_IDS, [s.cos for s in plan]])
-    per_line = np.repeat(per_edge, counts, axis=1)  # (4, n)
+    per_edge = np.stack(
+        [sign, level * sign, _EDGE_IDS, [s.cos for s in plan], [s.mid for s in plan]]
+    )
+    per_line = np.repeat(per_edge, counts, axis=1)  # (5, n)
     K = 2 * w + 1
-    d = scores[_N_LEVEL:].reshape(n, K) * per_line[0][:, None] - per_line[1][:, None]
+    raw = scores[_N_LEVEL:].reshape(n, K)
+    # Light that changes along an edge moves the half level with it: its slope along
+    # the edge, from the window's two ends on every scan line (mark and plate, or near
+    # them), fitted per edge. The level samples fix the level at the edge's middle.
+    ids = per_line[2].astype(np.int64)
+    kc = k - per_line[4]
+    ends = 0.5 * (raw[:, 0] + raw[:, -1])
+    ends = ends - (np.bincount(ids, ends, 3) / counts)[ids]
+    skk = np.bincount(ids, kc * kc, 3)
+    gain = np.bincount(ids, kc * ends, 3) / skk
+    # Only a slope well above its own noise: a fitted slope of noise tilts the line.
+    resid = ends - gain[ids] * kc
+    var_gain = np.bincount(ids, resid * resid, 3) / ((np.array(counts) - 2) * skk)
+    gain *= gain * gain > _SLOPE_SIGNIFICANCE**2 * var_gain
+    line_level = (per_line[1] + (gain[ids] * kc) * per_line[0])[:, None]
+    d = raw * per_line[0][:, None] - line_level
     # First crossing from outside (d < 0) to inside (d ≥ 0) along each scan line.
     cross = (d[:, :-1] < 0) & (d[:, 1:] >= 0)
     j = np.argmax(cross, axis=1)
@@ -206,7 +259,10 @@ def fit_edges(
         on_column = coef[3][hit] != 1.0
         x = np.where(on_column, at, along)
         y = np.where(on_column, along, at)
-    return _fit_three(x, y, edge, counts, L, slope, contrast, level, plate, config)
+    fitted = _fit_three(x, y, edge, counts, L, slope, contrast, level, plate, direction, config)
+    if isinstance(fitted, Reason):
+        return fitted
+    return fitted[0], replace(fitted[1], saturated=saturated)
 
 
 def _plan(
@@ -216,9 +272,9 @@ def _plan(
     W: int,
     H: int,
     config: DetectorConfig,
-) -> list[EdgeScan] | None:
-    """The scan lines of each edge (side i opposite vertex i, length sides[i] px), or None
-    if an edge has too few clear of its vertices or its window would leave the image."""
+) -> list[EdgeScan] | Reason:
+    """The scan lines of each edge (side i opposite vertex i, length sides[i] px), or why
+    not: an edge with too few clear of its vertices, a window that would leave the image."""
     w = config.window_px
     plan = []
     for i in range(3):
@@ -239,15 +295,16 @@ def _plan(
         clear *= (hi - lo) / sides[i]  # along the edge → along the scan axis
         start, stop = math.ceil(lo + clear), math.floor(hi - clear)
         if stop - start + 1 < _MIN_SCAN_LINES:
-            return None
+            return Reason.TOO_SMALL
         # The window must stay in the image: its ends are at the line's extremes.
         A, B = (a, b) if columns else (b, a)
         ends = (-(A * start + c) / B, -(A * stop + c) / B)
         if round(min(ends)) - w < 0 or round(max(ends)) + w >= (H if columns else W):
-            return None
+            return Reason.OUTSIDE
         inward = (1.0 if b > 0 else -1.0) if columns else (1.0 if a > 0 else -1.0)
         cos = abs(b) if columns else abs(a)
-        plan.append(EdgeScan(columns, start, stop - start + 1, a, b, c, inward, cos))
+        mid = 0.5 * (lo + hi)
+        plan.append(EdgeScan(columns, start, stop - start + 1, a, b, c, inward, cos, mid))
     return plan
 
 
@@ -297,30 +354,31 @@ def _fit_three(
     contrast: F64,
     level: F64,
     plate: F64,
+    direction: NDArray[np.float32] | None,
     config: DetectorConfig,
-) -> tuple[list[Line], EdgeFit] | None:
+) -> tuple[list[Line], EdgeFit] | Reason:
     """Fit lines 0, 1, 2 to their points (x, y) (N,), sorted by edge id ``edge``, with
     one round of outlier rejection; counts: scan lines per edge (≥ 3); slope: (N,)
     score per px across the edge at each point. Lines come oriented like L_ref."""
     n = np.bincount(edge, minlength=3).tolist()
     least = config.min_hit_fraction
     if any(c < max(_MIN_EDGE_POINTS, least * m) for c, m in zip(n, counts, strict=True)):
-        return None
+        return Reason.EDGE_MISSING
     starts = np.array([0, n[0], n[0] + n[1]])  # each edge's points are together
     moments = point_moments(x, y)
     fitted = tls_lines(np.add.reduceat(moments, starts, axis=1))
     if fitted is None:
-        return None
+        return Reason.EDGE_MISSING
     lines, rms = fitted
     res = np.abs(lines[edge, 0] * x + lines[edge, 1] * y + lines[edge, 2])
     keep = res <= np.maximum(config.outlier_rms * rms, config.min_outlier_px)[edge]
     kept = np.bincount(edge, keep, 3)
     if min(kept.tolist()) < _MIN_EDGE_POINTS:
-        return None
+        return Reason.EDGE_MISSING
     if not keep.all():
         fitted = tls_lines(np.add.reduceat(moments * keep, starts, axis=1))
         if fitted is None:
-            return None
+            return Reason.EDGE_MISSING
         lines, rms = fitted
     out = []
     for i, (a, b, c) in enumerate(lines.tolist()):
@@ -336,7 +394,7 @@ def _fit_three(
         ]
     )
     coverage = kept / np.array(counts)
-    fit = EdgeFit(kept.astype(np.int64), rms, width, coverage, contrast, level, plate)
+    fit = EdgeFit(kept.astype(np.int64), rms, width, coverage, contrast, level, plate, direction)
     return out, fit
 
 
@@ -349,7 +407,9 @@ def corners_ok(
     H, W = img.shape[:2]
     gx, gy = (v[0][0] + v[1][0] + v[2][0]) / 3.0, (v[0][1] + v[1][1] + v[2][1]) / 3.0
     level, contrast = sum(fit.level.tolist()) / 3.0, sum(fit.contrast.tolist()) / 3.0
-    rows, cols = [], []  # per corner: its mark sample, then its plate sample
+    # A blurred corner is rounded: move the samples out of its blur (half the ramp).
+    blur = 0.5 * min(max(fit.width.tolist()), config.max_edge_width_px)
+    rows, cols = [], []  # per corner: two mark samples, then two plate samples
     for i in range(3):
         px, py = v[i]
         dx, dy = gx - px, gy - py  # towards the centroid: inside the corner
@@ -362,15 +422,20 @@ def corners_ok(
         # corner_inset_px off both edges on the bisector (the centroid is near it), and
         # short of the centroid
         depth = min(
-            config.corner_inset_px / max(math.sin(half), _MIN_SIN_HALF), _MAX_CORNER_DEPTH * dist
+            (config.corner_inset_px + blur) / max(math.sin(half), _MIN_SIN_HALF),
+            _MAX_CORNER_DEPTH * dist,
         )
-        for t in (depth, -config.corner_outset_px):
+        out = config.corner_outset_px + blur
+        # Two pixels each, one deeper than the other: a pixel's noise is not a corner.
+        for t in (depth, depth + _CORNER_STEP, -out, -out - _CORNER_STEP):
             qx, qy = round(px + t * dx / dist), round(py + t * dy / dist)
             if not (0 <= qx < W and 0 <= qy < H):
                 return False
             rows.append(qy)
             cols.append(qx)
-    s = (score.of(img[rows, cols]) - level) / contrast  # mark +½, plate −½
-    inside, beyond = s[0::2], s[1::2]
+    pix = img[rows, cols]
+    at = score.of(pix) if fit.direction is None else score.project(pix, fit.direction)
+    s = (at.reshape(3, 2, 2).mean(axis=2) - level) / contrast  # mark +½, plate −½
+    inside, beyond = s[:, 0], s[:, 1]
     m = config.corner_margin
     return bool(inside.min() > m and beyond.max() < -m)

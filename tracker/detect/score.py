@@ -5,6 +5,12 @@ colour minus its grey component, unit length): a neutral colour scores 0 whateve
 light, a mixed edge pixel scores in proportion to its mark coverage, and a change of
 illumination gain scales the score without shifting it. Grey mode scores the intensity,
 negated for a mark darker than its plate, so the mark always scores above the plate.
+
+The subpixel edge pass locates edges with a second projection, measured per triangle:
+along the mark − plate colour difference, weighted as JPEG stores colour — luma at full
+resolution and fine quantisation, chroma at half resolution (4:2:0) and coarse. An MJPG
+camera's chroma edges are smeared and blocky; its luma edges are nearly as good as a raw
+frame's. ``edge_chroma_weight`` sets how much chroma is trusted against luma.
 """
 
 from __future__ import annotations
@@ -14,6 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tracker.detect.config import DetectorConfig
+
+#: BGR → (Y, Cb, Cr) of JPEG (ITU-R BT.601 full range), rows Y, Cb, Cr.
+_YCC = np.array([[0.114, 0.587, 0.299], [0.5, -0.331264, -0.168736], [-0.081312, -0.418688, 0.5]])
 
 
 class MarkScore:
@@ -41,6 +50,33 @@ class MarkScore:
         self._matrix = self.direction.astype(np.float32).reshape(1, 3)
         #: Grey pixels' factor: ±1 (three channels' worth of the signed mean).
         self._grey_gain = 3.0 * self.direction[0]
+        w = config.edge_chroma_weight
+        #: (3, 3) the edge projection's metric in BGR: luma weight 1, chroma w.
+        self._edge_metric = _YCC.T @ np.diag([1.0, w, w]) @ _YCC
+        self._invariance = config.edge_gain_invariance
+
+    def edge_direction(self, mark: NDArray, plate: NDArray) -> NDArray[np.float32]:
+        """The edge pass's projection (1, 3) float32 for the mark's and the plate's mean
+        colours (3,) BGR levels beside the edges, unit length (scores stay in BGR levels).
+
+        It is the best linear contrast between them, in the luma/chroma metric, among
+        the projections that score their mean colour (mark + plate) / 2 zero: then a
+        change of light along an edge (a gain g(x) on both) scales the score around the
+        half-coverage level without moving its crossing. Luma alone would move it: the
+        mark's luma contrast is small against its level."""
+        W = self._edge_metric
+        delta, mid = mark - plate, mark + plate
+        lam = float(mid @ W @ delta) / float(mid @ W @ mid)
+        d = W @ (delta - self._invariance * lam * mid)
+        n = float(np.linalg.norm(d))
+        return (d / n if n > 0 else self.direction).astype(np.float32).reshape(1, 3)
+
+    @staticmethod
+    def project(pix: NDArray, matrix: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Scores (...) of BGR pixels (..., 3) along ``matrix`` (1, 3) (cv2.transform, as
+        in :meth:`of`)."""
+        flat = pix.reshape(-1, 1, 3).astype(np.float32)
+        return cv2.transform(flat, matrix).reshape(pix.shape[:-1])
 
     def of(self, pix: NDArray) -> NDArray:
         """Scores of pixels: (..., 3) BGR in colour mode → (...) float32, else grey (...)
@@ -50,6 +86,5 @@ class MarkScore:
         then spin on the cores the tracker needs (float32 is ample: 1e-5 px of edge).
         """
         if pix.ndim and pix.shape[-1] == 3 and self.color:
-            flat = pix.reshape(-1, 1, 3).astype(np.float32)
-            return cv2.transform(flat, self._matrix).reshape(pix.shape[:-1])
+            return self.project(pix, self._matrix)
         return pix * self._grey_gain

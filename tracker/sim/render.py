@@ -111,6 +111,10 @@ class Effects:
     occlusion: float = 0.0  # fraction of the tool triangle's box hidden, from one side
     occlusion_angle: float = 0.0
     distractor: tuple[float, float, float] | None = None  # (u, v, radius) px, mark colour
+    #: Re-encode the frame as JPEG at this quality (1–100), as an MJPG camera does; 0: off.
+    jpeg_quality: int = 0
+    #: The JPEG's chroma subsampling: "420" (OpenCV's and most webcams' MJPG), "422", "444".
+    jpeg_sampling: str = "420"
     seed: int = 0
 
 
@@ -379,6 +383,68 @@ def clutter(width: int, height: int, seed: int = 0, shapes: int = 40) -> NDArray
     return np.clip(img + tex, 0, 255).astype(np.uint8)
 
 
+def photo_like(width: int, height: int, seed: int = 0) -> NDArray[np.uint8]:
+    """A deterministic background (H, W, 3) BGR with the statistics of a workshop photo
+    rather than flat clutter: 1/f texture at every scale (a natural image's spectrum),
+    shaded objects with sharp and soft edges, specular streaks, fine grain, and saturated
+    colours near the mark's (a cardboard box, a wooden bench) that the colour score must
+    not take for the mark.
+    """
+    rng = np.random.default_rng(seed)
+    img = np.zeros((height, width, 3), np.float32)
+    # 1/f noise: octaves of upsampled random fields, amplitude ∝ scale.
+    for octave in range(1, 8):
+        cells = 2**octave
+        gh, gw = (
+            max(2, cells * height // max(width, height)),
+            max(2, cells * width // max(width, height)),
+        )
+        field_ = rng.normal(0, 1, (gh, gw, 3)).astype(np.float32)
+        field_ = cv2.resize(field_, (width, height), interpolation=cv2.INTER_CUBIC)
+        img += field_ * (60.0 / octave**1.1)
+    grey = img.mean(axis=2, keepdims=True)
+    img = 115 + 0.8 * grey + 0.2 * (img - grey)  # mostly grey, like a workshop
+    scale = max(width, height) / 640.0
+    for _ in range(30):
+        hue = rng.uniform(0, 180)
+        sat = rng.uniform(10, 120) if rng.random() < 0.8 else rng.uniform(120, 200)
+        hsv = np.uint8([[[hue, sat, rng.uniform(30, 230)]]])
+        colour = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0].astype(np.float32)
+        layer = np.zeros((height, width), np.float32)
+        cx, cy = rng.uniform(0, width), rng.uniform(0, height)
+        size = rng.uniform(15, 140) * scale
+        kind = rng.choice(4, p=[0.5, 0.25, 0.12, 0.13])
+        if kind == 0:
+            box = ((cx, cy), (size, size * rng.uniform(0.3, 1.6)), rng.uniform(0, 180))
+            pts = cv2.boxPoints(box)
+            cv2.fillConvexPoly(layer, np.rint(pts * 16).astype(np.int32), 1.0, cv2.LINE_AA, 4)
+        elif kind == 1:
+            cv2.ellipse(
+                layer, ((cx, cy), (size, size * rng.uniform(0.4, 1.0)), rng.uniform(0, 180)),
+                1.0, -1, cv2.LINE_AA,
+            )  # fmt: skip
+        elif kind == 2:
+            e = (int(rng.uniform(0, width) * 16), int(rng.uniform(0, height) * 16))
+            cv2.line(layer, (int(cx * 16), int(cy * 16)), e, 1.0, int(rng.integers(1, 6)),
+                     cv2.LINE_AA, 4)  # fmt: skip
+        else:  # a highlight: bright, soft
+            cv2.circle(layer, (int(cx), int(cy)), int(size / 3), 1.0, -1, cv2.LINE_AA)
+            layer = cv2.GaussianBlur(layer, (0, 0), size / 8)
+            colour = np.float32([245, 245, 245])
+        soft = rng.uniform(0, 2.0)
+        if soft > 0.3:
+            layer = cv2.GaussianBlur(layer, (0, 0), soft)
+        # Shaded across the object: a gradient of ±25 %.
+        yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+        a = rng.uniform(0, 2 * math.pi)
+        shade = 1 + 0.25 * ((xx - cx) * math.cos(a) + (yy - cy) * math.sin(a)) / max(size, 1)
+        tex = img * 0.15  # objects keep some of the texture under them
+        target = np.clip(colour[None, None, :] * shade[..., None], 0, 255) + tex - tex.mean()
+        img += layer[..., None] * (target - img)
+    img += rng.normal(0, 3, (height, width, 1)).astype(np.float32)  # fine grain
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
 # --------------------------------------------------------------------------- render
 
 
@@ -430,10 +496,18 @@ def render(scene: Scene, quantize: bool = True) -> NDArray:
         cv2.circle(
             img, (int(u * 16), int(v * 16)), int(r * 16), scene.tool.color, -1, cv2.LINE_AA, sh
         )
-    if fx.defocus_sigma > 0:
-        img = cv2.GaussianBlur(img, (0, 0), fx.defocus_sigma)
+    return degrade(img, fx, quantize)
+
+
+def degrade(img: NDArray[np.float32], fx: Effects, quantize: bool = True) -> NDArray:
+    """The camera's side of :func:`render`, on a geometric image (H, W, 3) float32:
+    defocus, illumination, noise, the ADC's rounding, JPEG. Returns uint8, or float32
+    before rounding when ``quantize`` is False. (Benchmarks render the geometry once and
+    degrade it many ways.)"""
+    blur = fx.defocus_sigma > 0
+    img = cv2.GaussianBlur(img, (0, 0), fx.defocus_sigma) if blur else img.copy()
     if fx.gain != 1.0 or fx.gradient != 0.0:
-        H, W = cam.height, cam.width
+        H, W = img.shape[:2]
         xx = (np.arange(W) - W / 2) / W
         yy = (np.arange(H) - H / 2) / W
         ramp = math.cos(fx.gradient_angle) * xx[None, :] + math.sin(fx.gradient_angle) * yy[:, None]
@@ -448,7 +522,29 @@ def render(scene: Scene, quantize: bool = True) -> NDArray:
     if not quantize:
         return img
     # Rounds to nearest and saturates, like a camera's ADC.
-    return cv2.convertScaleAbs(np.maximum(img, 0.0))
+    out = cv2.convertScaleAbs(np.maximum(img, 0.0))
+    return jpeg(out, fx.jpeg_quality, fx.jpeg_sampling) if fx.jpeg_quality else out
+
+
+_SAMPLING = {
+    "420": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+    "422": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+    "444": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444,
+}
+
+
+def jpeg(img: NDArray[np.uint8], quality: int, sampling: str = "420") -> NDArray[np.uint8]:
+    """``img`` (H, W[, 3]) uint8 after a JPEG round trip at ``quality`` (1–100) with the
+    given chroma subsampling: the blocking, ringing and colour bleeding of an MJPG stream."""
+    if not 1 <= quality <= 100 or sampling not in _SAMPLING:
+        raise ValueError(f"jpeg: quality {quality} (1–100), sampling {sampling!r} (420/422/444)")
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+    if img.ndim == 3:
+        params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, _SAMPLING[sampling]]
+    ok, buf = cv2.imencode(".jpg", img, params)
+    if not ok:
+        raise ValueError("jpeg: OpenCV could not encode the frame")
+    return cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
 
 
 def _motion_blurred_tool(img: F64, scene: Scene, rng: np.random.Generator) -> None:

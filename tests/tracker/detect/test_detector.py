@@ -102,13 +102,23 @@ def test_lens_model_removes_the_distortion_bias():
     assert e_with < 0.03 < e_without
 
 
-@pytest.mark.parametrize("gain,gradient", [(0.45, 0.0), (1.6, 0.0), (1.0, 0.6), (0.7, -0.5)])
+@pytest.mark.parametrize("gain,gradient", [(0.45, 0.0), (0.95, 0.0), (1.0, 0.6), (0.7, -0.5)])
 def test_illumination_gain_and_gradient(gain, gradient):
     T = pose(spin=0.7, tilt=0.4, tilt_dir=1.0)
     img = frame(T, gain=gain, gradient=gradient, gradient_angle=0.8)
     det = TriangleDetector(camera=CAM).detect(img)
-    assert det is not None
-    assert np.abs(matched_error(det.vertices, truth(T))).max() < 0.15
+    assert det is not None and not det.saturated
+    assert np.abs(matched_error(det.vertices, truth(T))).max() < 0.08
+
+
+@pytest.mark.parametrize("gain", [1.3, 1.6])
+def test_an_overexposed_mark_or_plate_is_flagged(gain):
+    # Gain 1.3 clips the mark's red (240 → 255), 1.6 the plate too (178 → 255): clipped
+    # ramps bias the edges, whatever the projection, so the detection says so.
+    T = pose(spin=0.7, tilt=0.4, tilt_dir=1.0)
+    det = TriangleDetector(camera=CAM).detect(frame(T, gain=gain))
+    assert det is not None and det.saturated
+    assert np.abs(matched_error(det.vertices, truth(T))).max() < 0.3
 
 
 def test_grey_camera():

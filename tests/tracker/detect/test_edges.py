@@ -7,6 +7,7 @@ from tracker.camera import CameraModel
 from tracker.detect import DetectorConfig
 from tracker.detect.edges import EdgeFit, corners_ok, fit_edges
 from tracker.detect.lines import lines_from_vertices, vertices_from_lines
+from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
@@ -56,9 +57,10 @@ def test_with_a_lens_the_lines_are_in_ideal_pixels():
 def test_no_lines_when_the_windows_leave_the_image_or_miss_the_edges():
     img, true = frame()
     L, v = start(true)
-    assert fit_edges(img[:, : int(true[:, 0].max()) + 2], L, v, CONFIG, SCORE) is None
+    cut = img[:, : int(true[:, 0].max()) + 2]
+    assert fit_edges(cut, L, v, CONFIG, SCORE) is Reason.OUTSIDE
     far = true + np.array([150.0, 0.0])  # no mark there: no crossings, or no contrast
-    assert fit_edges(img, *start(far), CONFIG, SCORE) is None
+    assert fit_edges(img, *start(far), CONFIG, SCORE) is Reason.EDGE_MISSING
 
 
 def test_edge_fit_reorders_every_field_together():

@@ -1,0 +1,214 @@
+"""`tracker bench robust`: detection rate and vertex error per image degradation.
+
+One smooth trajectory (640×480, the demo lens, the 5 cm tool mark at 0.4–0.8 m, tilts up
+to 50°) is rendered once per background and degraded many ways: noise, JPEG at the
+qualities MJPG webcams use (4:2:0 chroma), defocus, motion blur, uneven light, and all of
+them together. Each row runs one tracking detector through the sequence. For scale, the
+must-show condition (JPEG 80 + σ 3 over a photo-like background) also has an ArUco row: a
+5 cm DICT_4X4_50 marker at the same poses, subpixel corners.
+
+Columns: detected % (a detection, right or wrong), wrong % (a detection with a vertex
+more than 2 px from the truth: a detector should say nothing rather than that), vertex
+RMS and p95 over the right detections (px, against the exact projection, labels matched
+cyclically), and the share of lost frames by the detector's reason.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from tracker.detect import TriangleDetector
+from tracker.sim import render as rd
+from tracker.sim import trajectory as tj
+from tracker.sim.scenes import demo_camera
+from tracker.transforms import interpolate
+
+#: A detection this far (px) from the truth at any vertex is wrong, not inaccurate.
+WRONG_PX = 2.0
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    background: str = "photo"  # photo | clutter
+    motion_blur: float = 0.0  # exposure / frame interval
+    effects: dict = field(default_factory=dict)
+
+
+CONDITIONS = (
+    Condition("test preset (clutter, σ 2)", "clutter", effects={"noise_sigma": 2.0}),
+    Condition("clean, photo", effects={"noise_sigma": 0.0}),
+    Condition("noise σ 3", effects={"noise_sigma": 3.0}),
+    Condition("noise σ 8", effects={"noise_sigma": 8.0}),
+    Condition("JPEG 95 + σ 3", effects={"noise_sigma": 3.0, "jpeg_quality": 95}),
+    Condition("JPEG 80 + σ 3", effects={"noise_sigma": 3.0, "jpeg_quality": 80}),
+    Condition("JPEG 70 + σ 3", effects={"noise_sigma": 3.0, "jpeg_quality": 70}),
+    Condition("defocus 1.5 px + σ 3", effects={"noise_sigma": 3.0, "defocus_sigma": 1.5}),
+    Condition("motion blur 0.5 + σ 3", motion_blur=0.5, effects={"noise_sigma": 3.0}),
+    Condition(
+        "uneven light + σ 3",
+        effects={"noise_sigma": 3.0, "gain": 0.7, "gradient": 0.8, "gradient_angle": 0.6},
+    ),
+    Condition(
+        "σ 8 + defocus 1.5 + blur 0.5",
+        motion_blur=0.5,
+        effects={"noise_sigma": 8.0, "defocus_sigma": 1.5},
+    ),
+    Condition(
+        "all + JPEG 80",
+        motion_blur=0.5,
+        effects={
+            "noise_sigma": 8.0,
+            "defocus_sigma": 1.5,
+            "jpeg_quality": 80,
+            "gain": 0.8,
+            "gradient": 0.5,
+        },
+    ),
+)
+
+#: The condition the ArUco row is measured at.
+ARUCO_AT = "JPEG 80 + σ 3"
+
+
+@dataclass
+class Row:
+    name: str
+    frames: int
+    detected: int = 0
+    wrong: int = 0
+    errors: list = field(default_factory=list)  # (3, 2) per right detection
+    reasons: Counter = field(default_factory=Counter)
+
+    def cells(self) -> tuple[float, float, float, float]:
+        if self.errors:
+            e = np.linalg.norm(np.concatenate(self.errors), axis=1)
+            rms, p95 = float(np.sqrt(np.mean(e**2))), float(np.percentile(e, 95))
+        else:
+            rms = p95 = float("nan")
+        return 100.0 * self.detected / self.frames, 100.0 * self.wrong / self.frames, rms, p95
+
+
+def _match(found: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    k = len(truth)
+    errs = [np.roll(found, -r, axis=0) - truth for r in range(k)]
+    return errs[int(np.argmin([np.abs(e).max() for e in errs]))]
+
+
+class Sequence:
+    """The trajectory's geometry, rendered once per background and blur."""
+
+    def __init__(self, n: int, seed: int = 0) -> None:
+        self.n, self.seed = n, seed
+        self.camera = demo_camera()
+        self.T = tj.smooth_random(
+            n + 1, 60.0, seed=seed, depth=(0.4, 0.8), lateral=0.12, max_tilt=np.radians(50)
+        )
+        self._cache: dict = {}
+        self._backgrounds = {
+            "photo": rd.photo_like(self.camera.width, self.camera.height, seed + 5),
+            "clutter": rd.clutter(self.camera.width, self.camera.height, seed + 1),
+        }
+
+    def geometry(self, background: str, motion_blur: float, aruco: bool = False) -> list:
+        key = (background, motion_blur, aruco)
+        if key not in self._cache:
+            marker = rd.ArucoMark(side=0.05) if aruco else None
+            out = []
+            for i in range(self.n):
+                T_end = None
+                if motion_blur > 0:
+                    T_end = interpolate(self.T[i], self.T[i + 1], motion_blur)
+                scene = rd.Scene(
+                    self.camera, T_cam_tool=self.T[i], background=self._backgrounds[background],
+                    T_cam_tool_end=T_end, aruco=marker, effects=rd.Effects(seed=i),
+                )  # fmt: skip
+                out.append(rd.render(scene, quantize=False))
+            self._cache[key] = out
+        return self._cache[key]
+
+    def truth(self, c: Condition, points: np.ndarray = rd.TOOL_TRIANGLE) -> list[np.ndarray]:
+        """Exact projections (k, 2) of ``points`` per frame; with motion blur, at the middle
+        of the exposure (where a blurred edge's half-level crossing lies)."""
+        mid = [interpolate(self.T[i], self.T[i + 1], c.motion_blur / 2) for i in range(self.n)]
+        return [rd.project_points(self.camera, T, points) for T in mid]
+
+    def frames(self, c: Condition, aruco: bool = False) -> list[np.ndarray]:
+        geo = self.geometry(c.background, c.motion_blur, aruco)
+        return [
+            rd.degrade(g, rd.Effects(seed=self.seed * 7919 + i, **c.effects))
+            for i, g in enumerate(geo)
+        ]
+
+
+def run_ours(seq: Sequence, c: Condition) -> Row:
+    det = TriangleDetector(camera=seq.camera)
+    row = Row(c.name, seq.n)
+    for img, truth in zip(seq.frames(c), seq.truth(c), strict=True):
+        d = det.detect(img)
+        if d is None:
+            row.reasons[getattr(det, "last_reason", None) or "?"] += 1
+            continue
+        row.detected += 1
+        e = _match(d.vertices, truth)
+        if np.abs(e).max() > WRONG_PX:
+            row.wrong += 1
+        else:
+            row.errors.append(e)
+    return row
+
+
+def run_aruco(seq: Sequence, c: Condition) -> Row:
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
+    row = Row(f"ArUco subpix, {c.name}", seq.n)
+    truths = seq.truth(c, rd.ArucoMark(side=0.05).corners())
+    for img, truth in zip(seq.frames(c, aruco=True), truths, strict=True):
+        corners, ids, _ = det.detectMarkers(img)
+        if ids is None or 0 not in ids.ravel():
+            row.reasons["not found"] += 1
+            continue
+        row.detected += 1
+        found = corners[int(np.nonzero(ids.ravel() == 0)[0][0])].reshape(4, 2)
+        e = _match(found, truth)
+        if np.abs(e).max() > WRONG_PX:
+            row.wrong += 1
+        else:
+            row.errors.append(e)
+    return row
+
+
+def format_table(title: str, rows: list[Row]) -> str:
+    head = (
+        f"{'condition':34s} {'detect%':>8s} {'wrong%':>7s} {'RMS px':>8s} {'p95 px':>7s}  "
+        "lost by reason"
+    )
+    lines = [title, head, "-" * (len(head) + 20)]
+    for r in rows:
+        det, wrong, rms, p95 = r.cells()
+        why = ", ".join(f"{k} {v}" for k, v in r.reasons.most_common(3))
+        lines.append(f"{r.name:34s} {det:8.1f} {wrong:7.1f} {rms:8.4f} {p95:7.4f}  {why}")
+    return "\n".join(lines)
+
+
+def main(n: int = 120, progress: Callable[[str], None] | None = None) -> str:
+    cv2.setNumThreads(1)
+    seq = Sequence(n)
+    rows = []
+    for c in CONDITIONS:
+        if progress:
+            progress(c.name)
+        rows.append(run_ours(seq, c))
+    aruco = next(c for c in CONDITIONS if c.name == ARUCO_AT)
+    rows.append(run_aruco(seq, aruco))
+    return format_table(
+        f"robust: {n} frames per condition, 640×480, demo lens, 5 cm mark at 0.4–0.8 m, "
+        "tracking detector",
+        rows,
+    )
