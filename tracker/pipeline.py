@@ -149,6 +149,7 @@ class Pipeline:
         t1 = time.perf_counter_ns()
         res = PoseResult(seq=seq, t_capture_ns=int(t_ns), status=Status.LOST)
         if det is None:
+            res.quality = {"reason": str(self.detector.last_reason)}
             res.stage_ns = {"detect": t1 - t0}
             return res
         cands = self._candidates(det)
@@ -156,7 +157,7 @@ class Pipeline:
         res.vertices_px = det.vertices
         res.all_candidates = [c.T_cam_tool for c in cands]
         if not cands:  # a detection no pose explains (degenerate, or only back views)
-            res.quality = {"detector_score": det.score, "n_candidates": 0}
+            res.quality = {"detector_score": det.score, "n_candidates": 0, "reason": "no_pose"}
             res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1}
             return res
         prior = self.prior_from_robot(T_base_tcp)
@@ -164,7 +165,11 @@ class Pipeline:
         chosen, how = self._select(cands, prior, t_ns)
         if chosen is None:
             res.status = Status.AMBIGUOUS
-            res.quality = {"n_candidates": len(cands), "detector_score": det.score}
+            res.quality = {
+                "n_candidates": len(cands),
+                "detector_score": det.score,
+                "reason": how,
+            }
         else:
             if chosen.shift:
                 self.detector.relabel(chosen.shift)
@@ -193,16 +198,28 @@ class Pipeline:
                 "detector_score": det.score,
                 "selected_by": how,
             }
-            degraded = (
-                min(abs(q.cylinder_distance), abs(s_ref)) < self.sel.min_cylinder_distance
-                or det.score < self.sel.min_score
-                or q.gap_rotation < self.sel.min_gap_rotation
-            )
-            res.status = Status.DEGRADED if degraded else Status.OK
+            why = self._degraded_by(q, s_ref, det)
+            if why is not None:
+                res.quality["reason"] = why
+            res.quality["saturated"] = det.saturated
+            res.status = Status.OK if why is None else Status.DEGRADED
         res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1, "select": time.perf_counter_ns() - t2}
         return res
 
     # ------------------------------------------------------------------ internals
+
+    def _degraded_by(self, q: singularity.PoseQuality, s_ref: float, det: Detection) -> str | None:
+        """Why a chosen pose is only ``degraded`` (the first cause), or None if it is ok."""
+        sel = self.sel
+        if min(abs(q.cylinder_distance), abs(s_ref)) < sel.min_cylinder_distance:
+            return "near_singular"  # near the danger cylinder (seed 002)
+        if q.gap_rotation < sel.min_gap_rotation:
+            return "close_solutions"  # another P3P solution nearly the same
+        if det.score < sel.min_score:
+            return "weak_detection"
+        if det.saturated:
+            return "saturated"
+        return None
 
     def _candidates(self, det: Detection) -> list[_Candidate]:
         m = det.normalized  # the detector has the camera model, so this is always set
@@ -226,23 +243,26 @@ class Pipeline:
                 out.append(_Candidate(T, s))
         return out
 
-    def _select(self, cands: list[_Candidate], prior: F64 | None, t_ns: int):
+    def _select(
+        self, cands: list[_Candidate], prior: F64 | None, t_ns: int
+    ) -> tuple[_Candidate | None, str]:
+        """The chosen candidate and how ("prior", "continuity"), or None and why not."""
         sel = self.sel
-        if not cands:
-            return None, None
         if prior is not None:
-            return self._nearest(cands, prior, sel.prior_rot_gate, sel.prior_trans_gate), "prior"
+            c, why = self._nearest(cands, prior, sel.prior_rot_gate, sel.prior_trans_gate)
+            return c, "prior" if c is not None else f"prior_{why}"
         last = self._last_T_cam_tool
         if last is None or (t_ns - self._last_t_ns) / 1e9 > sel.continuity_max_age_s:
-            return None, None
-        c = self._nearest(cands, last, sel.continuity_rot_gate, sel.continuity_trans_gate)
-        return c, "continuity"
+            return None, "no_prior"
+        c, why = self._nearest(cands, last, sel.continuity_rot_gate, sel.continuity_trans_gate)
+        return c, "continuity" if c is not None else f"continuity_{why}"
 
     def _nearest(
         self, cands: list[_Candidate], T_cam_ref: F64, rot_gate: float, trans_gate: float
-    ) -> _Candidate | None:
+    ) -> tuple[_Candidate | None, str]:
         """The candidate nearest the reference pose ``T_cam_ref`` (4×4, tool → camera)
-        if it is within the gates (rad, m) and decisively nearer than the next."""
+        if it is within the gates (rad, m) and decisively nearer than the next; else None
+        and why: "far" (none within the gates) or "undecided" (two about as near)."""
         d = []
         R_ref, t_ref = T_cam_ref[:3, :3].tolist(), T_cam_ref[:3, 3].tolist()
         for c in cands:
@@ -252,7 +272,7 @@ class Pipeline:
         order = np.argsort(d)
         best = d[order[0]]
         if best > 1.0:
-            return None
+            return None, "far"
         if len(d) > 1 and d[order[1]] < self.sel.decisive * best:
-            return None  # two candidates about as near: not decidable from this reference
-        return cands[order[0]]
+            return None, "undecided"  # two about as near: not decidable from this reference
+        return cands[order[0]], ""

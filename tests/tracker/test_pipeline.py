@@ -66,3 +66,40 @@ def test_prior_chooses_and_reports_through_the_schema():
         assert np.allclose(res.T_base_tool, T_base_cam @ res.T_cam_tool)
         msg = pose_message(res, "cam", 0)
         assert validate(msg) == []
+
+
+def test_every_frame_without_an_ok_pose_says_why():
+    pl = Pipeline(CAM, rd.TOOL_TRIANGLE)
+    frames = list(_frames(rd.TOOL_TRIANGLE, n=3))
+    # No mark at all: lost, no blob of its colour.
+    empty = rd.render(rd.Scene(CAM, effects=rd.Effects(noise_sigma=1.0)))
+    res = pl.process(empty, 0, 0)
+    assert res.status == "lost" and res.quality["reason"] == "no_blob"
+    # Not an image this camera gives: lost, bad image.
+    res = pl.process(np.zeros((10, 10), np.uint8), 1, 1)
+    assert res.status == "lost" and res.quality["reason"] == "bad_image"
+    # A mark but no prior and no recent pose: ambiguous, no prior.
+    res = pl.process(frames[0][0], 2, 2)
+    assert res.status == "ambiguous" and res.quality["reason"] == "no_prior"
+    # A prior far from every candidate: ambiguous, the prior is far.
+    far = make_T(np.eye(3), [0.3, 0.0, 1.0])
+    res = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4)).process(
+        frames[1][0], 3, 3, far
+    )
+    assert res.status == "ambiguous" and res.quality["reason"] == "prior_far"
+
+
+def test_a_degraded_pose_says_why_and_an_ok_one_has_no_reason():
+    # A pass through the danger cylinder (seed 002), with the true pose as the prior.
+    poses, _ = tj.danger_cylinder_pass(20, depth=0.5)
+    reasons = {}
+    for i, T in enumerate(poses):
+        img = rd.render(rd.Scene(CAM, T_cam_tool=T, effects=rd.Effects(noise_sigma=1.0)))
+        pl = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4))
+        res = pl.process(img, i, i, T)
+        reasons.setdefault(str(res.status), set()).add(res.quality.get("reason"))
+        assert res.quality.get("saturated") in (None, False)
+    assert reasons["ok"] == {None}  # an ok pose has no reason
+    assert reasons["degraded"] <= {"near_singular", "close_solutions"}
+    assert "near_singular" in reasons["degraded"]
+    assert reasons["ambiguous"] == {"prior_undecided"}  # two solutions both near the prior
