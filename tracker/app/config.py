@@ -27,6 +27,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 import numpy as np
 
+from tracker.detect import DetectorConfig
 from tracker.errors import InputError
 from tracker.marks import (
     MARK_BGR,
@@ -209,6 +210,58 @@ class CameraConfig:
     sim: SimCameraConfig | None = field(default=None, metadata=_meta("the sim camera's settings"))
 
 
+_DET = DetectorConfig()
+
+
+def _tuning(name: str, doc: str, lo: float, hi: float, unit: str = "") -> Any:
+    """A [marker.detector] key: DetectorConfig's own default (written only there)."""
+    return field(default=getattr(_DET, name), metadata=_meta(doc, lo=lo, hi=hi, unit=unit))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectorTuning:
+    """Every limit that decides whether a frame gives a detection, and the edge
+    projection's weights; tracker.detect.config.DetectorConfig documents each one."""
+
+    mask_fraction: float = _tuning(
+        "mask_fraction", "mark pixels' chroma, of the mark's", 0.05, 0.95
+    )
+    max_edge_width_px: float = _tuning(
+        "max_edge_width_px", "widest 10–90 % edge ramp (blur)", 1, 20, "px"
+    )
+    max_residual_px: float = _tuning(
+        "max_residual_px", "largest RMS of an edge's points to its line", 0.05, 5, "px"
+    )
+    min_coverage: float = _tuning("min_coverage", "scan lines giving an edge point", 0.1, 1)
+    min_hit_fraction: float = _tuning(
+        "min_hit_fraction", "scan lines crossing the level before a fit", 0.05, 1
+    )
+    outlier_rms: float = _tuning("outlier_rms", "outliers beyond this many RMS", 1, 10)
+    min_outlier_px: float = _tuning("min_outlier_px", "... never closer than", 0.05, 5, "px")
+    window_px: int = _tuning("window_px", "half-width of the scan window", 1, 8, "px")
+    border_px: int = _tuning("border_px", "vertices this close to the border refused", 0, 50, "px")
+    acquire_scale: int = _tuning("acquire_scale", "coarse mask downscaling", 1, 16)
+    ambiguity_ratio: float = _tuning(
+        "ambiguity_ratio", "a second triangle this good of the best: none", 0.1, 1
+    )
+    plate_consistency: float = _tuning(
+        "plate_consistency", "darkest / brightest plate beside the edges", 0, 1
+    )
+    min_blob_fill: float = _tuning("min_blob_fill", "least fill of a blob's box", 0, 1)
+    max_blob_fill: float = _tuning("max_blob_fill", "most fill of a blob's box", 0, 1)
+    max_candidates: int = _tuning("max_candidates", "blobs scanned per acquisition", 1, 100)
+    corner_margin: float = _tuning("corner_margin", "corner samples past the level", 0, 0.5)
+    min_contrast_ratio: float = _tuning(
+        "min_contrast_ratio", "weakest edge contrast, of the strongest", 0, 1
+    )
+    edge_chroma_weight: float = _tuning(
+        "edge_chroma_weight", "chroma against luma in the edge projection (JPEG: low)", 0, 1
+    )
+    edge_gain_invariance: float = _tuning(
+        "edge_gain_invariance", "edge projection blind to the light's level (raw frames: 1)", 0, 1
+    )
+
+
 @dataclass(frozen=True, kw_only=True)
 class MarkerConfig:
     points: tuple[tuple[float, float, float], ...] = field(
@@ -228,12 +281,15 @@ class MarkerConfig:
     front: tuple[float, float, float] = field(
         default=tuple(TOOL_FRONT.tolist()), metadata=_meta("the printed face's direction")
     )
+    detector: DetectorTuning = field(
+        default=DetectorTuning(), metadata=_meta("the detector's limits and weights")
+    )
 
-    def detector_config(self):
+    def detector_config(self) -> DetectorConfig:
         """The DetectorConfig for this mark."""
-        from tracker.detect import DetectorConfig
-
+        tuning = {f.name: getattr(self.detector, f.name) for f in fields(DetectorTuning)}
         return DetectorConfig(
+            **tuning,
             color_bgr=self.color_bgr,
             mode=self.mode,
             grey_polarity=self.grey_polarity,
@@ -483,6 +539,10 @@ def _check(cfg: Config) -> None:
     _check_camera_and_marker(cfg)
     _check_extrinsics_and_prior(cfg)
     _check_sim_camera(cfg)
+    try:
+        cfg.marker.detector_config()  # the rules between the detector's keys (min < max)
+    except ValueError as e:
+        raise _bad(cfg, "marker.detector", str(e).removeprefix("detector ")) from None
     if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
         raise _bad(cfg, "zenoh.connect", "missing (client mode needs a router to connect to)")
 

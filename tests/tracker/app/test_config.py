@@ -27,6 +27,7 @@ from tracker.app.config import (
     ZenohConfig,
     load,
 )
+from tracker.detect import DetectorConfig
 from tracker.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -590,3 +591,17 @@ def test_an_unknown_key_is_named(tmp_path_factory, values, target, name):
     with pytest.raises(InputError) as e:
         load(cfg)
     assert str(e.value) == f"{cfg}: {target}.{name}: unknown key"
+
+
+def test_the_detector_limits_are_config_keys(tmp_path, rec):
+    p = write(tmp_path, rec, extra="[marker.detector]\nmax_residual_px = 0.8\n")
+    det = load(p).marker.detector_config()
+    assert det.max_residual_px == 0.8
+    assert det.max_edge_width_px == DetectorConfig().max_edge_width_px  # the rest: defaults
+    for bad, what in (
+        ("max_residual_px = nan", "marker.detector.max_residual_px"),
+        ("max_residual_px = 50.0", "marker.detector.max_residual_px"),
+        ("min_blob_fill = 0.8\nmax_blob_fill = 0.5", "marker.detector: min_blob_fill"),
+        ("max_residul_px = 0.5", "marker.detector.max_residul_px: unknown key"),
+    ):
+        assert what in error(write(tmp_path, rec, extra="[marker.detector]\n" + bad + "\n"))
