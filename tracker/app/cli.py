@@ -21,6 +21,10 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import detect as bench_detect
 
         print(bench_detect.main(n=args.n or 200))
+    if args.what in ("detect", "robust"):
+        from tracker.bench import robust as bench_robust
+
+        print("\n" + bench_robust.main(n=args.n or 120))
     elif args.what == "pipeline":
         from tracker.bench import pipeline as bench_pipeline
 
@@ -129,7 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks that print a table")
-    bench.add_argument("what", choices=["p3p", "detect", "pipeline"], help="what to benchmark")
+    bench.add_argument(
+        "what",
+        choices=["p3p", "detect", "robust", "pipeline"],
+        help="what to benchmark (detect includes robust: rate and error per degradation)",
+    )
     bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
     bench.add_argument("--seconds", type=float, default=3.0, help="pipeline: duration")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")

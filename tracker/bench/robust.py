@@ -15,15 +15,20 @@ cyclically), and the share of lost frames by the detector's reason.
 
 from __future__ import annotations
 
+import tempfile
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import cv2
 import numpy as np
 
+from drivers.opencv_camera import OpenCVCamera
+from drivers.protocols import EndOfStream
 from tracker.detect import TriangleDetector
 from tracker.sim import render as rd
+from tracker.sim import scenes
 from tracker.sim import trajectory as tj
 from tracker.sim.scenes import demo_camera
 from tracker.transforms import interpolate
@@ -197,6 +202,87 @@ def format_table(title: str, rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
+#: Video encodings of the demo recording: (name, fourcc, file suffix, writer backend,
+#: quality or 0 for the writer's default). FFmpeg's MJPG default is about JPEG 80 in
+#: size, OpenCV's own MJPG writer at 80 is twice that.
+VIDEOS = (
+    ("MJPG, FFmpeg's default quality", "MJPG", ".avi", cv2.CAP_FFMPEG, 0),
+    ("MJPG, OpenCV's writer, quality 80", "MJPG", ".avi", cv2.CAP_OPENCV_MJPEG, 80),
+    ("MJPG, OpenCV's writer, quality 50", "MJPG", ".avi", cv2.CAP_OPENCV_MJPEG, 50),
+    ("MPEG-4 part 2 (mp4v), FFmpeg", "mp4v", ".mp4", cv2.CAP_FFMPEG, 0),
+)
+
+
+def _detect_all(images, camera) -> list[np.ndarray | None]:
+    det = TriangleDetector(camera=camera)
+    return [None if (d := det.detect(img)) is None else d.vertices for img in images]
+
+
+def _through_opencv(
+    images, fps: float, fourcc: str, suffix: str, api: int, quality: int
+) -> tuple[dict, int]:
+    """The frames written as a video file, read back through the OpenCV camera driver:
+    {frame index: image}, and the file's size in bytes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / f"demo{suffix}")
+        h, w = images[0].shape[:2]
+        out = cv2.VideoWriter(path, api, cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
+        if quality:
+            out.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)
+        for img in images:
+            out.write(img)
+        out.release()
+        size = Path(path).stat().st_size
+        cam = OpenCVCamera(path, fps=fps)
+        cam.open()
+        got = {}
+        try:
+            while (f := cam.read_next(2.0)) is not None:
+                got[f.seq] = f.image
+        except EndOfStream:
+            pass
+        finally:
+            cam.close()
+        return got, size
+
+
+def video_table(frames: int = 240) -> str:
+    """The demo recording (rendered here, the same frames as `tracker render --preset
+    demo`) as video files through the OpenCV driver, against its lossless replay."""
+    opt = replace(scenes.PRESETS["demo"], frames=frames)
+    cam = scenes.demo_camera(opt.width, opt.height, opt.distortion)
+    images = [f[0] for f in scenes.frames(opt, cam, scenes.demo_rig(opt.seed))]
+    lossless = _detect_all(images, cam)
+    head = (
+        f"{'encoding':34s} {'kB/frame':>8s} {'frames':>7s} {'detect%':>8s} "
+        f"{'RMS px vs lossless':>19s}"
+    )
+    lines = [
+        f"the demo recording ({frames} frames, 640×480) as video through the OpenCV driver",
+        head,
+        "-" * len(head),
+    ]
+    n_ref = sum(v is not None for v in lossless)
+    lines.append(
+        f"{'lossless (the recording)':34s} {'':8s} {frames:7d} {100 * n_ref / frames:8.1f} "
+        f"{0:19.4f}"
+    )
+    for name, fourcc, suffix, api, quality in VIDEOS:
+        got, size = _through_opencv(images, opt.fps, fourcc, suffix, api, quality)
+        order = sorted(got)
+        found = _detect_all([got[i] for i in order], cam)
+        err = [
+            np.linalg.norm(v - lossless[i], axis=1)
+            for i, v in zip(order, found, strict=True)
+            if v is not None and lossless[i] is not None
+        ]
+        rms = float(np.sqrt(np.mean(np.concatenate(err) ** 2))) if err else float("nan")
+        det = 100.0 * sum(v is not None for v in found) / max(len(order), 1)
+        kb = size / 1000 / frames
+        lines.append(f"{name:34s} {kb:8.1f} {len(order):7d} {det:8.1f} {rms:19.4f}")
+    return "\n".join(lines)
+
+
 def main(n: int = 120, progress: Callable[[str], None] | None = None) -> str:
     cv2.setNumThreads(1)
     seq = Sequence(n)
@@ -207,8 +293,11 @@ def main(n: int = 120, progress: Callable[[str], None] | None = None) -> str:
         rows.append(run_ours(seq, c))
     aruco = next(c for c in CONDITIONS if c.name == ARUCO_AT)
     rows.append(run_aruco(seq, aruco))
-    return format_table(
+    table = format_table(
         f"robust: {n} frames per condition, 640×480, demo lens, 5 cm mark at 0.4–0.8 m, "
         "tracking detector",
         rows,
     )
+    if progress:
+        progress("the demo recording as video")
+    return table + "\n\n" + video_table()

@@ -1,0 +1,61 @@
+"""A compressed stream through the real OpenCV driver: the demo scene written as an MJPG
+video file (what a USB webcam sends), read back frame by frame, detected as well as the
+lossless frames."""
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from drivers.opencv_camera import OpenCVCamera
+from drivers.protocols import EndOfStream
+from tracker.detect import TriangleDetector
+from tracker.sim import scenes
+
+FRAMES = 40
+
+
+def _vertices(images, camera):
+    det = TriangleDetector(camera=camera)
+    return [None if (d := det.detect(img)) is None else d.vertices for img in images]
+
+
+def test_an_mjpg_video_file_is_detected_like_the_lossless_frames(tmp_path):
+    opt = replace(scenes.PRESETS["demo"], frames=FRAMES)
+    cam = scenes.demo_camera(opt.width, opt.height, opt.distortion)
+    images = [f[0] for f in scenes.frames(opt, cam, scenes.demo_rig(opt.seed))]
+    path = tmp_path / "demo.avi"
+    out = cv2.VideoWriter(
+        str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), opt.fps, (opt.width, opt.height)
+    )
+    for img in images:
+        out.write(img)
+    out.release()
+    # FFmpeg's default MJPG quality: about JPEG 80 in size, 30–50 kB a frame here.
+    assert 15_000 < path.stat().st_size / FRAMES < 80_000
+
+    camera = OpenCVCamera(str(path), fps=opt.fps)
+    camera.open()
+    got = {}
+    try:
+        while (f := camera.read_next(2.0)) is not None:
+            got[f.seq] = f.image
+    except EndOfStream:
+        pass
+    finally:
+        camera.close()
+    assert sorted(got) == list(range(FRAMES))
+    decoded = [got[i] for i in range(FRAMES)]
+    assert max(np.abs(a.astype(int) - b).max() for a, b in zip(decoded, images, strict=True)) > 5
+
+    lossless, mjpg = _vertices(images, cam), _vertices(decoded, cam)
+    assert all(v is not None for v in lossless)
+    assert sum(v is not None for v in mjpg) >= 0.98 * FRAMES
+    err = np.concatenate(
+        [
+            np.linalg.norm(a - b, axis=1)
+            for a, b in zip(mjpg, lossless, strict=True)
+            if a is not None
+        ]
+    )
+    assert np.sqrt(np.mean(err**2)) <= 0.15
