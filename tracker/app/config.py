@@ -232,6 +232,9 @@ class DetectorTuning:
     max_residual_px: float = _tuning(
         "max_residual_px", "largest RMS of an edge's points to its line", 0.05, 5, "px"
     )
+    max_vertex_sigma_px: float = _tuning(
+        "max_vertex_sigma_px", "largest standard deviation of a vertex", 0.01, 5, "px"
+    )
     min_coverage: float = _tuning("min_coverage", "scan lines giving an edge point", 0.1, 1)
     min_hit_fraction: float = _tuning(
         "min_hit_fraction", "scan lines crossing the level before a fit", 0.05, 1

@@ -44,8 +44,13 @@ class DetectorConfig:
     min_side_px: float = 12.0
     #: Widest 10–90 % edge ramp accepted, px: beyond it the mark is blurred beyond use.
     max_edge_width_px: float = 4.0
-    #: Largest RMS distance of an edge's points to its line, px.
-    max_residual_px: float = 0.35
+    #: Largest RMS distance of an edge's points to its line, px: beyond it the edge is not
+    #: straight (an occluder's, a curve). Noise, blur and JPEG raise it to 0.1–0.4 px on
+    #: edges that are still well determined: that is max_vertex_sigma_px's test.
+    max_residual_px: float = 0.6
+    #: Largest standard deviation of a vertex from the three line fits, px (see
+    #: edges.vertex_covariance): a short or sparse edge gives a poorly known vertex.
+    max_vertex_sigma_px: float = 0.25
     #: Fraction of each edge's scan lines that must give a kept edge point, 0–1: less is
     #: an occluded or cut edge.
     min_coverage: float = 0.7

@@ -26,7 +26,7 @@ from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.detect import acquire
 from tracker.detect.config import DetectorConfig
-from tracker.detect.edges import EdgeFit, corners_ok, fit_edges
+from tracker.detect.edges import EdgeFit, corners_ok, fit_edges, vertex_covariance
 from tracker.detect.labels import Labeller
 from tracker.detect.lines import lines_from_vertices, vertices_from_lines
 from tracker.detect.reasons import Reason
@@ -67,6 +67,10 @@ class Detection:
     #: A colour channel clipped beside an edge (overexposed): the vertices may be biased
     #: by a few tenths of a pixel, more than the residuals show.
     saturated: bool = False
+    #: (3, 2, 2) the vertices' covariance from the line fits, px² (undistorted px with a
+    #: lens model); vertex_sigma: the largest standard deviation in it, px.
+    vertex_cov: F64 | None = field(default=None, repr=False)
+    vertex_sigma: float = 0.0
 
 
 class TriangleDetector:
@@ -304,6 +308,10 @@ class TriangleDetector:
             v, L, fit = v[order], L[order], fit.reordered(order)
             if normalized is not None:
                 normalized = normalized[order]
+        cov = vertex_covariance(L.tolist(), fit)
+        sigma = math.sqrt(float(np.linalg.eigvalsh(cov)[:, -1].max()))
+        if not sigma <= cfg.max_vertex_sigma_px:
+            return Reason.EDGE_FIT
         score = (
             max(0.0, min(1.0, min(coverage)))
             * math.exp(-max(rms) / cfg.score_rms_px)
@@ -314,4 +322,5 @@ class TriangleDetector:
             contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
             label_margin=float(margin), lines=L, normalized=normalized,
             saturated=bool(fit.saturated is not None and fit.saturated.any()),
+            vertex_cov=cov, vertex_sigma=sigma,
         )  # fmt: skip

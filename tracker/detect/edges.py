@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from tracker._types import F64
 from tracker.detect.config import WINDOW_PX_RANGE, DetectorConfig
-from tracker.detect.lines import Line, Point, point_moments, tls_lines
+from tracker.detect.lines import Line, Point, covariance, point_moments, tls_lines
 from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 
@@ -111,6 +111,10 @@ class EdgeFit:
     level: F64
     #: Brightness of the plate beside the edge: mean B + G + R (grey: the grey level).
     plate: F64
+    #: The kept points' centroid (3, 2) and their spread along the line (3,) (standard
+    #: deviation, px): with n and rms, how well the line is determined.
+    centroid: F64 | None = None
+    spread: F64 | None = None
     #: Colour mode: the projection (1, 3) the scores are along (the same for all three
     #: edges); None in grey mode.
     direction: NDArray[np.float32] | None = None
@@ -375,11 +379,15 @@ def _fit_three(
     kept = np.bincount(edge, keep, 3)
     if min(kept.tolist()) < _MIN_EDGE_POINTS:
         return Reason.EDGE_MISSING
+    sums = np.add.reduceat(moments * keep, starts, axis=1)
     if not keep.all():
-        fitted = tls_lines(np.add.reduceat(moments * keep, starts, axis=1))
+        fitted = tls_lines(sums)
         if fitted is None:
             return Reason.EDGE_MISSING
         lines, rms = fitted
+    mx, my, vxx, vyy, _ = covariance(*sums)
+    # The points' spread along their line: all their variance but the residuals'.
+    spread = np.sqrt(np.maximum(vxx + vyy - rms * rms, 0.0))
     out = []
     for i, (a, b, c) in enumerate(lines.tolist()):
         if a * L_ref[i][0] + b * L_ref[i][1] < 0:
@@ -394,8 +402,34 @@ def _fit_three(
         ]
     )
     coverage = kept / np.array(counts)
-    fit = EdgeFit(kept.astype(np.int64), rms, width, coverage, contrast, level, plate, direction)
+    fit = EdgeFit(
+        kept.astype(np.int64), rms, width, coverage, contrast, level, plate,
+        np.stack([mx, my], axis=1), spread, direction,
+    )  # fmt: skip
     return out, fit
+
+
+def vertex_covariance(lines: Sequence[Line], fit: EdgeFit) -> F64:
+    """Covariance (3, 2, 2) of the vertices, px², from the three line fits: each line's
+    offset is known to rms/√n at its points' centroid and its angle to rms/(√n·spread),
+    so its offset at a vertex u px along it from the centroid has variance
+    rms²/n · (1 + u²/spread²); vertex i moves with lines i+1 and i+2 by the inverse of
+    their normals. The residuals are taken as independent: where they are not (JPEG's
+    blocks), this is optimistic by the square root of their correlation length."""
+    out = np.empty((3, 2, 2))
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        A = np.array([lines[j][:2], lines[k][:2]])
+        v = np.linalg.solve(A, [-lines[j][2], -lines[k][2]])
+        var = []
+        for e in (j, k):
+            a, b = lines[e][:2]
+            u = (v[0] - fit.centroid[e, 0]) * -b + (v[1] - fit.centroid[e, 1]) * a
+            s2 = max(float(fit.spread[e]) ** 2, 1e-12)
+            var.append(float(fit.rms[e]) ** 2 / max(int(fit.n[e]), 1) * (1.0 + u * u / s2))
+        Ai = np.linalg.inv(A)
+        out[i] = Ai @ np.diag(var) @ Ai.T
+    return out
 
 
 def corners_ok(
