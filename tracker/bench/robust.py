@@ -27,11 +27,12 @@ import numpy as np
 from drivers.opencv_camera import OpenCVCamera
 from drivers.protocols import EndOfStream
 from tracker.detect import TriangleDetector
+from tracker.pipeline import Pipeline
 from tracker.sim import render as rd
 from tracker.sim import scenes
 from tracker.sim import trajectory as tj
 from tracker.sim.scenes import demo_camera
-from tracker.transforms import interpolate
+from tracker.transforms import R_from_rotvec, interpolate, make_T, pose_error
 
 #: A detection this far (px) from the truth at any vertex is wrong, not inaccurate.
 WRONG_PX = 2.0
@@ -283,6 +284,47 @@ def video_table(frames: int = 240) -> str:
     return "\n".join(lines)
 
 
+def pose_table(seq: Sequence, c: Condition) -> str:
+    """Pose error at condition ``c``: ours through the pipeline with the true pose as the
+    prior (the right P3P branch, as a good robot prior gives), ArUco by
+    cv2.solvePnP(IPPE_SQUARE) on its four subpixel corners."""
+    truth = [interpolate(seq.T[i], seq.T[i + 1], c.motion_blur / 2) for i in range(seq.n)]
+    pl = Pipeline(seq.camera, rd.TOOL_TRIANGLE, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4))
+    ours = []
+    for i, (img, T) in enumerate(zip(seq.frames(c), truth, strict=True)):
+        res = pl.process(img, i * 16_666_667, i, T)
+        if res.T_cam_tool is not None:
+            ours.append(pose_error(res.T_cam_tool, T))
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
+    obj = rd.ArucoMark(side=0.05).corners().astype(np.float32)
+    K, D = seq.camera.K, seq.camera.D
+    theirs = []
+    for img, T in zip(seq.frames(c, aruco=True), truth, strict=True):
+        corners, ids, _ = det.detectMarkers(img)
+        if ids is None or 0 not in ids.ravel():
+            continue
+        found = corners[int(np.nonzero(ids.ravel() == 0)[0][0])].reshape(4, 1, 2)
+        ok, rvec, tvec = cv2.solvePnP(obj, found, K, D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if ok:
+            T_est = make_T(R_from_rotvec(rvec.ravel()), tvec.ravel())
+            theirs.append(pose_error(T_est, T))
+    head = (
+        f"{'pose at ' + c.name:34s} {'found%':>7s} {'mm med':>7s} {'mm p95':>7s} "
+        f"{'° med':>6s} {'° p95':>6s}"
+    )
+    lines = [head, "-" * len(head)]
+    for name, errs in (("triangle, true pose as prior", ours), ("ArUco + IPPE_SQUARE", theirs)):
+        e = np.array(errs).reshape(-1, 2)
+        mm, deg = e[:, 0] * 1000, np.degrees(e[:, 1])
+        lines.append(
+            f"{name:34s} {100 * len(e) / seq.n:7.1f} {np.median(mm):7.2f} "
+            f"{np.percentile(mm, 95):7.2f} {np.median(deg):6.2f} {np.percentile(deg, 95):6.2f}"
+        )
+    return "\n".join(lines)
+
+
 def main(n: int = 120, progress: Callable[[str], None] | None = None) -> str:
     cv2.setNumThreads(1)
     seq = Sequence(n)
@@ -298,6 +340,9 @@ def main(n: int = 120, progress: Callable[[str], None] | None = None) -> str:
         "tracking detector",
         rows,
     )
+    if progress:
+        progress("pose error")
+    table += "\n\n" + pose_table(seq, aruco)
     if progress:
         progress("the demo recording as video")
     return table + "\n\n" + video_table()
