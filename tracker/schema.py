@@ -2,7 +2,9 @@
 
 ::
 
-    {"schema": "tracker.pose/1", "camera": str, "seq": int,
+    {"schema": "tracker.pose/1", "camera": str,
+     "run_id": str,         # 16 hex digits, new at every daemon start (see new_run_id)
+     "seq": int,            # frame number of this run: restarts with the daemon
      "t_capture_ns": int,   # capture, time.monotonic_ns() of the tracker's host
      "t_publish_ns": int,   # publication, same clock
      "status": "ok" | "degraded" | "ambiguous" | "lost",
@@ -15,12 +17,16 @@
      "quality": {...}}                      # singularity record, residuals, scores
 
 Matrices are nested lists, row-major, metres. Nothing chosen silently: ``ambiguous``
-carries no pose, only candidates.
+carries no pose, only candidates. The daemon's periodic ``tracker.status/1`` message
+starts with the same ``camera`` and ``run_id`` (:func:`status_header`). Every field is in
+``docs/pose-schema.md``.
 """
 
 from __future__ import annotations
 
 import json
+import re
+import secrets
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
@@ -33,6 +39,7 @@ if TYPE_CHECKING:
     from tracker.pipeline import PoseResult
 
 SCHEMA = "tracker.pose/1"
+STATUS_SCHEMA = "tracker.status/1"
 DEFAULT_PREFIX = "tracker"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -54,6 +61,18 @@ class Status(StrEnum):
 
 STATUSES = tuple(s.value for s in Status)
 
+_RUN_ID = re.compile(r"[0-9a-f]{16}")
+
+
+def new_run_id() -> str:
+    """A fresh run id: 16 random lowercase hex digits (64 bits), made once per daemon
+    start, so a restart (after which ``seq`` starts again) shows as a new id."""
+    return secrets.token_hex(8)
+
+
+#: The run id of messages built without one (``tracker replay``: one run per process).
+PROCESS_RUN_ID = new_run_id()
+
 
 def keys(prefix: str, camera: str) -> dict[str, str]:
     """The Zenoh keys of one camera's daemon (see ``docs/pose-schema.md``)."""
@@ -73,8 +92,11 @@ def listed(a: np.ndarray | None) -> list | None:
     return None if a is None else np.asarray(a, dtype=np.float64).tolist()
 
 
-def pose_message(result: PoseResult, camera: str, t_publish_ns: int) -> dict:
-    """The message for a :class:`tracker.pipeline.PoseResult`."""
+def pose_message(
+    result: PoseResult, camera: str, t_publish_ns: int, run_id: str = PROCESS_RUN_ID
+) -> dict:
+    """The message for a :class:`tracker.pipeline.PoseResult`; ``run_id`` is the daemon's
+    (:func:`new_run_id`)."""
     # The published pose is in the base frame when the extrinsics are known.
     if result.T_base_tool is not None:
         T_frame_tool, frame = result.T_base_tool, "base"
@@ -85,6 +107,7 @@ def pose_message(result: PoseResult, camera: str, t_publish_ns: int) -> dict:
     return {
         "schema": SCHEMA,
         "camera": camera,
+        "run_id": run_id,
         "seq": int(result.seq),
         "t_capture_ns": int(result.t_capture_ns),
         "t_publish_ns": int(t_publish_ns),
@@ -102,6 +125,15 @@ def pose_message(result: PoseResult, camera: str, t_publish_ns: int) -> dict:
     }
 
 
+def status_header(camera: str, run_id: str, t_ns: int, time_unix_ns: int) -> dict:
+    """The fields a ``tracker.status/1`` message starts with: ``t_ns`` when it was made
+    (``time.monotonic_ns()`` of the daemon's host, the clock of the pose times) and
+    ``time_unix_ns`` (``time.time_ns()``, wall clock: comparable across hosts as far as
+    their clocks agree)."""
+    return {"schema": STATUS_SCHEMA, "camera": camera, "run_id": run_id, "t_ns": int(t_ns),
+            "time_unix_ns": int(time_unix_ns)}  # fmt: skip
+
+
 def encode(msg: dict) -> bytes:
     """Compact JSON bytes (NaN and infinity refused: JSON has none)."""
     return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
@@ -116,23 +148,30 @@ def _is_matrix4(v: Any) -> bool:
     )
 
 
-def validate(msg: Any) -> list[str]:
-    """Problems with a received message (empty if it follows the schema)."""
+def _field_problems(msg: dict, schema: str, fields: tuple[tuple[str, type], ...]) -> list[str]:
+    """The schema name, the run id and the typed ``fields`` of a message."""
     errs = []
+    if msg.get("schema") != schema:
+        errs.append(f"schema is {msg.get('schema')!r}")
+    run_id = msg.get("run_id")
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+        errs.append(f"run_id: {run_id!r} (expected 16 lowercase hex digits)")
+    for key, kind in fields:
+        v = msg.get(key)
+        if not isinstance(v, kind) or isinstance(v, bool):
+            errs.append(f"{key}: {v!r}")
+    return errs
+
+
+def validate(msg: Any) -> list[str]:
+    """Problems with a received ``tracker.pose/1`` message (empty if it follows the schema)."""
     if not isinstance(msg, dict):
         return ["not a JSON object"]
-    if msg.get("schema") != SCHEMA:
-        errs.append(f"schema is {msg.get('schema')!r}")
-    for key, kinds in (
-        ("camera", str),
-        ("seq", int),
-        ("t_capture_ns", int),
-        ("t_publish_ns", int),
-        ("status", str),
-    ):
-        v = msg.get(key)
-        if not isinstance(v, kinds) or isinstance(v, bool):
-            errs.append(f"{key}: {v!r}")
+    errs = _field_problems(
+        msg, SCHEMA,
+        (("camera", str), ("seq", int), ("t_capture_ns", int), ("t_publish_ns", int),
+         ("status", str)),
+    )  # fmt: skip
     if msg.get("status") not in STATUSES:
         errs.append(f"status: {msg.get('status')!r}")
     for key in ("T_cam_tool", "T_base_tool"):
@@ -151,6 +190,16 @@ def validate(msg: Any) -> list[str]:
     return errs
 
 
+def validate_status(msg: Any) -> list[str]:
+    """Problems with the header of a received ``tracker.status/1`` message (empty if
+    fine); the counters after it are informative and not checked."""
+    if not isinstance(msg, dict):
+        return ["not a JSON object"]
+    return _field_problems(
+        msg, STATUS_SCHEMA, (("camera", str), ("t_ns", int), ("time_unix_ns", int))
+    )
+
+
 @dataclass(frozen=True)
 class Pose:
     """One ``tracker.pose/1`` message, matrices as arrays.
@@ -158,9 +207,14 @@ class Pose:
     ``position`` (m) and ``quaternion_xyzw`` are of the tool in ``frame``: ``"base"``
     (``T_base_tool``) when the daemon knows its extrinsics, else ``"camera"``
     (``T_cam_tool``); all three are None when no pose was chosen.
+
+    ``run_id`` names the daemon's run: ``seq`` counts frames within one run and starts
+    again when the daemon restarts, so a pose whose ``run_id`` differs from the previous
+    one's comes from a new run (its continuity, its ``seq`` and its clock offsets are new).
     """
 
     camera: str
+    run_id: str
     seq: int
     t_capture_ns: int
     t_publish_ns: int
@@ -190,8 +244,9 @@ class Pose:
             return None if v is None else np.array(v, dtype=np.float64)
 
         return cls(
-            camera=msg["camera"], seq=msg["seq"], t_capture_ns=msg["t_capture_ns"],
-            t_publish_ns=msg["t_publish_ns"], status=Status(msg["status"]),
+            camera=msg["camera"], run_id=msg["run_id"], seq=msg["seq"],
+            t_capture_ns=msg["t_capture_ns"], t_publish_ns=msg["t_publish_ns"],
+            status=Status(msg["status"]),
             frame=msg.get("frame"),
             T_cam_tool=arr(msg.get("T_cam_tool")), T_base_tool=arr(msg.get("T_base_tool")),
             position=arr(msg.get("position")), quaternion_xyzw=arr(msg.get("quaternion_xyzw")),
