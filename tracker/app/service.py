@@ -39,7 +39,7 @@ from tracker.app.slot import LatestSlot
 from tracker.camera import CameraModel
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline, PoseResult
-from tracker.schema import Status, encode, listed, pose_message
+from tracker.schema import Status, encode, listed, new_run_id, pose_message, status_header
 
 log = logging.getLogger("tracker.daemon")
 
@@ -219,6 +219,8 @@ class Daemon:
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
+        #: This run's id, in every pose and status message: a restart shows as a new one.
+        self.run_id = new_run_id()
         setup = build_camera(cfg)
         self.camera, self.model = setup.camera, setup.model
         m = cfg.marker
@@ -306,7 +308,8 @@ class Daemon:
     def run(self) -> int:
         """Process frames until stopped or the camera's stream ends; returns 0."""
         keys = getattr(self.sinks[0], "keys", None)
-        event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys)
+        event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys,
+              run_id=self.run_id)  # fmt: skip
         t_cap = threading.Thread(target=self._capture, name="capture", daemon=True)
         t_cap.start()
         next_status = time.monotonic() + self.cfg.status_interval_s
@@ -352,7 +355,7 @@ class Daemon:
             prior = frame.T_base_tcp if use_recorded_prior else self._robot_prior(frame.t_ns)
             res = self.pipeline.process(frame.image, frame.t_ns, frame.seq, prior)
             t_enc = time.monotonic_ns()
-            msg = pose_message(res, self.cfg.camera.name, t_enc)
+            msg = pose_message(res, self.cfg.camera.name, t_enc, self.run_id)
             payload = encode(msg)
         except Exception as e:  # a bad frame must not stop the daemon
             s.bad_frames += 1
@@ -434,9 +437,11 @@ class Daemon:
         last.update(frames=s.frames, t=now, detected=s.detected)
         event(log, "info", "final status" if final else "status", **status)
         if not final:
+            header = status_header(self.cfg.camera.name, self.run_id, time.monotonic_ns(),
+                                   time.time_ns())  # fmt: skip
             for sink in self.sinks:
                 try:
-                    sink.publish_status(status)
+                    sink.publish_status({**header, **status})
                     if robot is not None:
                         sink.publish_robot(robot)
                 except Exception as e:  # a status is not worth a crash, but say so
