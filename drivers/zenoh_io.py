@@ -3,16 +3,23 @@
 
 Keys (``<p>`` the key prefix, default ``tracker``; ``<cam>`` the camera name; built by
 :func:`tracker.schema.keys`): ``<p>/<cam>/pose`` (one ``tracker.pose/1`` JSON per frame,
-congestion control DROP), ``<p>/<cam>/status`` (periodic JSON), liveliness token
-``<p>/<cam>/alive``, queryables ``<p>/<cam>/pose/latest`` and ``<p>/<cam>/calibration``.
+congestion control DROP), ``<p>/<cam>/status`` (periodic ``tracker.status/1``), liveliness
+token ``<p>/<cam>/alive``, queryables ``<p>/<cam>/pose/latest`` and ``<p>/<cam>/calibration``.
+
+The client never queues without bound and never waits without a timeout: ``poses()``
+hands out the newest pose (or every pose through a bounded queue, counting what it
+drops) and raises :class:`TrackerUnavailable` when the daemon is silent or its
+liveliness token goes; queries retry until their timeout, then raise the same.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import threading
 import time
+import weakref
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
@@ -127,8 +134,207 @@ def session_config(
     return c
 
 
+#: How long ``poses()`` waits for the next pose before it raises (s).
+POSES_TIMEOUT_S = 3.0
+#: How long ``latest()``, ``calibration()`` and ``alive()`` wait for an answer (s).
+QUERY_TIMEOUT_S = 2.0
+#: How often a query that found no daemon is asked again within its timeout (s): a
+#: session that opened before the daemon started reaches it only once it reconnects.
+_RETRY_S = 0.05
+
+log = logging.getLogger("tracker.client")
+
+
+class TrackerUnavailable(ConnectionError):
+    """No tracker daemon answered, or the one that did stopped. The message names the
+    key, the endpoints, and what to check."""
+
+
+class _Mailbox:
+    """What Zenoh's callback threads hand the consumer, and whether a daemon is alive.
+
+    Newest mode (``every=False``): one slot per key (per camera); a newer message
+    replaces an unread one (counted in ``skipped``); slots are read oldest-updated first,
+    so no camera starves. Every mode: one FIFO of at most ``queue`` messages; when full,
+    the oldest is dropped (counted in ``dropped``). Payloads stay bytes until read: a
+    skipped message is never parsed.
+    """
+
+    def __init__(self, every: bool, queue: int) -> None:
+        self.every, self.queue = every, queue
+        self.cond = threading.Condition()
+        self.fifo: deque[bytes] = deque()
+        self.slots: dict[str, bytes] = {}
+        self.dropped = self.skipped = 0
+        self.appended = self.consumed = 0  # every mode: messages put; taken or dropped
+        self.alive: set[str] = set()
+        #: (token key, messages put by then) once no token is left after one was seen.
+        self.gone: tuple[str, int] | None = None
+        self.closed = False
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self.cond:
+            if self.every:
+                if len(self.fifo) >= self.queue:
+                    self.fifo.popleft()
+                    self.dropped += 1
+                    self.consumed += 1
+                self.fifo.append(payload)
+                self.appended += 1
+            else:
+                if self.slots.pop(key, None) is not None:
+                    self.skipped += 1
+                self.slots[key] = payload  # re-inserted: now the last to be read
+            self.cond.notify()
+
+    def liveliness(self, key: str, present: bool) -> None:
+        with self.cond:
+            if present:
+                self.alive.add(key)
+            else:
+                self.alive.discard(key)
+                if not self.alive and self.gone is None:
+                    self.gone = (key, self.appended)
+            self.cond.notify()
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+
+    def _stop_due(self) -> bool:
+        # Every mode hands out what arrived before the token went; newest mode, nothing.
+        return self.gone is not None and (not self.every or self.consumed >= self.gone[1])
+
+    def take(self, timeout: float | None) -> tuple[str, object]:
+        """``("closed", None)``, ``("gone", token key)``, ``("pose", payload)`` or, after
+        ``timeout`` s without any of those, ``("timeout", None)``."""
+        with self.cond:
+            self.cond.wait_for(
+                lambda: self.closed or self._stop_due() or bool(self.fifo or self.slots),
+                timeout,
+            )
+            if self.closed:
+                return "closed", None
+            if self._stop_due():
+                return "gone", self.gone[0]
+            if self.fifo:
+                self.consumed += 1
+                return "pose", self.fifo.popleft()
+            if self.slots:
+                return "pose", self.slots.pop(next(iter(self.slots)))
+            return "timeout", None
+
+
+class PoseStream:
+    """What :meth:`TrackerClient.poses` returns: an iterator of :class:`Pose`, the newest
+    one at each step (default) or every one through a bounded queue (``every=True``).
+
+    Read any time: ``skipped`` (newest mode: poses replaced by a newer one before they
+    were read — by design, not a loss), ``dropped`` (every mode: poses lost because the
+    queue was full; a warning is logged once at the start of each burst of drops),
+    ``key`` (the key expression subscribed). It raises :class:`TrackerUnavailable`, and
+    ends, when no pose comes within ``timeout`` s or the daemon's liveliness token goes
+    away. Subscribed from construction until :meth:`close`, the end of a ``with`` block,
+    garbage collection or the client's ``close()``.
+    """
+
+    def __init__(
+        self, client: TrackerClient, camera: str, timeout: float | None, every: bool, queue: int
+    ) -> None:
+        self._subs: list = []
+        if queue < 1:
+            raise ValueError(f"poses: queue must be at least 1, got {queue}")
+        k = keys(client.prefix, camera)
+        self.key, self._client, self._timeout = k["pose"], client, timeout
+        self._box = box = _Mailbox(every, queue)
+        self._seen_dropped, self._in_burst = 0, False
+        # The callbacks hold the mailbox, never the stream: dropping the stream frees it.
+        self._subs = [
+            client.session.declare_subscriber(
+                self.key, lambda s: box.put(str(s.key_expr), s.payload.to_bytes())
+            ),
+            client.session.liveliness().declare_subscriber(
+                k["alive"],
+                lambda s: box.liveliness(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
+                history=True,
+            ),
+        ]
+
+    @property
+    def dropped(self) -> int:
+        return self._box.dropped
+
+    @property
+    def skipped(self) -> int:
+        return self._box.skipped
+
+    def __iter__(self) -> PoseStream:
+        return self
+
+    def __next__(self) -> Pose:
+        while True:
+            kind, got = self._box.take(self._timeout)
+            self._report_drops()
+            if kind == "pose":
+                try:
+                    return Pose.from_message(json.loads(got))
+                except ValueError:
+                    continue  # not a tracker.pose/1 message (JSON errors are ValueErrors)
+            self.close()
+            if kind == "closed":
+                raise StopIteration
+            if kind == "gone":
+                what = (
+                    f"the tracker publishing {self.key} stopped (its liveliness token {got} went)"
+                )
+                check = "restart `tracker run`, then call poses() again (a new run_id)"
+            elif self._box.alive:
+                what = f"no pose on {self.key} within {self._timeout:g} s"
+                check = "the daemon is alive but publishes nothing: see its log and status key"
+            else:
+                what = f"no pose on {self.key} within {self._timeout:g} s"
+                check = "is `tracker run` running for this camera and listening there"
+            raise TrackerUnavailable(self._client._unavailable(what, check))
+
+    def _report_drops(self) -> None:
+        """Warn once per burst: a burst is consecutive reads that each find new drops."""
+        dropped = self._box.dropped
+        if dropped > self._seen_dropped and not self._in_burst:
+            log.warning(
+                "poses(every=True) on %s: the consumer is behind, the queue of %d is full "
+                "and the oldest poses are dropped (%d so far: PoseStream.dropped)",
+                self.key, self._box.queue, dropped,
+            )  # fmt: skip
+        self._in_burst = dropped > self._seen_dropped
+        self._seen_dropped = dropped
+
+    def close(self) -> None:
+        """Undeclare the subscriptions (idempotent); iterating then stops."""
+        subs, self._subs = self._subs, []
+        for sub in subs:
+            with contextlib.suppress(Exception):  # the session may be closed already
+                sub.undeclare()
+        if hasattr(self, "_box"):
+            self._box.close()
+
+    def __enter__(self) -> PoseStream:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()
+
+
 class TrackerClient:
-    """A Zenoh session (peer by default) connected to a tracker daemon."""
+    """A Zenoh session (peer by default) connected to tracker daemons.
+
+    ``connect``: the daemons' endpoints (their ``zenoh.listen``). Every call that waits
+    takes a timeout and raises :class:`TrackerUnavailable` (a ``ConnectionError``) when no
+    daemon answers in time; nothing blocks forever unless asked (``timeout=None``).
+    """
 
     def __init__(
         self,
@@ -137,28 +343,67 @@ class TrackerClient:
         key_prefix: str = DEFAULT_PREFIX,
         multicast_scouting: bool = False,
     ) -> None:
-        self.prefix = key_prefix
+        self.prefix, self.connect, self.mode = key_prefix, list(connect), mode
         self.session = zenoh.open(session_config(mode, (), connect, multicast_scouting))
+        self._streams: weakref.WeakSet[PoseStream] = weakref.WeakSet()
 
-    def latest(self, camera: str, timeout: float = 2.0) -> Pose | None:
-        """The newest pose of ``camera`` (None if the daemon has none yet or no answer)."""
-        for reply in self.session.get(keys(self.prefix, camera)["latest"], timeout=timeout):
+    def _unavailable(self, what: str, check: str) -> str:
+        """A :class:`TrackerUnavailable` message: what happened, where, what to check."""
+        where = ", ".join(self.connect) or "no endpoint (multicast scouting only)"
+        return (
+            f"{what}; connected to {where} ({self.mode} mode, key prefix {self.prefix!r}): {check}?"
+        )
+
+    def _query(self, key: str, timeout: float, liveliness: bool = False) -> list[zenoh.Reply]:
+        """The replies to a query on ``key``, asked again until one comes or ``timeout``
+        s pass (empty then): a daemon being reconnected to answers a moment later."""
+        deadline = time.monotonic() + timeout
+        get = self.session.liveliness().get if liveliness else self.session.get
+        while True:
+            left = deadline - time.monotonic()
+            replies = list(get(key, timeout=max(left, 0.001)))
+            if replies or left <= _RETRY_S:
+                return replies
+            time.sleep(_RETRY_S)
+
+    def latest(self, camera: str, timeout: float = QUERY_TIMEOUT_S) -> Pose | None:
+        """The newest pose of ``camera``; None if its daemon answers but has none yet.
+        :class:`TrackerUnavailable` if no daemon answers within ``timeout`` s."""
+        key = keys(self.prefix, camera)["latest"]
+        replies = self._query(key, timeout)
+        for reply in replies:
             if reply.ok is not None:
                 return Pose.from_message(json.loads(reply.ok.payload.to_bytes()))
-        return None
+        if replies:
+            return None  # an error reply: "no pose yet"
+        raise TrackerUnavailable(self._unavailable(
+            f"no tracker answered on {key} within {timeout:g} s",
+            "is `tracker run` running for this camera and listening there",
+        ))  # fmt: skip
 
-    def calibration(self, camera: str, timeout: float = 2.0) -> dict | None:
-        """The camera's intrinsics, extrinsics and marker as the daemon serves them."""
-        for reply in self.session.get(keys(self.prefix, camera)["calibration"], timeout=timeout):
+    def calibration(self, camera: str, timeout: float = QUERY_TIMEOUT_S) -> dict:
+        """The camera's intrinsics, extrinsics and marker as the daemon serves them;
+        :class:`TrackerUnavailable` if no daemon answers within ``timeout`` s."""
+        key = keys(self.prefix, camera)["calibration"]
+        for reply in self._query(key, timeout):
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_bytes())
-        return None
+        raise TrackerUnavailable(self._unavailable(
+            f"no tracker answered on {key} within {timeout:g} s",
+            "is `tracker run` running for this camera and listening there",
+        ))  # fmt: skip
+
+    def alive(self, camera: str = "*", timeout: float = 1.0) -> bool:
+        """Whether a daemon for ``camera`` (``"*"``: any) holds its liveliness token,
+        asked for up to ``timeout`` s (so False takes the whole timeout)."""
+        return bool(self._query(keys(self.prefix, camera)["alive"], timeout, liveliness=True))
 
     def messages(
         self, key: str, timeout: float | None = None, backlog: int = 1000
     ) -> Iterator[dict]:
-        """Raw JSON messages on a key expression (e.g. ``tracker/*/pose``), in order; a
-        consumer more than ``backlog`` behind loses the oldest, never the newest."""
+        """Raw JSON messages on a key expression (e.g. ``tracker/*/status``), in order; a
+        consumer more than ``backlog`` behind loses the oldest, never the newest. Stops
+        (no exception) after ``timeout`` s without a message (None: never)."""
         buf: deque = deque(maxlen=backlog)
         cond = threading.Condition()
 
@@ -182,18 +427,30 @@ class TrackerClient:
         finally:
             sub.undeclare()
 
-    def poses(self, camera: str = "*", timeout: float | None = None) -> Iterator[Pose]:
-        """Poses of ``camera`` (or all cameras) as they arrive; stops after ``timeout``
-        seconds without one (None: never). Messages that are not ``tracker.pose/1`` are
-        skipped."""
-        for msg in self.messages(keys(self.prefix, camera)["pose"], timeout):
-            try:
-                pose = Pose.from_message(msg)
-            except ValueError:
-                continue
-            yield pose
+    def poses(
+        self,
+        camera: str = "*",
+        timeout: float | None = POSES_TIMEOUT_S,
+        every: bool = False,
+        queue: int = 1000,
+    ) -> PoseStream:
+        """Poses of ``camera`` (``"*"``: every camera) as a :class:`PoseStream`.
+
+        By default each step yields the newest pose (per camera): a consumer slower than
+        the daemon skips to the newest and never falls behind. ``every=True``: every pose
+        in order through a queue of ``queue``; when it is full the oldest go, counted in
+        ``.dropped`` and logged. Raises :class:`TrackerUnavailable` when no pose comes
+        within ``timeout`` s (None: wait forever) or the daemon's liveliness token goes
+        (it stopped): call ``poses()`` again, and compare ``run_id`` to see a restart.
+        Messages that are not ``tracker.pose/1`` are skipped.
+        """
+        stream = PoseStream(self, camera, timeout, every, queue)
+        self._streams.add(stream)
+        return stream
 
     def close(self) -> None:
+        for stream in list(self._streams):
+            stream.close()
         self.session.close()
 
     def __enter__(self) -> TrackerClient:

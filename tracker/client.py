@@ -2,18 +2,39 @@
 
 ::
 
-    from tracker.client import TrackerClient
+    from tracker.client import TrackerClient, TrackerUnavailable
     with TrackerClient(connect=["tcp/127.0.0.1:7447"]) as c:
-        print(c.latest("demo"))            # one query: the newest pose
-        for pose in c.poses("demo"):        # a stream of Pose, as they come
-            if pose.ok:
-                print(pose.frame, pose.position, pose.quaternion_xyzw)
+        print(c.alive("demo"))              # is its daemon running (liveliness token)
+        print(c.latest("demo"))             # one query: the newest pose
+        try:
+            for pose in c.poses("demo"):    # the newest Pose at each step, never stale
+                if pose.ok:
+                    print(pose.frame, pose.position, pose.quaternion_xyzw)
+        except TrackerUnavailable as e:     # no daemon, silent for 3 s, or it stopped
+            print(e)
 
-Needs eclipse-zenoh. Poses are ``tracker.pose/1`` messages (see :mod:`tracker.schema`)
-parsed into :class:`Pose`. A thin facade: the transport lives in :mod:`drivers.zenoh_io`.
+``poses(camera, every=True, queue=N)`` gives every pose instead, losing the oldest when
+``N`` are unread (counted in the stream's ``dropped``). ``Pose.run_id`` changes when the
+daemon restarts (its ``seq`` starts again). Needs eclipse-zenoh. Poses are
+``tracker.pose/1`` messages (see :mod:`tracker.schema`, ``docs/pose-schema.md``) parsed
+into :class:`Pose`. A thin facade: the transport lives in :mod:`drivers.zenoh_io`.
 """
 
-from drivers.zenoh_io import TrackerClient, session_config
+from drivers.zenoh_io import (
+    POSES_TIMEOUT_S,
+    PoseStream,
+    TrackerClient,
+    TrackerUnavailable,
+    session_config,
+)
 from tracker.schema import Pose, Status
 
-__all__ = ["Pose", "Status", "TrackerClient", "session_config"]
+__all__ = [
+    "POSES_TIMEOUT_S",
+    "Pose",
+    "PoseStream",
+    "Status",
+    "TrackerClient",
+    "TrackerUnavailable",
+    "session_config",
+]
