@@ -108,3 +108,51 @@ def start_ursim(version: str, tmp_path, request, args: tuple[str, ...] = ()) -> 
     sim = URSim(host, version, tmp_path / f"sim-{host}.log", args)
     request.addfinalizer(sim.stop)
     return sim
+
+
+class MJPEGServer:
+    """A live camera on 127.0.0.1: an HTTP multipart MJPEG stream (as IP cameras serve)
+    at ``fps``; each connection gets ``frames`` frames, then is cut — a camera dropping
+    out. ``url`` is what OpenCV opens; ``stop()`` closes it."""
+
+    def __init__(self, frames: int, fps: float = 50.0, size: tuple[int, int] = (640, 480)):
+        import threading
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        import cv2
+
+        w, h = size
+        jpg = cv2.imencode(".jpg", np.full((h, w, 3), 128, np.uint8))[1].tobytes()
+        part = b"--f\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n%s\r\n" % (
+            len(jpg),
+            jpg,
+        )
+        self.connections = 0
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args) -> None:
+                pass
+
+            def do_GET(self) -> None:
+                server.connections += 1
+                self.send_response(200)
+                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=f")
+                self.end_headers()
+                try:
+                    for _ in range(frames):
+                        self.wfile.write(part)
+                        time.sleep(1.0 / fps)
+                except OSError:  # the reader went away first
+                    pass
+
+        self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self._httpd.daemon_threads = True
+        self._thread = threading.Thread(target=self._httpd.serve_forever, daemon=True)
+        self._thread.start()
+        self.url = f"http://127.0.0.1:{self._httpd.server_address[1]}/stream.mjpg"
+
+    def stop(self) -> None:
+        self._httpd.shutdown()
+        self._httpd.server_close()
+        self._thread.join(timeout=5)

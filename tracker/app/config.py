@@ -16,6 +16,7 @@ config means the same files from any working directory.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 import types
 from collections.abc import Callable
@@ -133,6 +134,34 @@ def _name_problem(v: str) -> str | None:
     return None if ok else f"letters, digits, - and _ only, got {v!r}"
 
 
+#: OpenCV reads an index of 100 or more as a backend plus an index (200 + N is V4L2's N),
+#: and a negative one crashes it.
+MAX_CAMERA_INDEX = 99
+
+
+def _device_problem(v: int | str) -> str | None:
+    if isinstance(v, int):
+        ok = 0 <= v <= MAX_CAMERA_INDEX
+        return None if ok else f"a camera index 0–{MAX_CAMERA_INDEX} (N of /dev/videoN), got {v}"
+    if not v.strip():
+        return "empty (a camera index, a path or a pipeline)"
+    if v.strip().isdigit():
+        return f'a camera index is an integer: device = {int(v)}, not "{v}"'
+    return None
+
+
+def _device_path(device: int | str, base: Path) -> int | str:
+    """A relative file or device path taken from ``base`` (the config's folder), like
+    every other path; an index, a pipeline or a URL as it is."""
+    if isinstance(device, int):
+        return device
+    from drivers.opencv_camera import is_stream  # what OpenCV reads as a path
+
+    if is_stream(device) or Path(device).is_absolute():
+        return device
+    return os.path.normpath(base / device)
+
+
 def _fourcc_problem(v: str) -> str | None:
     return None if len(v) in (0, 4) else f"4 characters or empty, got {v!r}"
 
@@ -166,7 +195,10 @@ class ReplayConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class OpenCVConfig:
-    device: int | str = field(default=0, metadata=_meta("N of /dev/videoN, a path or a pipeline"))
+    device: int | str = field(
+        default=0,
+        metadata=_meta("N of /dev/videoN, a path or a pipeline", check=_device_problem),
+    )
     width: int = field(default=640, metadata=_meta("image width", lo=16, hi=8192, unit="px"))
     height: int = field(default=480, metadata=_meta("image height", lo=16, hi=8192, unit="px"))
     fps: float = field(default=60.0, metadata=_meta("frame rate", lo=1, hi=1000, unit="fps"))
@@ -565,6 +597,9 @@ def load(path: str | Path) -> Config:
     # A camera driver without its table runs on that table's defaults.
     if cam.driver == CameraDriver.OPENCV and cam.opencv is None:
         cam = replace(cam, opencv=OpenCVConfig())
+    if cam.opencv is not None:
+        device = _device_path(cam.opencv.device, path.resolve().parent)
+        cam = replace(cam, opencv=replace(cam.opencv, device=device))
     if cam.driver == CameraDriver.DEPTHAI and cam.depthai is None:
         cam = replace(cam, depthai=DepthAIConfig())
     if cam.driver == CameraDriver.SIM and cam.sim is None:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.app.config import PriorSource, load
-from tracker.app.service import build_camera, connect_robot
+from tracker.app.service import build_camera, connect_robot, open_camera
 from tracker.errors import InputError
 
 
@@ -43,7 +43,7 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
     t0 = time.monotonic()
     n = 0
     try:
-        camera.open()
+        open_camera(cfg, camera)
         with RecordingWriter(
             out_path, setup.model, marker=marker, T_base_cam=setup.T_base_cam,
             T_tcp_tool=setup.T_tcp_tool,

@@ -170,6 +170,29 @@ def build_camera(cfg: Config) -> CameraSetup:
     return factory(cfg)
 
 
+#: camera.driver → the key that names its source, for the start-up error.
+CAMERA_SOURCE_KEYS: dict[CameraDriver, str] = {
+    CameraDriver.REPLAY: "camera.replay.path",
+    CameraDriver.OPENCV: "camera.opencv.device",
+    CameraDriver.SIM: "camera.sim.robot_host",
+}
+
+
+def open_camera(cfg: Config, camera) -> None:
+    """Open ``camera`` at start. A source that cannot be opened, or opens but gives no
+    frame, is an InputError naming the key, the driver and the source (exit 2): at start
+    nothing was ever seen, so retrying would only hide it. A camera lost later is the
+    capture loop's: it reconnects with backoff."""
+    from drivers.protocols import CameraError
+
+    try:
+        camera.open()
+    except CameraError as e:
+        key = CAMERA_SOURCE_KEYS.get(cfg.camera.driver, "camera.driver")
+        why = (str(e).strip() or e.__class__.__name__).splitlines()[0]
+        raise InputError(f"{cfg.path}: {key}: {why}") from None
+
+
 def build_sinks(cfg: Config, calibration: dict) -> list:
     """The pose sinks (``drivers.protocols.PoseSink``): Zenoh, always."""
     from drivers.zenoh_io import TrackerPublisher, session_config
@@ -267,7 +290,7 @@ class Daemon:
     def _capture(self) -> None:
         from drivers.protocols import CameraError, EndOfStream
 
-        backoff, opened = BACKOFF_S[0], False
+        backoff, opened = BACKOFF_S[0], True  # run() opened it
         while not self._stop.is_set():
             try:
                 if not opened:
@@ -303,8 +326,22 @@ class Daemon:
         see it within ``IDLE_WAIT_S`` / ``READ_TIMEOUT_S``."""
         self._stop.set()
 
+    def _open_camera(self) -> None:
+        try:
+            open_camera(self.cfg, self.camera)
+        except BaseException:
+            if self.robot is not None:
+                self.robot.close()
+            for s in self.sinks:
+                s.close()
+            raise
+        event(log, "info", "camera open", camera=self.cfg.camera.name,
+              driver=str(self.cfg.camera.driver))  # fmt: skip
+
     def run(self) -> int:
-        """Process frames until stopped or the camera's stream ends; returns 0."""
+        """Process frames until stopped or the camera's stream ends; returns 0. A camera
+        that does not open raises InputError before anything started."""
+        self._open_camera()
         keys = getattr(self.sinks[0], "keys", None)
         event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys)
         t_cap = threading.Thread(target=self._capture, name="capture", daemon=True)

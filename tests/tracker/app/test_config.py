@@ -266,6 +266,19 @@ MORE_BAD = {
         "camera.opencv.device",
         "expected an integer or a string, got True",
     ),
+    "negative camera index": (
+        {"camera.opencv": "device = -1"},
+        "camera.opencv.device",
+        "a camera index 0–99 (N of /dev/videoN), got -1",
+    ),
+    # OpenCV would read 200 as V4L2's camera 0.
+    "camera index beyond 99": ({"camera.opencv": "device = 200"}, "camera.opencv.device", "0–99"),
+    "camera index as a string": (
+        {"camera.opencv": 'device = "2"'},
+        "camera.opencv.device",
+        'device = 2, not "2"',
+    ),
+    "empty device": ({"camera.opencv": 'device = " "'}, "camera.opencv.device", "empty"),
     "fourcc": ({"camera.opencv": 'fourcc = "MJP"'}, "camera.opencv.fourcc", "4 characters"),
     "camera name": ({"camera": 'name = "my cam"\ndriver = "replay"'}, "camera.name", "letters"),
     "key prefix with a wildcard": ({"zenoh": 'key_prefix = "a/*"'}, "zenoh.key_prefix", "wildcard"),
@@ -375,6 +388,27 @@ def test_relative_paths_are_taken_from_the_config_files_folder(tmp_path, monkeyp
     # Absolute paths stay as they are.
     cfg.write_text(cfg.read_text().replace("../var/rec", str(tmp_path / "var" / "rec")))
     assert load(cfg).camera.replay.path == tmp_path / "var" / "rec"
+
+
+def test_a_relative_device_path_is_taken_from_the_config_files_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "configs"
+    folder.mkdir()
+    monkeypatch.chdir(tmp_path)
+    pipeline = "v4l2src device=/dev/video0 ! videoconvert ! appsink"
+    given_as = {
+        "clip.mp4": str(folder / "clip.mp4"),
+        "../videos/clip.mp4": str(tmp_path / "videos" / "clip.mp4"),
+        "/dev/video2": "/dev/video2",
+        "/dev/v4l/by-id/usb-cam-video-index0": "/dev/v4l/by-id/usb-cam-video-index0",
+        "rtsp://10.0.0.5/stream": "rtsp://10.0.0.5/stream",
+        pipeline: pipeline,
+        2: 2,
+    }
+    for device, expected in given_as.items():
+        tables = {**OPENCV, "camera.opencv": f"device = {json.dumps(device)}"}
+        cfg = write(folder, tmp_path, {**tables, "extrinsics": f"T_base_cam = {EYE}"})
+        got = load(Path("configs") / cfg.name).camera.opencv.device
+        assert got == expected and type(got) is type(expected), (device, got)
 
 
 def test_every_shipped_config_loads(tmp_path):
