@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.app.progress import each
 from tracker.detect import DetectorConfig
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline
@@ -59,7 +60,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
     branch_ok = branch_n = wrong_ok = 0
     t0 = time.perf_counter()
     try:
-        for fr, img in rec:
+        for fr, img in each(rec, "replay", len(rec), "frames"):
             res = pl.process(img, fr.t_ns, fr.seq, fr.T_base_tcp if prior == "robot" else None)
             counts[res.status] += 1
             if sink is not None:

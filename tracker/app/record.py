@@ -3,11 +3,13 @@
 Frames are read as the camera delivers them (``read_next``) and queued to the writer's
 thread; if the disk cannot keep up, frames are dropped and counted, never blocking the
 camera. Stops after ``--frames`` / ``--seconds`` or on SIGINT/SIGTERM; what was written
-is a valid recording either way.
+is a valid recording either way. Progress (frames with ``--frames``, else seconds) goes
+to stderr.
 """
 
 from __future__ import annotations
 
+import math
 import signal
 import time
 from pathlib import Path
@@ -15,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.app.config import PriorSource, load
+from tracker.app.progress import Progress
 from tracker.app.service import build_camera, connect_robot, open_camera
 from tracker.errors import InputError
 
@@ -40,6 +43,7 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     marker = Marker(np.array(cfg.marker.points), cfg.marker.color_bgr)
+    by_frames = frames is not None
     t0 = time.monotonic()
     n = 0
     try:
@@ -48,8 +52,11 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
             out_path, setup.model, marker=marker, T_base_cam=setup.T_base_cam,
             T_tcp_tool=setup.T_tcp_tool,
             source=cfg.camera.driver,
-        ) as writer:  # fmt: skip
+        ) as writer, Progress(
+            "record", frames if by_frames else seconds, "frames" if by_frames else "s"
+        ) as progress:  # fmt: skip
             while not stop["flag"]:
+                progress.set(n if by_frames else math.floor(10 * (time.monotonic() - t0)) / 10)
                 if frames is not None and n >= frames:
                     break
                 if seconds is not None and time.monotonic() - t0 >= seconds:

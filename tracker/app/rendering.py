@@ -7,6 +7,7 @@ import shutil
 import time
 from pathlib import Path
 
+from tracker.app.progress import Progress
 from tracker.errors import InputError
 from tracker.marks import MARK_BGR, TOOL_TRIANGLE
 from tracker.sim.scenes import RenderOptions, demo_camera, demo_rig, frames
@@ -16,7 +17,7 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
     """Render ``opt`` into the recording ``out``; returns timing figures.
 
     Written to a sibling temporary directory and renamed into place at the end, so
-    ``out`` is either absent or complete.
+    ``out`` is either absent or complete. Progress (frames) goes to stderr.
     """
     from drivers.recording import Marker, RecordingWriter
 
@@ -35,7 +36,7 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
             tmp, cam, marker=Marker(TOOL_TRIANGLE, MARK_BGR),
             T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool, source="render",
         )  # fmt: skip
-        with writer:
+        with writer, Progress("render", opt.frames, "frames") as progress:
             it = frames(opt, cam, rig)
             while True:
                 t0 = time.perf_counter()
@@ -46,6 +47,7 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
                 render_s += time.perf_counter() - t0
                 # Offline: wait for the writer rather than drop a frame.
                 writer.write(image, t_ns, T_base_tcp=T_tcp, T_cam_tool_true=T_true, block=True)
+                progress.update()
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)

@@ -16,6 +16,7 @@ were the right ones — ArUco's code fixes its corners, a plain triangle's outli
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -66,10 +67,16 @@ def _aruco_detector(aruco3: bool) -> cv2.aruco.ArucoDetector:
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
 
 
+def _no_stage(name: str) -> None:
+    pass
+
+
 def run_resolution(
-    width: int, height: int, n: int, seed: int = 0
+    width: int, height: int, n: int, seed: int = 0, stage: Callable[[str], None] = _no_stage
 ) -> tuple[list[Result], CameraModel, list[np.ndarray]]:
-    """The four rows at one resolution, plus the camera and the triangle frames."""
+    """The four rows at one resolution, plus the camera and the triangle frames;
+    ``stage(name)`` is told as rendering and each row start."""
+    stage(f"{width}×{height}: rendering {n} frames twice")
     cam = bench_camera(width, height)
     T = tj.smooth_random(
         n, 60.0, seed=seed, depth=(0.4, 0.6), lateral=0.12, max_tilt=np.radians(50)
@@ -127,10 +134,14 @@ def run_resolution(
                 rad.append(_radial(truth, e))
         return Result(name, np.array(times), errs, rad, found, n, labels)
 
-    results.append(ours("triangle, tracked", True))
-    results.append(ours("triangle, full-frame", False))
-    results.append(aruco("ArUco, subpix", False))
-    results.append(aruco("ArUco, subpix + Aruco3", True))
+    for name, row, option in (
+        ("triangle, tracked", ours, True),
+        ("triangle, full-frame", ours, False),
+        ("ArUco, subpix", aruco, False),
+        ("ArUco, subpix + Aruco3", aruco, True),
+    ):
+        stage(f"{width}×{height}: {name}")
+        results.append(row(name, option))
     return results, cam, tri
 
 
@@ -170,21 +181,30 @@ def format_table(title: str, results: list[Result]) -> str:
     return "\n".join(lines)
 
 
+#: Progress stages: per resolution, rendering and four rows; then the alternating rounds.
+STAGES = 2 * 5 + 1
+
+
 def main(n: int = 200) -> str:
+    from tracker.app.progress import Progress
+
     cv2.setNumThreads(1)
     out = []
     med, seqs = {}, {}
-    for w, h in ((640, 480), (1280, 720)):
-        res, cam, tri = run_resolution(w, h, n)
-        out.append(format_table(f"detect, {w}×{h}, {n} frames, noise σ=2, f=800 px, 1 thread", res))
-        med[(w, h)] = {r.name: float(np.median(r.times_ms)) for r in res}
-        seqs[(w, h)] = (cam, tri)
-    # The tables' resolutions are timed a minute apart, and this VM's speed drifts within
-    # minutes: the size ratio is also taken from rounds that alternate the two.
-    rounds = [
-        (tracked_median_ms(*seqs[(640, 480)]), tracked_median_ms(*seqs[(1280, 720)]))
-        for _ in range(ROUNDS)
-    ]
+    with Progress("bench detect", STAGES, "stages") as progress:
+        for w, h in ((640, 480), (1280, 720)):
+            res, cam, tri = run_resolution(w, h, n, stage=progress.stage)
+            title = f"detect, {w}×{h}, {n} frames, noise σ=2, f=800 px, 1 thread"
+            out.append(format_table(title, res))
+            med[(w, h)] = {r.name: float(np.median(r.times_ms)) for r in res}
+            seqs[(w, h)] = (cam, tri)
+        # The tables' resolutions are timed a minute apart, and this VM's speed drifts
+        # within minutes: the size ratio is also taken from rounds that alternate the two.
+        progress.stage(f"{ROUNDS} alternating rounds, 640×480 and 1280×720")
+        rounds = [
+            (tracked_median_ms(*seqs[(640, 480)]), tracked_median_ms(*seqs[(1280, 720)]))
+            for _ in range(ROUNDS)
+        ]
     ratios = [b / a for a, b in rounds]
     small, large = [r[0] for r in rounds], [r[1] for r in rounds]
     a, b = med[(640, 480)], med[(1280, 720)]

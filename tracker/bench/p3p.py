@@ -92,7 +92,12 @@ def _ours(method: str) -> tuple[Callable, Callable]:
     return run, lambda out: out
 
 
-def run_set(P: Problems, repeats: int = 5) -> list[Row]:
+def _no_stage(name: str) -> None:
+    pass
+
+
+def run_set(P: Problems, repeats: int = 5, stage: Callable[[str], None] = _no_stage) -> list[Row]:
+    """The table's rows for one problem set; ``stage(name)`` is told as each solver starts."""
     n = len(P.m)
     rows = []
     scalar = {
@@ -104,6 +109,7 @@ def run_set(P: Problems, repeats: int = 5) -> list[Row]:
     X = [np.ascontiguousarray(x) for x in P.X]
     m = [np.ascontiguousarray(x) for x in P.m]
     for name, (fn, convert) in scalar.items():
+        stage(f"{P.name}: {name}")
         times = np.empty(n)
         outs = []
         for i in range(n):
@@ -114,6 +120,7 @@ def run_set(P: Problems, repeats: int = 5) -> list[Row]:
         us = (float(np.median(times) / 1e3), float(np.percentile(times, 99) / 1e3))
         rows.append(_row(name, us, None, _score(P, [convert(o) for o in outs])))
     for method in ("lambda", "fischler-bolles"):
+        stage(f"{P.name}: ours {method} (batch)")
         R, t, valid = p3p.solve_batch(P.X_batch, P.m, method=method)
         sols = [[(R[i, k], t[i, k]) for k in range(4) if valid[i, k]] for i in range(n)]
         rate = _batch_rate(P, method, repeats)
@@ -162,24 +169,34 @@ def format_table(title: str, rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
+#: Progress stages a problem set: making it, six solvers, the interleaved rounds.
+STAGES_PER_SET = 8
+
+
 def main(n: int = 20000, repeats: int = 5) -> str:
+    from tracker.app.progress import Progress
+
     cv2.setNumThreads(1)
     out = []
     cv2_rate = None
     ratios = []
-    for P in (lambda_protocol(n), triangle_set(n)):
-        rows = run_set(P, repeats)
-        out.append(
-            format_table(
-                f"P3P, {P.name}, N = {n} (rot rad, t m; batch/s = best of {repeats}"
-                + (", one triangle given once to the batch" if P.one_triangle else "")
-                + ")",
-                rows,
+    with Progress("bench p3p", 2 * STAGES_PER_SET, "stages") as progress:
+        for make in (lambda_protocol, triangle_set):
+            progress.stage(f"making {n} problems ({make.__name__})")
+            P = make(n)
+            rows = run_set(P, repeats, progress.stage)
+            out.append(
+                format_table(
+                    f"P3P, {P.name}, N = {n} (rot rad, t m; batch/s = best of {repeats}"
+                    + (", one triangle given once to the batch" if P.one_triangle else "")
+                    + ")",
+                    rows,
+                )
             )
-        )
-        cv2_rate = 1e6 / next(r.us_median for r in rows if r.solver == "cv2 SOLVEPNP_P3P")
-        ours = next(r.rate_batch for r in rows if r.solver == "ours lambda (batch)")
-        ratios.append((ours / cv2_rate, *interleaved_ratio(P)))
+            cv2_rate = 1e6 / next(r.us_median for r in rows if r.solver == "cv2 SOLVEPNP_P3P")
+            ours = next(r.rate_batch for r in rows if r.solver == "ours lambda (batch)")
+            progress.stage(f"{P.name}: interleaved rounds")
+            ratios.append((ours / cv2_rate, *interleaved_ratio(P)))
     out.append(
         "batched default solver vs cv2 SOLVEPNP_P3P per-call rate (this machine's speed drifts "
         "2–3× within minutes, so the interleaved figure — alternating rounds of each, "

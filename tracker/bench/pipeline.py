@@ -102,12 +102,15 @@ def _stages(r) -> dict:
 
 def main(fps: float = 200.0, seconds: float = 3.0) -> str:
     from tracker.app import logs
+    from tracker.app.progress import Progress
     from tracker.app.service import Daemon
 
     n = int(fps * seconds)
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, Progress("bench pipeline", 4, "stages") as progress:
+        progress.stage(f"rendering {n} frames")
         rec = Path(tmp) / "rec"
         render_recording(rec, scenes.RenderOptions(frames=n, fps=fps, seed=5))
+        progress.stage("starting the daemon and the subscriber")
         port = _free_port()
         cfg_path = Path(tmp) / "bench.toml"
         cfg_path.write_text(
@@ -131,8 +134,10 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         deadline = time.monotonic() + 10
         while not pub.has_subscribers() and time.monotonic() < deadline:
             time.sleep(0.01)
+        progress.stage(f"the floor: {int(fps)} bare messages")
         n_floor = int(fps)
         _publish_floor(pub.session, fps, n_floor)
+        progress.stage(f"replay at {fps:.0f} fps through the daemon ({seconds:g} s)")
         t0 = time.monotonic()
         th = threading.Thread(target=daemon.run)
         th.start()

@@ -120,8 +120,10 @@ def test_a_relative_video_path_is_taken_from_the_config_folder(tmp_path):
     write_video(folder / "clip.avi", 8)
     cfg = opencv(folder, "clip.avi")
     assert Path.cwd() != folder  # run_cli runs here, not beside the clip
-    p = run_cli("record", "--config", cfg, "--out", tmp_path / "rec", timeout=30)
+    p = run_cli("record", "--config", cfg, "--out", tmp_path / "rec", "--frames", 8, timeout=30)
     assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith("recorded 8 frames") and len(p.stdout.splitlines()) == 1
+    assert p.stderr.splitlines()[-1].startswith("record: 8/8 frames (100 %), "), p.stderr
     # The frame open() read to check the file is recorded too: none is lost.
     rec = Recording(tmp_path / "rec")
     assert len(rec) == 8 and rec.source == "opencv"
