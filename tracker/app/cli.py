@@ -119,6 +119,13 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mark(args: argparse.Namespace) -> int:
+    from tracker.app.mark import write_mark
+
+    print(write_mark(args.out, args.config, with_pdf=args.pdf))
+    return 0
+
+
 def _sim_robot(args: argparse.Namespace) -> int:
     from tracker.app import sim_robot
 
@@ -194,6 +201,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="use the recorded robot pose as the prior (default) or not",
     )
     rep.set_defaults(func=_replay)
+
+    markp = sub.add_parser("mark", help="the mark to print at exact scale (SVG, and a PDF)")
+    markp.add_argument("--out", required=True, help="the SVG file to write (mark.svg)")
+    markp.add_argument("--pdf", action="store_true", help="also an A4 PDF beside it")
+    markp.add_argument(
+        "--config", help="TOML config whose [marker] to draw (default: the default mark)"
+    )
+    markp.set_defaults(func=_mark)
 
     simr = sub.add_parser("sim-robot", help="a simulated UR controller that ur-rtde drives")
     simr.add_argument("--host", default="127.0.0.1", help="IPv4 address to bind (ports fixed)")
