@@ -4,7 +4,8 @@ Two threads: the capture thread reads the newest frame from the camera into a on
 mailbox (:class:`tracker.app.slot.LatestSlot`: a frame still there when a newer one
 arrives is dropped and counted — stale frames are never queued); the main thread takes
 it, runs the pipeline and hands the pose to every sink. A bad frame is logged and
-skipped; a lost camera is reopened with exponential backoff; SIGINT/SIGTERM stop
+skipped; a camera that does not open at start is one line and exit 2
+(:func:`open_camera`), one lost later is reopened with exponential backoff; SIGINT/SIGTERM stop
 everything within a second. Logs go through :mod:`logging` (JSON lines on stderr once
 :func:`tracker.app.logs.configure` ran, as the `tracker` command does); a status line
 (and a ``status`` message to the sinks) every ``daemon.status_interval_s``.
