@@ -4,7 +4,8 @@ Two threads: the capture thread reads the newest frame from the camera into a on
 mailbox (:class:`tracker.app.slot.LatestSlot`: a frame still there when a newer one
 arrives is dropped and counted — stale frames are never queued); the main thread takes
 it, runs the pipeline and hands the pose to every sink. A bad frame is logged and
-skipped; a lost camera is reopened with exponential backoff; SIGINT/SIGTERM stop
+skipped; a camera that does not open at start is one line and exit 2
+(:func:`open_camera`), one lost later is reopened with exponential backoff; SIGINT/SIGTERM stop
 everything within a second. Logs go through :mod:`logging` (JSON lines on stderr once
 :func:`tracker.app.logs.configure` ran, as the `tracker` command does); a status line
 (and a ``status`` message to the sinks) every ``daemon.status_interval_s``.
@@ -170,6 +171,29 @@ def build_camera(cfg: Config) -> CameraSetup:
     return factory(cfg)
 
 
+#: camera.driver → the key that names its source, for the start-up error.
+CAMERA_SOURCE_KEYS: dict[CameraDriver, str] = {
+    CameraDriver.REPLAY: "camera.replay.path",
+    CameraDriver.OPENCV: "camera.opencv.device",
+    CameraDriver.SIM: "camera.sim.robot_host",
+}
+
+
+def open_camera(cfg: Config, camera) -> None:
+    """Open ``camera`` at start. A source that cannot be opened, or opens but gives no
+    frame, is an InputError naming the key, the driver and the source (exit 2): at start
+    nothing was ever seen, so retrying would only hide it. A camera lost later is the
+    capture loop's: it reconnects with backoff."""
+    from drivers.protocols import CameraError
+
+    try:
+        camera.open()
+    except CameraError as e:
+        key = CAMERA_SOURCE_KEYS.get(cfg.camera.driver, "camera.driver")
+        why = (str(e).strip() or e.__class__.__name__).splitlines()[0]
+        raise InputError(f"{cfg.path}: {key}: {why}") from None
+
+
 def build_sinks(cfg: Config, calibration: dict) -> list:
     """The pose sinks (``drivers.protocols.PoseSink``): Zenoh, always."""
     from drivers.zenoh_io import TrackerPublisher, session_config
@@ -269,7 +293,7 @@ class Daemon:
     def _capture(self) -> None:
         from drivers.protocols import CameraError, EndOfStream
 
-        backoff, opened = BACKOFF_S[0], False
+        backoff, opened = BACKOFF_S[0], True  # run() opened it
         while not self._stop.is_set():
             try:
                 if not opened:
@@ -305,8 +329,22 @@ class Daemon:
         see it within ``IDLE_WAIT_S`` / ``READ_TIMEOUT_S``."""
         self._stop.set()
 
+    def _open_camera(self) -> None:
+        try:
+            open_camera(self.cfg, self.camera)
+        except BaseException:
+            if self.robot is not None:
+                self.robot.close()
+            for s in self.sinks:
+                s.close()
+            raise
+        event(log, "info", "camera open", camera=self.cfg.camera.name,
+              driver=str(self.cfg.camera.driver))  # fmt: skip
+
     def run(self) -> int:
-        """Process frames until stopped or the camera's stream ends; returns 0."""
+        """Process frames until stopped or the camera's stream ends; returns 0. A camera
+        that does not open raises InputError before anything started."""
+        self._open_camera()
         keys = getattr(self.sinks[0], "keys", None)
         event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys,
               run_id=self.run_id)  # fmt: skip
