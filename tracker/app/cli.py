@@ -17,14 +17,13 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import p3p as bench_p3p
 
         print(bench_p3p.main(n=args.n or 20000, repeats=args.repeats))
-    elif args.what == "detect":
+    elif args.what in ("detect", "robust"):
         from tracker.bench import detect as bench_detect
-
-        print(bench_detect.main(n=args.n or 200))
-    if args.what in ("detect", "robust"):
         from tracker.bench import robust as bench_robust
 
-        print("\n" + bench_robust.main(n=args.n or 120))
+        if args.what == "detect":
+            print(bench_detect.main(n=args.n or 200) + "\n")
+        print(bench_robust.main(n=args.n or 120))
     elif args.what == "pipeline":
         from tracker.bench import pipeline as bench_pipeline
 

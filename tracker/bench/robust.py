@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import tempfile
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -325,24 +324,31 @@ def pose_table(seq: Sequence, c: Condition) -> str:
     return "\n".join(lines)
 
 
-def main(n: int = 120, progress: Callable[[str], None] | None = None) -> str:
+#: Progress stages: rendering, the conditions, the pose table, the videos.
+STAGES = len(CONDITIONS) + 3
+
+
+def main(n: int = 120) -> str:
+    """The tables; n frames per condition, and the video table over 2n frames of the
+    demo recording (240 = all of it)."""
+    from tracker.app.progress import Progress
+
     cv2.setNumThreads(1)
-    seq = Sequence(n)
-    rows = []
-    for c in CONDITIONS:
-        if progress:
-            progress(c.name)
-        rows.append(run_ours(seq, c))
-    aruco = next(c for c in CONDITIONS if c.name == ARUCO_AT)
-    rows.append(run_aruco(seq, aruco))
-    table = format_table(
-        f"robust: {n} frames per condition, 640×480, demo lens, 5 cm mark at 0.4–0.8 m, "
-        "tracking detector",
-        rows,
-    )
-    if progress:
-        progress("pose error")
-    table += "\n\n" + pose_table(seq, aruco)
-    if progress:
-        progress("the demo recording as video")
-    return table + "\n\n" + video_table()
+    with Progress("bench robust", STAGES, "stages") as progress:
+        progress.stage("rendering")
+        seq = Sequence(n)
+        rows = []
+        for c in CONDITIONS:
+            progress.stage(c.name)
+            rows.append(run_ours(seq, c))
+        aruco = next(c for c in CONDITIONS if c.name == ARUCO_AT)
+        rows.append(run_aruco(seq, aruco))
+        table = format_table(
+            f"robust: {n} frames per condition, 640×480, demo lens, 5 cm mark at 0.4–0.8 m, "
+            "tracking detector",
+            rows,
+        )
+        progress.stage("pose error")
+        table += "\n\n" + pose_table(seq, aruco)
+        progress.stage("the demo recording as video")
+        return table + "\n\n" + video_table(min(2 * n, 240))

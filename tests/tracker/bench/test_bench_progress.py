@@ -2,12 +2,13 @@
 
 import pytest
 
-from tracker.bench import detect, p3p
+from tracker.bench import detect, p3p, robust
 
 # what → (small options, stages)
 RUNS = {
     "p3p": (["--n", 2000, "--repeats", 1], 2 * p3p.STAGES_PER_SET),
     "detect": (["--n", 3], detect.STAGES),
+    "robust": (["--n", 3], robust.STAGES),
     "pipeline": (["--fps", 50, "--seconds", 0.5], 4),
 }
 
