@@ -308,8 +308,7 @@ class TriangleDetector:
             v, L, fit = v[order], L[order], fit.reordered(order)
             if normalized is not None:
                 normalized = normalized[order]
-        cov = vertex_covariance(L.tolist(), fit)
-        sigma = math.sqrt(float(np.linalg.eigvalsh(cov)[:, -1].max()))
+        cov, sigma = vertex_covariance(L.tolist(), fit)
         if not sigma <= cfg.max_vertex_sigma_px:
             return Reason.EDGE_FIT
         score = (

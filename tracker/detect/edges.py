@@ -191,18 +191,20 @@ def fit_edges(
     if pix.ndim == 2:
         # Colour: the mark's colour must show beside every edge (its chroma above the
         # plate's); the edges are then located along the luma-weighted difference.
-        mean_bgr = pix[:_N_LEVEL].reshape(*by_side, 3).mean(axis=2, dtype=np.float64)
+        mean_bgr = pix[:_N_LEVEL].reshape(*by_side, 3).sum(axis=2, dtype=np.float64)
+        mean_bgr *= 1.0 / _LEVEL_SAMPLES
         delta = mean_bgr[:, 0] - mean_bgr[:, 1]  # (edge, bgr)
         if min((delta @ score.direction).tolist()) <= 0.0:
             return Reason.EDGE_MISSING
-        direction = score.edge_direction(mean_bgr[:, 0].mean(axis=0), mean_bgr[:, 1].mean(axis=0))
+        sides_bgr = mean_bgr.sum(axis=0) * (1.0 / _EDGES)  # (side, bgr): the whole triangle
+        direction = score.edge_direction(sides_bgr[0], sides_bgr[1])
         scores = score.project(pix, direction)
         plate = mean_bgr[:, 1].sum(axis=1)  # brightness B + G + R
         saturated = mean_bgr.max(axis=(1, 2)) >= _SATURATED
     else:
         direction = None
         scores = score.of(pix)
-        grey = pix[:_N_LEVEL].reshape(by_side).mean(axis=2, dtype=np.float64)
+        grey = pix[:_N_LEVEL].reshape(by_side).sum(axis=2, dtype=np.float64) / _LEVEL_SAMPLES
         plate = grey[:, 1]
         saturated = grey.max(axis=1) >= _SATURATED
     # The plate's brightness is the same all round, unless one "edge" is really an
@@ -226,17 +228,20 @@ def fit_edges(
     # Light that changes along an edge moves the half level with it: its slope along
     # the edge, from the window's two ends on every scan line (mark and plate, or near
     # them), fitted per edge. The level samples fix the level at the edge's middle.
-    ids = per_line[2].astype(np.int64)
     kc = k - per_line[4]
     ends = 0.5 * (raw[:, 0] + raw[:, -1])
-    ends = ends - (np.bincount(ids, ends, 3) / counts)[ids]
-    skk = np.bincount(ids, kc * kc, 3)
-    gain = np.bincount(ids, kc * ends, 3) / skk
-    # Only a slope well above its own noise: a fitted slope of noise tilts the line.
-    resid = ends - gain[ids] * kc
-    var_gain = np.bincount(ids, resid * resid, 3) / ((np.array(counts) - 2) * skk)
-    gain *= gain * gain > _SLOPE_SIGNIFICANCE**2 * var_gain
-    line_level = (per_line[1] + (gain[ids] * kc) * per_line[0])[:, None]
+    sums = np.add.reduceat(
+        np.stack([kc, kc * kc, ends, kc * ends, ends * ends]), [0, counts[0], n - counts[2]], axis=1
+    ).T.tolist()
+    gains = []
+    for m, (sk, skk, se, ske, see) in zip(counts, sums, strict=True):
+        sxx, sxy, syy = skk - sk * sk / m, ske - sk * se / m, see - se * se / m
+        g = sxy / sxx if sxx > 0 else 0.0
+        # Only a slope well above its own noise: a fitted slope of noise tilts the line.
+        var_g = max(syy - g * sxy, 0.0) / ((m - 2) * sxx) if sxx > 0 else math.inf
+        gains.append(g if g * g > _SLOPE_SIGNIFICANCE**2 * var_g else 0.0)
+    gain = np.repeat(np.array(gains), counts)
+    line_level = (per_line[1] + (gain * kc) * per_line[0])[:, None]
     d = raw * per_line[0][:, None] - line_level
     # First crossing from outside (d < 0) to inside (d ≥ 0) along each scan line.
     cross = (d[:, :-1] < 0) & (d[:, 1:] >= 0)
@@ -409,27 +414,37 @@ def _fit_three(
     return out, fit
 
 
-def vertex_covariance(lines: Sequence[Line], fit: EdgeFit) -> F64:
-    """Covariance (3, 2, 2) of the vertices, px², from the three line fits: each line's
-    offset is known to rms/√n at its points' centroid and its angle to rms/(√n·spread),
-    so its offset at a vertex u px along it from the centroid has variance
-    rms²/n · (1 + u²/spread²); vertex i moves with lines i+1 and i+2 by the inverse of
-    their normals. The residuals are taken as independent: where they are not (JPEG's
-    blocks), this is optimistic by the square root of their correlation length."""
-    out = np.empty((3, 2, 2))
+def vertex_covariance(lines: Sequence[Line], fit: EdgeFit) -> tuple[F64, float]:
+    """Covariance (3, 2, 2) of the vertices, px², from the three line fits, and the
+    largest standard deviation in it (px). Each line's offset is known to rms/√n at its
+    points' centroid and its angle to rms/(√n·spread), so its offset at a vertex u px
+    along it from the centroid has variance rms²/n · (1 + u²/spread²); vertex i moves
+    with lines i+1 and i+2 through the inverse of their normals. The residuals are taken
+    as independent: where they are not (JPEG's blocks), this is optimistic by the square
+    root of their correlation length. Plain floats: three 2×2 problems."""
+    centroid = fit.centroid.tolist()
+    cx, cy = [c[0] for c in centroid], [c[1] for c in centroid]
+    rms, n, spread = fit.rms.tolist(), fit.n.tolist(), fit.spread.tolist()
+    out, worst = [], 0.0
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
-        A = np.array([lines[j][:2], lines[k][:2]])
-        v = np.linalg.solve(A, [-lines[j][2], -lines[k][2]])
+        (a1, b1, c1), (a2, b2, c2) = lines[j], lines[k]
+        det = a1 * b2 - b1 * a2
+        x, y = (b1 * c2 - c1 * b2) / det, (c1 * a2 - a1 * c2) / det  # the vertex
         var = []
-        for e in (j, k):
-            a, b = lines[e][:2]
-            u = (v[0] - fit.centroid[e, 0]) * -b + (v[1] - fit.centroid[e, 1]) * a
-            s2 = max(float(fit.spread[e]) ** 2, 1e-12)
-            var.append(float(fit.rms[e]) ** 2 / max(int(fit.n[e]), 1) * (1.0 + u * u / s2))
-        Ai = np.linalg.inv(A)
-        out[i] = Ai @ np.diag(var) @ Ai.T
-    return out
+        for e, (a, b) in ((j, (a1, b1)), (k, (a2, b2))):
+            u = (x - cx[e]) * -b + (y - cy[e]) * a  # along the line from its centroid
+            s2 = max(spread[e] * spread[e], 1e-12)
+            var.append(rms[e] * rms[e] / max(n[e], 1) * (1.0 + u * u / s2))
+        # inv(A) = [[b2, -b1], [-a2, a1]] / det for A = [[a1, b1], [a2, b2]]
+        p, q, r, t = b2 / det, -b1 / det, -a2 / det, a1 / det
+        sxx = p * p * var[0] + q * q * var[1]
+        syy = r * r * var[0] + t * t * var[1]
+        sxy = p * r * var[0] + q * t * var[1]
+        h = 0.5 * (sxx - syy)
+        worst = max(worst, 0.5 * (sxx + syy) + math.sqrt(h * h + sxy * sxy))
+        out.append(((sxx, sxy), (sxy, syy)))
+    return np.array(out), math.sqrt(worst)
 
 
 def corners_ok(
@@ -469,7 +484,7 @@ def corners_ok(
             cols.append(qx)
     pix = img[rows, cols]
     at = score.of(pix) if fit.direction is None else score.project(pix, fit.direction)
-    s = (at.reshape(3, 2, 2).mean(axis=2) - level) / contrast  # mark +½, plate −½
+    s = (at.reshape(3, 2, 2).sum(axis=2) * 0.5 - level) / contrast  # mark +½, plate −½
     inside, beyond = s[:, 0], s[:, 1]
     m = config.corner_margin
     return bool(inside.min() > m and beyond.max() < -m)

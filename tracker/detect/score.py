@@ -15,6 +15,8 @@ frame's. ``edge_chroma_weight`` sets how much chroma is trusted against luma.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -54,6 +56,7 @@ class MarkScore:
         #: (3, 3) the edge projection's metric in BGR: luma weight 1, chroma w.
         self._edge_metric = _YCC.T @ np.diag([1.0, w, w]) @ _YCC
         self._invariance = config.edge_gain_invariance
+        self._edge_metric_rows = self._edge_metric.tolist()  # plain floats: three of them
 
     def edge_direction(self, mark: NDArray, plate: NDArray) -> NDArray[np.float32]:
         """The edge pass's projection (1, 3) float32 for the mark's and the plate's mean
@@ -64,12 +67,18 @@ class MarkScore:
         change of light along an edge (a gain g(x) on both) scales the score around the
         half-coverage level without moving its crossing. Luma alone would move it: the
         mark's luma contrast is small against its level."""
-        W = self._edge_metric
-        delta, mid = mark - plate, mark + plate
-        lam = float(mid @ W @ delta) / float(mid @ W @ mid)
-        d = W @ (delta - self._invariance * lam * mid)
-        n = float(np.linalg.norm(d))
-        return (d / n if n > 0 else self.direction).astype(np.float32).reshape(1, 3)
+        W = self._edge_metric_rows
+        delta = [m - p for m, p in zip(mark.tolist(), plate.tolist(), strict=True)]
+        mid = [m + p for m, p in zip(mark.tolist(), plate.tolist(), strict=True)]
+        W_delta = [sum(w * d for w, d in zip(row, delta, strict=True)) for row in W]
+        W_mid = [sum(w * m for w, m in zip(row, mid, strict=True)) for row in W]
+        mid_mid = sum(a * b for a, b in zip(mid, W_mid, strict=True))
+        lam = self._invariance * sum(a * b for a, b in zip(mid, W_delta, strict=True)) / mid_mid
+        d = [wd - lam * wm for wd, wm in zip(W_delta, W_mid, strict=True)]
+        n = math.sqrt(sum(x * x for x in d))
+        if not n > 0:
+            return self._matrix
+        return np.array([[x / n for x in d]], dtype=np.float32)
 
     @staticmethod
     def project(pix: NDArray, matrix: NDArray[np.float32]) -> NDArray[np.float32]:
