@@ -38,7 +38,7 @@ def _render(args: argparse.Namespace) -> int:
     opt = scenes.options_from(
         args.preset, frames=args.frames, fps=args.fps, width=args.width, height=args.height,
         trajectory=args.trajectory, seed=args.seed, noise=args.noise, defocus=args.defocus,
-        motion_blur=args.motion_blur,
+        motion_blur=args.motion_blur, background=args.background, jpeg=args.jpeg,
         clutter=False if args.no_clutter else None, base=False if args.no_base else None,
         distortion=False if args.no_distortion else None,
     )  # fmt: skip
@@ -162,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--noise", type=float, help="Gaussian noise σ (grey levels)")
     render.add_argument("--defocus", type=float, help="defocus blur σ (px)")
     render.add_argument("--motion-blur", type=float, help="exposure / frame interval, 0–1")
+    render.add_argument("--background", help="clutter (default) or photo (photo-like texture)")
+    render.add_argument("--jpeg", type=int, help="JPEG round trip at this quality (as MJPG)")
     render.add_argument("--no-clutter", action="store_true")
     render.add_argument("--no-base", action="store_true", help="leave out the base mark")
     render.add_argument("--no-distortion", action="store_true")

@@ -19,6 +19,7 @@ from tracker.sim.robot_model import Rig
 from tracker.transforms import R_from_rotvec, interpolate, make_T
 
 TRAJECTORIES = ("smooth", "approach", "fronto", "cylinder")
+BACKGROUNDS = ("clutter", "photo")
 
 
 def demo_camera(width: int = 640, height: int = 480, distortion: bool = True) -> CameraModel:
@@ -56,6 +57,10 @@ class RenderOptions:
     seed: int = 0
     noise: float = 2.0
     clutter: bool = True
+    #: With clutter: "clutter" (shapes, the default) or "photo" (rd.photo_like).
+    background: str = "clutter"
+    #: JPEG round trip of every frame at this quality (an MJPG camera), 0: off.
+    jpeg: int = 0
     base: bool = True
     distortion: bool = True
     defocus: float = 0.0
@@ -96,7 +101,8 @@ def frames(opt: RenderOptions, cam: CameraModel, rig: Rig):
     T = tool_poses(opt)
     reports = rig.report(T)
     times = tj.frame_times_ns(opt.frames, opt.fps)
-    background = rd.clutter(opt.width, opt.height, opt.seed) if opt.clutter else None
+    draw = rd.photo_like if opt.background == "photo" else rd.clutter
+    background = draw(opt.width, opt.height, opt.seed) if opt.clutter else None
     for i in range(opt.frames):
         T_end = None
         if opt.motion_blur > 0:
@@ -108,7 +114,10 @@ def frames(opt: RenderOptions, cam: CameraModel, rig: Rig):
             T_cam_base=rig.T_cam_base if opt.base else None,
             background=background,
             effects=rd.Effects(
-                noise_sigma=opt.noise, defocus_sigma=opt.defocus, seed=opt.seed * 100003 + i
+                noise_sigma=opt.noise,
+                defocus_sigma=opt.defocus,
+                jpeg_quality=opt.jpeg,
+                seed=opt.seed * 100003 + i,
             ),
             T_cam_tool_end=T_end,
         )
@@ -129,12 +138,17 @@ def options_from(preset: str, **overrides) -> RenderOptions:
         ("noise", 0 <= opt.noise <= 100, "0–100"),
         ("defocus", 0 <= opt.defocus <= 50, "0–50"),
         ("motion-blur", 0 <= opt.motion_blur <= 1, "0–1 (exposure / frame interval)"),
+        ("jpeg", opt.jpeg == 0 or 1 <= opt.jpeg <= 100, "1–100, or 0 for none"),
     )
     for name, ok, what in checks:
         if not ok:
             raise InputError(
                 f"render: --{name}: {getattr(opt, name.replace('-', '_'))} (expected {what})"
             )
+    if opt.background not in BACKGROUNDS:
+        raise InputError(
+            f"render: --background: {opt.background!r} unknown (one of {', '.join(BACKGROUNDS)})"
+        )
     if opt.trajectory not in TRAJECTORIES:
         raise InputError(
             f"render: --trajectory: {opt.trajectory!r} unknown (one of {', '.join(TRAJECTORIES)})"

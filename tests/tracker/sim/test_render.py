@@ -203,3 +203,29 @@ def test_base_mark_and_checkerboard_render():
     # cornerSubPix is biased on perfectly sharp edges (0.06 px here); a little defocus, as
     # in any real lens, removes that. The renderer's geometry is checked exactly above.
     assert err.max() < 0.06 and err.mean() < 0.03
+
+
+def test_jpeg_round_trip_is_the_codec_s_and_subsamples_chroma():
+    T = _pose()
+    raw = rd.render(rd.Scene(CAM, T_cam_tool=T, background=rd.photo_like(320, 240, 2)))
+    q80 = rd.degrade(raw.astype(np.float32), rd.Effects(jpeg_quality=80))
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", raw, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    assert ok and np.array_equal(q80, cv2.imdecode(buf, cv2.IMREAD_COLOR))
+    err = {
+        s: np.abs(rd.jpeg(raw, 90, s).astype(int) - raw).mean() for s in ("420", "422", "444")
+    }
+    assert err["444"] < err["422"] < err["420"]  # less chroma kept, more error
+    assert np.abs(rd.jpeg(raw, 95).astype(int) - raw).mean() < err["420"]
+    with pytest.raises(ValueError, match="quality"):
+        rd.jpeg(raw, 0)
+
+
+def test_photo_like_background_is_deterministic_textured_and_not_the_mark():
+    a, b = rd.photo_like(320, 240, 4), rd.photo_like(320, 240, 4)
+    assert np.array_equal(a, b) and not np.array_equal(a, rd.photo_like(320, 240, 5))
+    # Texture at every scale: gradients everywhere, not flat regions and a few edges.
+    gy, gx = np.gradient(a.mean(axis=2))
+    assert np.median(np.hypot(gx, gy)) > 0.5
+    assert a.std() > 20
