@@ -213,9 +213,7 @@ def test_jpeg_round_trip_is_the_codec_s_and_subsamples_chroma():
 
     ok, buf = cv2.imencode(".jpg", raw, [cv2.IMWRITE_JPEG_QUALITY, 80])
     assert ok and np.array_equal(q80, cv2.imdecode(buf, cv2.IMREAD_COLOR))
-    err = {
-        s: np.abs(rd.jpeg(raw, 90, s).astype(int) - raw).mean() for s in ("420", "422", "444")
-    }
+    err = {s: np.abs(rd.jpeg(raw, 90, s).astype(int) - raw).mean() for s in ("420", "422", "444")}
     assert err["444"] < err["422"] < err["420"]  # less chroma kept, more error
     assert np.abs(rd.jpeg(raw, 95).astype(int) - raw).mean() < err["420"]
     with pytest.raises(ValueError, match="quality"):
