@@ -147,6 +147,14 @@ def _key_expr_problem(v: str) -> str | None:
     return None if ok else f"a key without wildcards, got {v!r}"
 
 
+def _listen_problem(v: str) -> str | None:
+    host, sep, port = v.rpartition(":")
+    bad = f'expected "host:port" like "127.0.0.1:8090" (port 0: any free port), got {v!r}'
+    if not sep or _host_problem(host) is not None or not (port.isascii() and port.isdigit()):
+        return bad
+    return None if int(port) <= 65535 else bad
+
+
 def _rigid_problem(v: Any) -> str | None:
     p = rigid_problem(v)
     return None if p is None else f"not a rigid transform: {p}"
@@ -320,6 +328,29 @@ class DaemonConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ViewConfig:
+    """The live view: a local web page with the overlaid camera image and the numbers."""
+
+    enabled: bool = field(default=False, metadata=_meta("serve the live view page"))
+    listen: str = field(
+        default="127.0.0.1:8090",
+        metadata=_meta("host:port of the page (0: any free port)", check=_listen_problem),
+    )
+    fps: float = field(
+        default=15.0, metadata=_meta("overlaid frames sent per second", lo=1, hi=60, unit="fps")
+    )
+    jpeg_quality: int = field(
+        default=80, metadata=_meta("JPEG quality of the sent frames", lo=10, hi=100)
+    )
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """``listen`` as (host, port)."""
+        host, _, port = self.listen.rpartition(":")
+        return host, int(port)
+
+
+@dataclass(frozen=True, kw_only=True)
 class ConfigFile:
     """The file's tables as read, before the defaults that depend on the driver."""
 
@@ -332,6 +363,7 @@ class ConfigFile:
     robot: RobotConfig | None = field(default=None, metadata=_meta("the arm"))
     zenoh: ZenohConfig = field(default=ZenohConfig(), metadata=_meta("the Zenoh session"))
     daemon: DaemonConfig = field(default=DaemonConfig(), metadata=_meta("the daemon"))
+    view: ViewConfig = field(default=ViewConfig(), metadata=_meta("the live view page"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -352,6 +384,7 @@ class Config:
     status_interval_s: float
     log_level: LogLevel
     robot: RobotConfig | None
+    view: ViewConfig = ViewConfig()
 
 
 #: Keys that were renamed: the unknown-key error names the new one.
@@ -584,6 +617,7 @@ def load(path: str | Path) -> Config:
         status_interval_s=f.daemon.status_interval_s,
         log_level=f.daemon.log_level,
         robot=f.robot,
+        view=f.view,
     )
     _check(cfg)
     return cfg

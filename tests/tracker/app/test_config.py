@@ -24,6 +24,7 @@ from tracker.app.config import (
     OpenCVConfig,
     ReplayConfig,
     RobotConfig,
+    ViewConfig,
     ZenohConfig,
     load,
 )
@@ -488,6 +489,7 @@ TABLES = {
     "robot": RobotConfig,
     "zenoh": ZenohConfig,
     "daemon": DaemonConfig,
+    "view": ViewConfig,
 }
 # (table, key, type, metadata) for the scalar keys that no rule ties to another key.
 SCALARS = [
@@ -590,3 +592,34 @@ def test_an_unknown_key_is_named(tmp_path_factory, values, target, name):
     with pytest.raises(InputError) as e:
         load(cfg)
     assert str(e.value) == f"{cfg}: {target}.{name}: unknown key"
+
+
+# --- [view] ------------------------------------------------------------------------------
+
+
+def test_the_view_is_off_by_default_on_loopback(tmp_path, rec):
+    c = load(write(tmp_path, rec))
+    assert c.view == ViewConfig() and not c.view.enabled
+    assert c.view.address == ("127.0.0.1", 8090)
+    c = load(write(tmp_path, rec, {"view": 'enabled = true\nlisten = "0.0.0.0:0"\nfps = 5'}))
+    assert c.view.enabled and c.view.address == ("0.0.0.0", 0) and c.view.fps == 5.0
+
+
+VIEW_BAD = {
+    "no port": ('listen = "127.0.0.1"', "view.listen", "host:port"),
+    "port out of range": ('listen = "127.0.0.1:70000"', "view.listen", "got '127.0.0.1:70000'"),
+    "port not a number": ('listen = "127.0.0.1:http"', "view.listen", "host:port"),
+    "no host": ('listen = ":8090"', "view.listen", "host:port"),
+    "fps too high": ("fps = 500", "view.fps", "expected 1–60 fps, got 500"),
+    "quality too low": ("jpeg_quality = 0", "view.jpeg_quality", "expected 10–100, got 0"),
+    "enabled as a string": ('enabled = "yes"', "view.enabled", "expected true or false"),
+    "unknown key": ("port = 8090", "view.port", "unknown key"),
+}
+
+
+@pytest.mark.parametrize("case", list(VIEW_BAD))
+def test_bad_view_keys_are_named(tmp_path, rec, case):
+    body, key, what = VIEW_BAD[case]
+    cfg = write(tmp_path, rec, {"view": body})
+    msg = error(cfg)
+    assert msg.startswith(f"{cfg}: {key}: ") and what in msg, msg
