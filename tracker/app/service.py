@@ -257,6 +257,22 @@ class Daemon:
         self._slot: LatestSlot = LatestSlot()
         self._stop = threading.Event()
         self._warned_shape: tuple | None = None
+        #: The live view page (view.enabled): fed by an observer, served by its own threads.
+        self.view = None
+        if cfg.view.enabled:
+            from tracker.app.view import LiveView
+
+            try:
+                self.view = LiveView(cfg.view, self.model, camera_name=cfg.camera.name,
+                                     marker_points=np.array(m.points), stats=self.stats,
+                                     where=str(cfg.path))  # fmt: skip
+            except BaseException:
+                if self.robot is not None:
+                    self.robot.close()
+                for sink in self.sinks:
+                    sink.close()
+                raise
+            self.observers.append(self.view.observe)
 
     def sink(self, name: str):
         """The sink called ``name`` (e.g. ``"zenoh"``)."""
@@ -307,6 +323,9 @@ class Daemon:
         """Process frames until stopped or the camera's stream ends; returns 0."""
         keys = getattr(self.sinks[0], "keys", None)
         event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys)
+        if self.view is not None:
+            self.view.start()
+            event(log, "info", "live view", url=self.view.url)
         t_cap = threading.Thread(target=self._capture, name="capture", daemon=True)
         t_cap.start()
         next_status = time.monotonic() + self.cfg.status_interval_s
@@ -327,6 +346,8 @@ class Daemon:
                     next_status += self.cfg.status_interval_s
         finally:
             self._stop.set()
+            if self.view is not None:
+                self.view.close()
             t_cap.join(timeout=2 * READ_TIMEOUT_S + 0.1)
             self.camera.close()
             self._status(last, final=True)
