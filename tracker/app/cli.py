@@ -114,7 +114,7 @@ def _record(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from tracker.app.evaluate import replay_recording
 
-    summary = replay_recording(args.recording, args.config, args.out, args.prior)
+    summary = replay_recording(args.recording, args.config, args.out, args.prior, args.overlay)
     print(summary)
     return 0
 
@@ -187,6 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("recording")
     rep.add_argument("--config", help="TOML config for marker/detector settings")
     rep.add_argument("--out", help="write one tracker.pose/1 object per frame (JSON lines)")
+    rep.add_argument(
+        "--overlay",
+        metavar="OUT",
+        help="write the frames with the detection drawn: a video (.mp4, .avi) or a PNG folder",
+    )
     rep.add_argument(
         "--prior",
         choices=["robot", "none"],

@@ -1,9 +1,11 @@
 """`tracker replay`: the daemon's pipeline over a recording, as fast as it goes.
 
-Writes one ``tracker.pose/1`` object per frame (optional) and, when the recording has
-ground truth, an accuracy summary: position error (mm) and rotation error (deg) of the
-chosen poses, how often the chosen branch was the right one (the candidate nearest the
-truth), how often the frame was ambiguous, and how many poses were wrong yet ``ok``.
+Writes one ``tracker.pose/1`` object per frame (optional), the frames with the detection
+drawn (optional: a video or a PNG folder, :mod:`tracker.app.overlay`) and, when the
+recording has ground truth, an accuracy summary: position error (mm) and rotation error
+(deg) of the chosen poses, how often the chosen branch was the right one (the candidate
+nearest the truth), how often the frame was ambiguous, and how many poses were wrong yet
+``ok``.
 """
 
 from __future__ import annotations
@@ -25,7 +27,44 @@ from tracker.transforms import pose_error, rotation_angle
 WRONG_ROT = np.radians(5.0)
 
 
-def replay_recording(recording: str, config: str | None, out: str | None, prior: str) -> str:
+class _Overlay:
+    """``--overlay``: each frame with its result drawn, to a video or a PNG folder
+    (:class:`tracker.app.framewriter.FrameWriter`); does nothing when ``out`` is None."""
+
+    def __init__(self, out: str | None, rec, points: np.ndarray) -> None:
+        self.writer = None
+        if out is not None:
+            from tracker.app.framewriter import FrameWriter
+            from tracker.app.overlay import axis_length_for
+
+            fps = (len(rec) - 1) / rec.duration_s if rec.duration_s > 0 else 30.0
+            self.writer = FrameWriter(out, fps)
+            self.camera, self.axis_m = rec.camera, axis_length_for(points)
+
+    def add(self, image: np.ndarray, result) -> None:
+        if self.writer is not None:
+            from tracker.app.overlay import draw
+
+            self.writer.write(draw(image, self.camera, result, axis_length_m=self.axis_m))
+
+    def commit(self) -> None:
+        if self.writer is not None:
+            self.writer.commit()
+
+    def discard(self) -> None:
+        if self.writer is not None:
+            self.writer.discard()
+
+    def summary(self) -> list[str]:
+        w = self.writer
+        return [] if w is None else [f"overlay: {w.frames} frames to {w.out}"]
+
+
+def replay_recording(
+    recording: str, config: str | None, out: str | None, prior: str, overlay: str | None = None
+) -> str:
+    """Run the pipeline over ``recording``; the summary's lines. out: JSON lines of the
+    poses; overlay: the overlaid frames (.mp4/.avi: a video, else a PNG folder)."""
     from drivers.recording import Recording
 
     rec = Recording(recording)
@@ -54,6 +93,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
         out_path = Path(out)
         tmp = out_path.with_name(f".{out_path.name}.tmp")
         sink = open(tmp, "w", encoding="utf-8")  # noqa: SIM115 - renamed into place below
+    frames_out = _Overlay(overlay, rec, points)
     counts = dict.fromkeys(Status, 0)
     pos_err, rot_err = [], []
     branch_ok = branch_n = wrong_ok = 0
@@ -62,6 +102,7 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
         for fr, img in rec:
             res = pl.process(img, fr.t_ns, fr.seq, fr.T_base_tcp if prior == "robot" else None)
             counts[res.status] += 1
+            frames_out.add(img, res)
             if sink is not None:
                 sink.write(encode(pose_message(res, name, time.monotonic_ns())).decode() + "\n")
             truth = fr.T_cam_tool_true
@@ -77,10 +118,12 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
             branch_n += 1
             branch_ok += right
             wrong_ok += (not right) and res.status == Status.OK
+        frames_out.commit()
         if sink is not None:
             sink.close()
             os.replace(tmp, out_path)
     except BaseException:
+        frames_out.discard()
         if sink is not None:
             sink.close()
             tmp.unlink(missing_ok=True)
@@ -103,4 +146,5 @@ def replay_recording(recording: str, config: str | None, out: str | None, prior:
         )
     elif any(f.T_cam_tool_true is not None for f in rec.frames):
         lines.append(f"no pose chosen; ambiguous: {100 * counts['ambiguous'] / n:.1f} %")
+    lines += frames_out.summary()
     return "\n".join(lines)

@@ -85,3 +85,72 @@ def test_danger_cylinder_pass_is_flagged(tmp_path):
                 assert dr < np.radians(2.5), (m["seq"], np.degrees(dr))
     assert near >= 3 and far >= 10 and far_ok >= 0.8 * far
     assert "wrong but ok: 0" in summary
+
+
+# --- --overlay: the frames with the detection drawn -------------------------------------
+
+
+@pytest.mark.parametrize("name", ["overlay.mp4", "overlay.avi"])
+def test_overlay_video_is_readable_with_every_frame(small_recording, tmp_path, name):
+    import cv2
+
+    out = tmp_path / name
+    p = run_cli("replay", small_recording, "--overlay", out, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert f"overlay: 30 frames to {out}" in p.stdout
+    cap = cv2.VideoCapture(str(out))
+    frames = []
+    while (got := cap.read())[0]:
+        frames.append(got[1])
+    cap.release()
+    assert len(frames) == 30 and frames[0].shape == (240, 320, 3)
+    assert sorted(f.name for f in tmp_path.iterdir()) == [name]  # no temporary left
+
+
+def test_overlay_png_folder_holds_the_drawn_frames(small_recording, tmp_path):
+    import cv2
+
+    out = tmp_path / "frames"
+    p = run_cli("replay", small_recording, "--overlay", out, timeout=120)
+    assert p.returncode == 0, p.stderr
+    files = sorted(out.iterdir())
+    assert [f.name for f in files] == [f"{i:06d}.png" for i in range(30)]
+    rec = Recording(small_recording)
+    for f, (_, raw) in zip(files[:3], rec, strict=False):
+        drawn = cv2.imread(str(f))
+        assert drawn.shape == raw.shape
+        # The same frame, but with the panel and the mark drawn on it.
+        assert np.mean(drawn[:20, :60]) < np.mean(raw[:20, :60]) - 20
+        assert np.array_equal(drawn[200:, 250:], raw[200:, 250:])
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["frames"]
+
+
+def test_overlay_targets_that_cannot_be_written_are_one_line(small_recording, tmp_path):
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x.png").write_bytes(b"")
+    for target, what in [
+        (tmp_path / "missing" / "o.mp4", "does not exist"),
+        (tmp_path / "full", "must be new or empty"),
+    ]:
+        p = run_cli("replay", small_recording, "--overlay", target, timeout=120)
+        assert p.returncode == 2 and what in p.stderr, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["full"]
+
+
+@pytest.mark.parametrize("name", ["o.mp4", "frames"])
+def test_a_failure_midway_leaves_nothing_half_written(small_recording, tmp_path, monkeypatch, name):
+    from tracker.app import evaluate, overlay
+
+    real, calls = overlay.draw, []
+
+    def draw_then_fail(*args, **kw):
+        calls.append(1)
+        if len(calls) == 10:
+            raise RuntimeError("disk full, say")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(overlay, "draw", draw_then_fail)
+    with pytest.raises(RuntimeError, match="disk full"):
+        evaluate.replay_recording(str(small_recording), None, None, "robot", str(tmp_path / name))
+    assert len(calls) == 10 and list(tmp_path.iterdir()) == []
