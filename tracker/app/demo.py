@@ -4,7 +4,9 @@ Starts the UR controller simulator (`tracker sim-robot`, its own process), tells
 report its TCP with 5 mm / 1° of kinematic error, moves the arm about through the real
 ur-rtde control interface, and runs the daemon on ``config/sim-cell.toml``: a camera
 rendering the mark at the simulator's *true* TCP, the *reported* TCP as the prior.
-Poses go to Zenoh like any daemon's; the command prints where to subscribe.
+Poses go to Zenoh like any daemon's, and the live view is on (``[view]``: its listen
+address from the config, 127.0.0.1:8090 by default); the command prints where to
+subscribe and the page's address.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ def main(config: str | None, host: str, port: int, seconds: float | None) -> int
         camera=replace(cfg.camera, sim=replace(cfg.camera.sim, robot_host=host)),
         robot=replace(cfg.robot, host=host),
         zenoh=replace(cfg.zenoh, listen=(f"tcp/127.0.0.1:{port}",)),
+        # The demo is for looking at: the live view is on, wherever the config has it.
+        view=replace(cfg.view, enabled=True),
     )
     logs.configure(cfg.log_level)
     sim = subprocess.Popen([sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host])
@@ -93,7 +97,8 @@ def main(config: str | None, host: str, port: int, seconds: float | None) -> int
         daemon = Daemon(cfg)
         print(
             f"demo: the cell is up; watch it with\n  tracker subscribe --connect "
-            f"tcp/127.0.0.1:{port} --key 'tracker/{cfg.camera.name}/pose'",
+            f"tcp/127.0.0.1:{port} --key 'tracker/{cfg.camera.name}/pose'\n"
+            f"or open {daemon.view.url} in a browser",
             flush=True,
         )
         return run_until_signal(daemon, seconds)

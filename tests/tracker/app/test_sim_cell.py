@@ -118,19 +118,28 @@ def test_with_the_robot_link_cut_the_status_says_so_and_no_stale_prior_is_used(
 
 @pytest.mark.timeout(90, method="thread")
 def test_the_demo_command_runs_the_cell_and_poses_come_out_ok(tmp_path):
+    import json
     import subprocess
     import sys
+    import urllib.request
 
     from tracker.client import TrackerClient
 
     host, port = "127.0.0.250", free_port()
+    # The shipped config, but its live view (on in the demo) on any free port.
+    cfg = _config(tmp_path, host, port)
+    cfg.write_text(cfg.read_text() + '[view]\nlisten = "127.0.0.1:0"\n')
     proc = subprocess.Popen(
         [sys.executable, "-m", "tracker.app.cli", "demo", "--host", host, "--port", str(port),
-         "--seconds", "8"],
+         "--seconds", "8", "--config", str(cfg)],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     try:
         assert "the cell is up" in proc.stdout.readline()
+        proc.stdout.readline()  # the subscribe command
+        url = proc.stdout.readline().split()[2]  # "or open URL in a browser"
+        with urllib.request.urlopen(url + "state.json", timeout=5) as r:
+            assert json.loads(r.read())["camera"] == "cell"
         with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
             msgs = []
             for m in c.messages("tracker/cell/pose", timeout=10.0):
