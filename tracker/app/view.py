@@ -24,6 +24,7 @@ import json
 import logging
 import math
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -60,8 +61,11 @@ class _Server(ThreadingHTTPServer):
     view: LiveView
 
     def handle_error(self, request, client_address) -> None:
-        # A client that went away mid-request is routine: a debug line, not a traceback.
-        event(log, "debug", "view client error", client=str(client_address))
+        # A client that went away mid-request is routine: a debug line, not a traceback
+        # on stderr; anything else is a bug worth an error line.
+        e = sys.exc_info()[1]
+        level = "debug" if isinstance(e, OSError) else "error"
+        event(log, level, "view request failed", client=str(client_address), error=repr(e))
 
 
 class _Handler(BaseHTTPRequestHandler):
