@@ -199,7 +199,7 @@ def test_a_stuck_client_stalls_neither_the_poses_nor_other_watchers(running, jso
     during = [t for t in running.seen if t0 <= t <= t1]
     gaps = np.diff(during) / 1e9
     assert len(during) > 0.5 * 60 * (t1 - t0) / 1e9, len(during)
-    assert gaps.max() < 0.5, gaps.max()
+    assert gaps.max() < SEND_TIMEOUT_S / 2, gaps.max()  # a send blocking the path: ≥ 2 s
 
 
 def test_the_view_is_not_there_unless_enabled(tmp_path, small_recording):
