@@ -9,14 +9,15 @@ import numpy as np
 
 from drivers.opencv_camera import OpenCVCamera
 from drivers.protocols import EndOfStream
-from tracker.detect import TriangleDetector
+from tracker.detect import DetectorConfig, TriangleDetector
+from tracker.detect.config import COMPRESSED_CHROMA_WEIGHT, RAW_CHROMA_WEIGHT
 from tracker.sim import scenes
 
 FRAMES = 40
 
 
-def _vertices(images, camera):
-    det = TriangleDetector(camera=camera)
+def _vertices(images, camera, weight):
+    det = TriangleDetector(DetectorConfig(edge_chroma_weight=weight), camera=camera)
     return [None if (d := det.detect(img)) is None else d.vertices for img in images]
 
 
@@ -48,7 +49,10 @@ def test_an_mjpg_video_file_is_detected_like_the_lossless_frames(tmp_path):
     decoded = [got[i] for i in range(FRAMES)]
     assert max(np.abs(a.astype(int) - b).max() for a, b in zip(decoded, images, strict=True)) > 5
 
-    lossless, mjpg = _vertices(images, cam), _vertices(decoded, cam)
+    # What the daemon runs on each: the raw and the compressed stream's chroma weight
+    # (tracker.app.config.compressed_stream).
+    lossless = _vertices(images, cam, RAW_CHROMA_WEIGHT)
+    mjpg = _vertices(decoded, cam, COMPRESSED_CHROMA_WEIGHT)
     assert all(v is not None for v in lossless)
     assert sum(v is not None for v in mjpg) >= 0.98 * FRAMES
     err = np.concatenate(

@@ -29,6 +29,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 import numpy as np
 
 from tracker.detect import DetectorConfig
+from tracker.detect.config import COMPRESSED_CHROMA_WEIGHT, RAW_CHROMA_WEIGHT
 from tracker.errors import InputError
 from tracker.marks import (
     MARK_BGR,
@@ -216,6 +217,23 @@ class OpenCVConfig:
     )
 
 
+#: FOURCCs of uncompressed frames (V4L2's and OpenCV's names).
+_RAW_FOURCCS = {"YUYV", "YUY2", "UYVY", "GREY", "Y800", "Y8", "Y16", "NV12", "NV21", "RGB3",
+                "BGR3", "BA81", "GBRG", "GRBG", "RGGB"}  # fmt: skip
+
+
+def compressed_stream(camera: CameraConfig) -> bool:
+    """Whether the camera's frames went through JPEG or a video codec: an OpenCV source
+    unless it asks for a raw pixel format from a device (a file, a URL, an MJPG or unknown
+    format are taken as compressed: the cheaper mistake); replay (PNG), sim and DepthAI
+    (raw sensor frames) are not."""
+    if camera.driver != CameraDriver.OPENCV or camera.opencv is None:
+        return False
+    o = camera.opencv
+    device = isinstance(o.device, int) or str(o.device).startswith("/dev/")
+    return not (device and o.fourcc.upper() in _RAW_FOURCCS)
+
+
 @dataclass(frozen=True, kw_only=True)
 class DepthAIConfig:
     socket: str = field(default="CAM_A", metadata=_meta("the sensor's board socket"))
@@ -297,9 +315,12 @@ class DetectorTuning:
     min_contrast_ratio: float = _tuning(
         "min_contrast_ratio", "weakest edge contrast, of the strongest", 0, 1
     )
-    edge_chroma_weight: float = _tuning(
-        "edge_chroma_weight", "chroma against luma in the edge projection (JPEG: low)", 0, 1
-    )
+    #: None: chosen by the camera (compressed_stream): low for JPEG/MJPG, 1 for raw frames.
+    edge_chroma_weight: float | None = field(
+        default=None,
+        metadata=_meta("chroma against luma in the edge projection (default: by the camera)",
+                       lo=0, hi=1),
+    )  # fmt: skip
     edge_gain_invariance: float = _tuning(
         "edge_gain_invariance", "edge projection blind to the light's level (raw frames: 1)", 0, 1
     )
@@ -328,9 +349,14 @@ class MarkerConfig:
         default=DetectorTuning(), metadata=_meta("the detector's limits and weights")
     )
 
-    def detector_config(self) -> DetectorConfig:
-        """The DetectorConfig for this mark."""
+    def detector_config(self, compressed: bool = False) -> DetectorConfig:
+        """The DetectorConfig for this mark, on a camera whose frames are JPEG-compressed
+        or not (the edge projection's chroma weight, unless the config sets it)."""
         tuning = {f.name: getattr(self.detector, f.name) for f in fields(DetectorTuning)}
+        if tuning["edge_chroma_weight"] is None:
+            tuning["edge_chroma_weight"] = (
+                COMPRESSED_CHROMA_WEIGHT if compressed else RAW_CHROMA_WEIGHT
+            )
         return DetectorConfig(
             **tuning,
             color_bgr=self.color_bgr,

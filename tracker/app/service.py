@@ -34,6 +34,7 @@ from tracker.app.config import (
     PriorSource,
     RobotDriver,
     Unreachable,
+    compressed_stream,
 )
 from tracker.app.logs import event
 from tracker.app.slot import LatestSlot
@@ -251,7 +252,7 @@ class Daemon:
         self.pipeline = Pipeline(
             self.model,
             np.array(m.points),
-            m.detector_config(),
+            m.detector_config(compressed_stream(cfg.camera)),
             T_base_cam=setup.T_base_cam,
             T_tcp_tool=setup.T_tcp_tool,
         )

@@ -25,7 +25,8 @@ import numpy as np
 
 from drivers.opencv_camera import OpenCVCamera
 from drivers.protocols import EndOfStream
-from tracker.detect import TriangleDetector
+from tracker.detect import DetectorConfig, TriangleDetector
+from tracker.detect.config import COMPRESSED_CHROMA_WEIGHT, RAW_CHROMA_WEIGHT
 from tracker.pipeline import Pipeline
 from tracker.sim import render as rd
 from tracker.sim import scenes
@@ -43,6 +44,7 @@ class Condition:
     background: str = "photo"  # photo | clutter
     motion_blur: float = 0.0  # exposure / frame interval
     effects: dict = field(default_factory=dict)
+    chroma_weight: float | None = None  # None: the daemon's choice for these frames
 
 
 CONDITIONS = (
@@ -53,6 +55,17 @@ CONDITIONS = (
     Condition("JPEG 95 + σ 3", effects={"noise_sigma": 3.0, "jpeg_quality": 95}),
     Condition("JPEG 80 + σ 3", effects={"noise_sigma": 3.0, "jpeg_quality": 80}),
     Condition("JPEG 70 + σ 3", effects={"noise_sigma": 3.0, "jpeg_quality": 70}),
+    Condition(
+        "JPEG 80 + σ 3, raw frames' weight",
+        effects={"noise_sigma": 3.0, "jpeg_quality": 80},
+        chroma_weight=RAW_CHROMA_WEIGHT,
+    ),
+    Condition(
+        "test preset, compressed weight",
+        "clutter",
+        effects={"noise_sigma": 2.0},
+        chroma_weight=COMPRESSED_CHROMA_WEIGHT,
+    ),
     Condition("defocus 1.5 px + σ 3", effects={"noise_sigma": 3.0, "defocus_sigma": 1.5}),
     Condition("motion blur 0.5 + σ 3", motion_blur=0.5, effects={"noise_sigma": 3.0}),
     Condition(
@@ -151,8 +164,19 @@ class Sequence:
         ]
 
 
+def detector_for(c: Condition) -> DetectorConfig:
+    """What the daemon runs on such frames: the compressed stream's chroma weight for
+    JPEG (an MJPG camera), the raw one otherwise (unless the condition fixes it)."""
+    if c.chroma_weight is not None:
+        return DetectorConfig(edge_chroma_weight=c.chroma_weight)
+    jpeg = bool(c.effects.get("jpeg_quality"))
+    return DetectorConfig(
+        edge_chroma_weight=COMPRESSED_CHROMA_WEIGHT if jpeg else RAW_CHROMA_WEIGHT
+    )
+
+
 def run_ours(seq: Sequence, c: Condition) -> Row:
-    det = TriangleDetector(camera=seq.camera)
+    det = TriangleDetector(detector_for(c), camera=seq.camera)
     row = Row(c.name, seq.n)
     for img, truth in zip(seq.frames(c), seq.truth(c), strict=True):
         d = det.detect(img)
@@ -213,8 +237,8 @@ VIDEOS = (
 )
 
 
-def _detect_all(images, camera) -> list[np.ndarray | None]:
-    det = TriangleDetector(camera=camera)
+def _detect_all(images, camera, weight: float = RAW_CHROMA_WEIGHT) -> list[np.ndarray | None]:
+    det = TriangleDetector(DetectorConfig(edge_chroma_weight=weight), camera=camera)
     return [None if (d := det.detect(img)) is None else d.vertices for img in images]
 
 
@@ -270,7 +294,7 @@ def video_table(frames: int = 240) -> str:
     for name, fourcc, suffix, api, quality in VIDEOS:
         got, size = _through_opencv(images, opt.fps, fourcc, suffix, api, quality)
         order = sorted(got)
-        found = _detect_all([got[i] for i in order], cam)
+        found = _detect_all([got[i] for i in order], cam, COMPRESSED_CHROMA_WEIGHT)
         err = [
             np.linalg.norm(v - lossless[i], axis=1)
             for i, v in zip(order, found, strict=True)
@@ -288,7 +312,9 @@ def pose_table(seq: Sequence, c: Condition) -> str:
     prior (the right P3P branch, as a good robot prior gives), ArUco by
     cv2.solvePnP(IPPE_SQUARE) on its four subpixel corners."""
     truth = [interpolate(seq.T[i], seq.T[i + 1], c.motion_blur / 2) for i in range(seq.n)]
-    pl = Pipeline(seq.camera, rd.TOOL_TRIANGLE, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4))
+    pl = Pipeline(
+        seq.camera, rd.TOOL_TRIANGLE, detector_for(c), T_base_cam=np.eye(4), T_tcp_tool=np.eye(4)
+    )
     ours = []
     for i, (img, T) in enumerate(zip(seq.frames(c), truth, strict=True)):
         res = pl.process(img, i * 16_666_667, i, T)

@@ -17,6 +17,12 @@ _DEFAULT_FRONT = tuple(float(v) for v in TOOL_FRONT)
 
 #: window_px's range: the edge pass precomputes its scan offsets for these widths.
 WINDOW_PX_RANGE = (1, 8)
+#: edge_chroma_weight for raw frames (YUYV, Bayer, a PNG recording): chroma is as sharp as
+#: luma and carries most of the mark's contrast ...
+RAW_CHROMA_WEIGHT = 1.0
+#: ... and for JPEG-compressed ones (MJPG webcams, video files), whose chroma is half
+#: resolution and coarsely quantised (tracker bench robust measures both).
+COMPRESSED_CHROMA_WEIGHT = 0.12
 
 
 @dataclass(frozen=True)
@@ -100,11 +106,12 @@ class DetectorConfig:
     #: Another pass only when a vertex moved by this much, px: the crossings do not
     #: depend on where the window sits as long as it holds the edge.
     rescan_px: float = 1.0
-    #: Colour mode: weight of chroma against luma in the edge projection, 0–1. JPEG and
-    #: MJPG keep chroma at half resolution and quantise it coarsely, so their chroma
-    #: edges are smeared and blocky: 0.12 suits them and costs raw frames ≈ 10 % of
-    #: accuracy; 1 weighs both alike (the best for raw frames), 0 is luma only.
-    edge_chroma_weight: float = 0.12
+    #: Colour mode: weight of chroma against luma in the edge projection, 0–1. 1 weighs
+    #: both alike, the best for raw frames; JPEG and MJPG keep chroma at half resolution
+    #: and quantise it coarsely, so their chroma edges are smeared and blocky:
+    #: COMPRESSED_CHROMA_WEIGHT suits them (at 1 their vertex error doubles; at 0.12 raw
+    #: frames lose 10–50 %). 0 is luma only.
+    edge_chroma_weight: float = RAW_CHROMA_WEIGHT
     #: Colour mode: how much of the edge projection is made blind to the light's level,
     #: 0–1. At 1 a change of light along an edge cannot move its crossings, but the
     #: projection is then mostly chroma (JPEG's weak part); at 0 the level's change along

@@ -672,3 +672,28 @@ def test_bad_view_keys_are_named(tmp_path, rec, case):
     cfg = write(tmp_path, rec, {"view": body})
     msg = error(cfg)
     assert msg.startswith(f"{cfg}: {key}: ") and what in msg, msg
+
+
+NO_EXTRINSICS = {"extrinsics": 'source = "none"'}
+
+
+def test_the_chroma_weight_follows_the_camera_s_compression(tmp_path, rec):
+    from tracker.app.config import compressed_stream
+    from tracker.detect.config import COMPRESSED_CHROMA_WEIGHT, RAW_CHROMA_WEIGHT
+
+    def weight(sections, extra=""):
+        c = load(write(tmp_path, rec, sections, extra))
+        return c.marker.detector_config(compressed_stream(c.camera)).edge_chroma_weight
+
+    assert weight({}) == RAW_CHROMA_WEIGHT  # a replayed recording: PNG frames
+    (tmp_path / "clip.avi").write_bytes(b"")
+    for opencv, w in (
+        ('device = "clip.avi"', COMPRESSED_CHROMA_WEIGHT),  # a video file
+        ('device = 0\nfourcc = "MJPG"', COMPRESSED_CHROMA_WEIGHT),
+        ("device = 0", COMPRESSED_CHROMA_WEIGHT),  # unknown format: the cheaper mistake
+        ('device = 0\nfourcc = "YUYV"', RAW_CHROMA_WEIGHT),
+    ):
+        assert weight({**OPENCV, **NO_EXTRINSICS, "camera.opencv": opencv}) == w, opencv
+    extra = "[marker.detector]\nedge_chroma_weight = 0.5\n"
+    sections = {**OPENCV, **NO_EXTRINSICS, "camera.opencv": "device = 0"}
+    assert weight(sections, extra) == 0.5  # the config's own

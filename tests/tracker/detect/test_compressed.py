@@ -4,7 +4,8 @@ MJPG webcams), noisy, over a photo-like background — against the exact project
 import numpy as np
 import pytest
 
-from tracker.detect import TriangleDetector
+from tracker.detect import DetectorConfig, TriangleDetector
+from tracker.detect.config import COMPRESSED_CHROMA_WEIGHT, RAW_CHROMA_WEIGHT
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
 from tracker.sim.scenes import demo_camera
@@ -22,9 +23,9 @@ def sequence():
     return geometry, truth
 
 
-def _run(sequence, **effects):
+def _run(sequence, weight=COMPRESSED_CHROMA_WEIGHT, **effects):
     geometry, truth = sequence
-    det = TriangleDetector(camera=CAM)
+    det = TriangleDetector(DetectorConfig(edge_chroma_weight=weight), camera=CAM)
     errors, lost = [], 0
     for i, (g, t) in enumerate(zip(geometry, truth, strict=True)):
         d = det.detect(rd.degrade(g, rd.Effects(seed=i, **effects)))
@@ -44,10 +45,14 @@ def test_jpeg_frames_are_found_and_accurate(sequence, quality, rms):
     assert got <= rms and worst < 0.5
 
 
-def test_jpeg_is_the_harder_case_and_raw_frames_stay_exact(sequence):
-    _, raw, _ = _run(sequence, noise_sigma=2.0)
-    _, jpeg, _ = _run(sequence, noise_sigma=2.0, jpeg_quality=80)
-    assert raw <= 0.04 < jpeg  # and would notice a renderer that stopped compressing
+def test_each_stream_has_its_chroma_weight(sequence):
+    # Raw frames: chroma is sharp and carries most of the contrast; JPEG: it is not.
+    _, raw_raw, _ = _run(sequence, RAW_CHROMA_WEIGHT, noise_sigma=2.0)
+    _, raw_jpeg_weight, _ = _run(sequence, COMPRESSED_CHROMA_WEIGHT, noise_sigma=2.0)
+    _, jpeg_raw_weight, _ = _run(sequence, RAW_CHROMA_WEIGHT, noise_sigma=2.0, jpeg_quality=80)
+    _, jpeg_jpeg, _ = _run(sequence, COMPRESSED_CHROMA_WEIGHT, noise_sigma=2.0, jpeg_quality=80)
+    assert raw_raw <= 0.04 and raw_raw < raw_jpeg_weight
+    assert jpeg_jpeg < 0.7 * jpeg_raw_weight
 
 
 def test_a_lost_frame_says_why():
