@@ -3,11 +3,14 @@ line fits, and the check that the three corners are really there.
 
 Each edge is read along the scan lines — image columns or rows, whichever is nearer the
 edge's normal, so near-vertical edges are as exact as horizontal ones — that cross it
-away from the vertices, in a window of ±window_px around its current line. Along each
-scan line the score crosses the level halfway between plate and mark, both measured
-beside that edge (so gradients in the light do not bias it); the linear interpolation
-of that crossing is the edge point. Total least squares with one round of outlier
-rejection fits each edge's points.
+away from the vertices, in a window of ±window_px around its current line. The score is
+the pixel's projection on the mark − plate colour difference of this triangle, weighted
+for the stream (:meth:`MarkScore.edge_direction`: chroma counts less in JPEG). Along each
+scan line it crosses the level halfway between plate and mark, both measured beside
+that edge (so gradients in the light across the image do not bias it) and, where the
+light changes along the edge, following that change; the linear interpolation of that
+crossing is the edge point. Total least squares with one round of outlier rejection fits
+each edge's points; the fits give the vertices' covariance.
 
 The per-edge set-up is plain float arithmetic (three edges do not pay for NumPy's call
 overhead); NumPy does the pixel reads and the crossings, all edges at once. Pixels and

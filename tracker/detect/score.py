@@ -7,10 +7,11 @@ illumination gain scales the score without shifting it. Grey mode scores the int
 negated for a mark darker than its plate, so the mark always scores above the plate.
 
 The subpixel edge pass locates edges with a second projection, measured per triangle:
-along the mark − plate colour difference, weighted as JPEG stores colour — luma at full
-resolution and fine quantisation, chroma at half resolution (4:2:0) and coarse. An MJPG
-camera's chroma edges are smeared and blocky; its luma edges are nearly as good as a raw
-frame's. ``edge_chroma_weight`` sets how much chroma is trusted against luma.
+along the mark − plate colour difference in luma and chroma, chroma weighed by
+``edge_chroma_weight``. JPEG (an MJPG camera, a video file) keeps chroma at half
+resolution (4:2:0) and quantises it coarsely, so its chroma edges are smeared and blocky
+while its luma edges are nearly as good as a raw frame's: the weight is low for such
+streams, 1 for raw ones.
 """
 
 from __future__ import annotations
@@ -62,18 +63,22 @@ class MarkScore:
         """The edge pass's projection (1, 3) float32 for the mark's and the plate's mean
         colours (3,) BGR levels beside the edges, unit length (scores stay in BGR levels).
 
-        It is the best linear contrast between them, in the luma/chroma metric, among
-        the projections that score their mean colour (mark + plate) / 2 zero: then a
-        change of light along an edge (a gain g(x) on both) scales the score around the
-        half-coverage level without moving its crossing. Luma alone would move it: the
-        mark's luma contrast is small against its level."""
+        It is their best linear contrast in the luma/chroma metric (chroma weighed by
+        edge_chroma_weight). With edge_gain_invariance = 1 it is the best among the
+        projections that score their mean colour (mark + plate) / 2 zero: then a change
+        of light along an edge (a gain g(x) on both) scales the score around the
+        half-coverage level without moving its crossing — luma alone would move it, the
+        mark's luma contrast being small against its level — at the price of leaning on
+        chroma; at 0 (the default) the edge pass measures that change instead."""
         W = self._edge_metric_rows
         delta = [m - p for m, p in zip(mark.tolist(), plate.tolist(), strict=True)]
         mid = [m + p for m, p in zip(mark.tolist(), plate.tolist(), strict=True)]
         W_delta = [sum(w * d for w, d in zip(row, delta, strict=True)) for row in W]
         W_mid = [sum(w * m for w, m in zip(row, mid, strict=True)) for row in W]
         mid_mid = sum(a * b for a, b in zip(mid, W_mid, strict=True))
-        lam = self._invariance * sum(a * b for a, b in zip(mid, W_delta, strict=True)) / mid_mid
+        lam = 0.0
+        if mid_mid > 0:  # not both black
+            lam = self._invariance * sum(a * b for a, b in zip(mid, W_delta, strict=True)) / mid_mid
         d = [wd - lam * wm for wd, wm in zip(W_delta, W_mid, strict=True)]
         n = math.sqrt(sum(x * x for x in d))
         if not n > 0:
