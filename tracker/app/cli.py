@@ -24,6 +24,10 @@ def _bench(args: argparse.Namespace) -> int:
         if args.what == "detect":
             print(bench_detect.main(n=args.n or 200) + "\n")
         print(bench_robust.main(n=args.n or 120))
+    elif args.what == "soak":
+        from tracker.bench import soak as bench_soak
+
+        print(bench_soak.main(fps=args.fps, seconds=args.seconds, interval=args.interval))
     elif args.what == "pipeline":
         from tracker.bench import pipeline as bench_pipeline
 
@@ -141,11 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print a table")
     bench.add_argument(
         "what",
-        choices=["p3p", "detect", "robust", "pipeline"],
+        choices=["p3p", "detect", "robust", "pipeline", "soak"],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
     bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
-    bench.add_argument("--seconds", type=float, default=3.0, help="pipeline: duration")
+    bench.add_argument("--seconds", type=float, default=3.0, help="pipeline, soak: duration")
+    bench.add_argument("--interval", type=float, default=30.0, help="soak: s between samples")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
     bench.set_defaults(func=_bench)
