@@ -180,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("--check-images", action="store_true", help="decode every PNG")
     inspect.set_defaults(func=_inspect)
 
+    from tracker.app import calibrate
+
+    calibrate.add_parser(sub)
+
     run = sub.add_parser("run", help="the daemon: camera → pose → Zenoh")
     run.add_argument("--config", required=True, help="TOML config (see config/default.toml)")
     run.set_defaults(func=_run)
