@@ -122,6 +122,7 @@ def main(fps: float = 200.0, seconds: float = 600.0, interval: float = 30.0) -> 
                 )
                 counter = _Counter(port, "soak")
                 counter.start()
+                progress.note = f"{fps:.0f} fps"
                 t0 = time.monotonic()
                 samples = []  # (t s, rss kB, received)
                 next_t = t0
