@@ -25,6 +25,19 @@ from tracker._types import F64
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
+#: The longest image side handled (px). The per-pixel tables of a model (``ideal_pixel_map``:
+#: 16 bytes a pixel) of a larger image do not fit in memory: 10⁹ × 480 px would be 7 TiB.
+MAX_IMAGE_PX = 16384
+
+
+def image_size_problem(width: int, height: int) -> str | None:
+    """Why ``width`` × ``height`` (px) is not an image size this tracker handles, or None."""
+    for key, v in (("image_width", width), ("image_height", height)):
+        if not 1 <= v <= MAX_IMAGE_PX:
+            return f"{key}: {v} px, expected 1–{MAX_IMAGE_PX}"
+    return None
+
+
 @dataclass(frozen=True, eq=False)  # arrays inside: identity, not element-wise, equality
 class CameraModel:
     """Intrinsics of one camera.

@@ -52,13 +52,44 @@ def points_problem(value: object) -> str | None:
         return f"expected 3 points [x, y, z] in metres, got shape {rows.shape}"
     if not all(_is_number(x) for x in rows.ravel()):
         return "expected numbers only"
-    P = rows.astype(np.float64)
+    try:
+        P = rows.astype(np.float64)
+    except OverflowError:  # an integer beyond any float
+        return "a number too large"
     if not np.all(np.isfinite(P)):
         return "contains NaN or infinity"
     if np.abs(P).max() > MAX_POINT_M:
         return f"a coordinate beyond ±{MAX_POINT_M:g} m (the points are in metres)"
-    if np.linalg.norm(np.cross(P[1] - P[0], P[2] - P[0])) < 1e-8:
-        return "the three points are collinear"
+    return shape_problem(P)
+
+
+#: The shortest side of a mark (m): smaller cannot be printed and found.
+MIN_SIDE_M = 0.003
+#: The smallest angle of the triangle (degrees): a thinner one is nearly collinear, and
+#: its vertices (the intersections of nearly parallel edges) are ill-determined.
+MIN_ANGLE_DEG = 10.0
+
+
+def shape_problem(P: np.ndarray) -> str | None:
+    """Why the triangle P (3, 3), in metres, is too small or too thin to track, or None."""
+    sides = [float(np.linalg.norm(P[(i + 2) % 3] - P[(i + 1) % 3])) for i in range(3)]
+    if min(sides) < MIN_SIDE_M:
+        i = int(np.argmin(sides))
+        return (
+            f"side P{(i + 1) % 3}–P{(i + 2) % 3} is {sides[i] * 1e3:.2g} mm "
+            f"(at least {MIN_SIDE_M * 1e3:g} mm)"
+        )
+    angles = []
+    for i in range(3):
+        u, v = P[(i + 1) % 3] - P[i], P[(i + 2) % 3] - P[i]
+        c = float(u @ v) / (np.linalg.norm(u) * np.linalg.norm(v))
+        angles.append(float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))))
+    if min(angles) < MIN_ANGLE_DEG:
+        i = int(np.argmin(angles))
+        return (
+            f"the three points are (nearly) collinear: the angle at P{i} is "
+            f"{angles[i]:.2g}° (at least {MIN_ANGLE_DEG:g}°)"
+        )
     return None
 
 

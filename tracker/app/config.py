@@ -15,8 +15,10 @@ config means the same files from any working directory.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import os
+import re
 import tomllib
 import types
 from collections.abc import Callable
@@ -121,8 +123,16 @@ def _meta(
     return {"doc": doc, "lo": lo, "hi": hi, "unit": unit, "check": check, "problem": problem}
 
 
+def _short(v: Any, limit: int = 60) -> str:
+    """``repr(v)``, cut to ``limit`` characters: a 400-digit number stays one short line."""
+    r = repr(v)
+    return r if len(r) <= limit else f"{r[: limit - 12]}… ({len(r)} chars)"
+
+
 def _is_file(p: Path) -> str | None:
-    return None if p.is_file() else f"{p}: file not found"
+    if p.is_file():
+        return None
+    return f"{p}: not a file" if p.exists() else f"{p}: file not found"
 
 
 def _host_problem(v: str) -> str | None:
@@ -167,9 +177,98 @@ def _fourcc_problem(v: str) -> str | None:
     return None if len(v) in (0, 4) else f"4 characters or empty, got {v!r}"
 
 
-def _endpoints_problem(v: tuple[str, ...]) -> str | None:
-    bad = [e for e in v if "/" not in e]
-    return f'expected endpoints like "{DEFAULT_ENDPOINT}", got {bad[0]!r}' if bad else None
+#: The Zenoh link protocols this build opens from a config alone (tls and quic need
+#: certificates, which the config has no keys for).
+ZENOH_PROTOCOLS = ("tcp", "udp", "ws", "unixsock-stream")
+_LABEL = re.compile(r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+
+
+def _address_host_problem(host: str) -> str | None:
+    """Why ``host`` (of an endpoint) is not an IP address or a host name, or None."""
+    if host.startswith("[") and host.endswith("]"):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            return f"{host}: not an IPv6 address"
+        return None
+    if not host:
+        return "no host before the port"
+    if all(c.isdigit() or c == "." for c in host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return f"{host}: not an IPv4 address"
+        return None
+    if len(host) > 253 or not all(_LABEL.fullmatch(p) for p in host.split(".")):
+        return f"{host!r}: not a host name"
+    return None
+
+
+def endpoint_problem(e: str, *, listen: bool) -> str | None:
+    """Why ``e`` is not a Zenoh endpoint ``proto/host:port[?metadata][#config]`` this build
+    can use, or None; checked here so that Zenoh's own messages never reach the user.
+    ``listen``: port 0 (any free port) is allowed."""
+    proto, slash, rest = e.partition("/")
+    if not slash or not proto:
+        return f'expected endpoints like "{DEFAULT_ENDPOINT}", got {_short(e)}'
+    if any(c.isspace() for c in e):
+        return f"{_short(e)}: no spaces in an endpoint"
+    if proto not in ZENOH_PROTOCOLS:
+        return f"{_short(e)}: protocol {proto!r} unsupported (one of {', '.join(ZENOH_PROTOCOLS)})"
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if proto == "unixsock-stream":
+        return None if address else f"{_short(e)}: no socket path"
+    host, colon, port = address.rpartition(":")
+    if not colon or not (port.isascii() and port.isdigit()):
+        return f"{_short(e)}: expected host:port after {proto}/"
+    if (p := _address_host_problem(host)) is not None:
+        return f"{_short(e)}: {p}"
+    lo = 0 if listen else 1
+    if not lo <= int(port) <= 65535:
+        return f"{_short(e)}: port {int(port)} not in {lo}–65535"
+    return None
+
+
+def _endpoints(listen: bool) -> Problem:
+    def problem(v: tuple[str, ...]) -> str | None:
+        for e in v:
+            if (p := endpoint_problem(e, listen=listen)) is not None:
+                return p
+        twice = sorted({e for e in v if v.count(e) > 1})
+        return f"{twice[0]} given twice" if twice else None
+
+    return problem
+
+
+#: Zenoh's words for an endpoint it could not open, and what they mean here.
+_ZENOH_REASONS = {
+    "Address already in use": "in use (another daemon or program listens there)",
+    "Cannot assign requested address": "not an address of this machine",
+    "Name or service not known": "unknown host",
+    "Connection refused": "nothing listens there",
+    "Permission denied": "permission denied (a port below 1024?)",
+    "Unable to connect to any of": "no router answers there",
+}
+
+
+def zenoh_open_problem(z: ZenohConfig, message: str) -> tuple[str, str]:
+    """The key and a one-line reason for a Zenoh session that did not open, from Zenoh's
+    message ``message`` (which carries the Rust source paths of its build: dropped)."""
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", message)
+    text = " ".join(text.split()).strip(" .")
+    why = next((mine for theirs, mine in _ZENOH_REASONS.items() if theirs in text), None)
+    if why is None:
+        why = re.sub(r"\s*\(os error \d+\)", "", text) or "no reason given"
+    for key, endpoints, verb in (
+        ("zenoh.listen", z.listen, "cannot listen on"),
+        ("zenoh.connect", z.connect, "cannot connect to"),
+    ):
+        for e in endpoints:
+            if e in text or e.partition("/")[2] in text:
+                return key, f"{verb} {e}: {why}"
+    if z.connect and "connect" in text:
+        return "zenoh.connect", f"no router answers at {', '.join(z.connect)}: {why}"
+    return ("zenoh.listen" if z.listen else "zenoh.mode"), f"cannot open the session: {why}"
 
 
 def _key_expr_problem(v: str) -> str | None:
@@ -185,15 +284,40 @@ def _listen_problem(v: str) -> str | None:
     return None if int(port) <= 65535 else bad
 
 
+#: A camera or a mark farther than this from its frame's origin is not in metres.
+MAX_TRANSLATION_M = 100.0
+
+
 def _rigid_problem(v: Any) -> str | None:
-    p = rigid_problem(v)
-    return None if p is None else f"not a rigid transform: {p}"
+    try:
+        p = rigid_problem(v)
+    except OverflowError:  # an integer too large for a float
+        return "not a rigid transform: a number too large"
+    if p is not None:
+        return f"not a rigid transform: {p}"
+    t = float(np.abs(np.asarray(v, dtype=np.float64)[:3, 3]).max())  # no overflow at 1e300
+    if t > MAX_TRANSLATION_M:
+        limit = f"beyond {MAX_TRANSLATION_M:g} m (the matrices are in metres)"
+        return f"a translation of {t:.3g} m: {limit}"
+    return None
+
+
+#: The slowest replay: at 0.01 a 4 s recording takes 7 minutes; slower is a typo (or 0).
+MIN_SPEED = 0.01
+
+
+def _speed_problem(v: float) -> str | None:
+    ok = v == 0 or v >= MIN_SPEED
+    return None if ok else f"0 (as fast as read) or {MIN_SPEED:g}–1000, got {v!r}"
 
 
 @dataclass(frozen=True, kw_only=True)
 class ReplayConfig:
     path: Path = field(metadata=_meta("the recording's folder"))
-    speed: float = field(default=1.0, metadata=_meta("1 = recorded pace, 0 = fast", lo=0, hi=1000))
+    speed: float = field(
+        default=1.0,
+        metadata=_meta("1 = recorded pace, 0 = fast", lo=0, hi=1000, check=_speed_problem),
+    )
     loop: bool = field(default=True, metadata=_meta("start again after the last frame"))
     # Decoding a 640×480 PNG takes several ms: too slow to do per frame at 200 fps.
     preload_mb: int = field(
@@ -399,10 +523,10 @@ class ZenohConfig:
     mode: ZenohMode = field(default=ZenohMode.PEER, metadata=_meta("peer, client or router"))
     listen: tuple[str, ...] = field(
         default=(DEFAULT_ENDPOINT,),
-        metadata=_meta("endpoints to listen on", check=_endpoints_problem),
+        metadata=_meta("endpoints to listen on", check=_endpoints(listen=True)),
     )
     connect: tuple[str, ...] = field(
-        default=(), metadata=_meta("endpoints to connect to", check=_endpoints_problem)
+        default=(), metadata=_meta("endpoints to connect to", check=_endpoints(listen=False))
     )
     multicast_scouting: bool = field(default=False, metadata=_meta("find peers by multicast"))
     key_prefix: str = field(
@@ -526,7 +650,10 @@ class _Reader:
         known = {f.name: f for f in fields(cls)}
         for key in table:
             if key not in known:
-                path = f"{where}.{key}" if where else key
+                # A quoted TOML key can hold anything, a newline too: quote it back.
+                bare = re.fullmatch(r"[A-Za-z0-9_-]{1,64}", key)
+                shown = key if bare else _short(key)
+                path = f"{where}.{shown}" if where else shown
                 new = _RENAMED.get(path)
                 what = "unknown section" if not where else "unknown key"
                 raise self.err(path, what + (f" (now {new})" if new else ""))
@@ -548,10 +675,12 @@ class _Reader:
         try:
             value = self.value(tp, raw, path)
         except _Expected as e:
-            raise self.err(path, f"expected {e.args[0]}, got {e.args[1]!r}") from None
+            raise self.err(path, f"expected {e.args[0]}, got {_short(e.args[1])}") from None
         lo, hi, unit = meta["lo"], meta["hi"], meta["unit"]
         if lo is not None and not lo <= value <= hi:
-            raise self.err(path, f"expected {lo}–{hi}{' ' + unit if unit else ''}, got {raw!r}")
+            raise self.err(
+                path, f"expected {lo}–{hi}{' ' + unit if unit else ''}, got {_short(raw)}"
+            )
         if meta["check"] is not None and (p := meta["check"](value)) is not None:
             raise self.err(path, p)
         return value
@@ -586,9 +715,13 @@ def _scalar(tp: Any, v: Any, base: Path) -> Any:
     if tp is float:
         if not isinstance(v, int | float) or isinstance(v, bool):
             raise _Expected(_name(tp), v)
-        if not math.isfinite(v):
+        try:
+            x = float(v)
+        except OverflowError:  # an integer beyond any float
+            raise _Expected("a finite number", v) from None
+        if not math.isfinite(x):
             raise _Expected("a finite number", v)
-        return float(v)
+        return x
     if tp is bool or tp is int:
         ok = isinstance(v, tp) and (tp is bool or not isinstance(v, bool))
     else:  # str, Path or a choice
@@ -676,17 +809,29 @@ def _check_extrinsics_and_prior(cfg: Config) -> None:
         raise _bad(cfg, "prior.key", f'given, but source is "{prior}" (set source = "zenoh")')
 
 
+#: A config is a page of text; anything this large is some other file (or /dev/zero).
+MAX_CONFIG_BYTES = 1 << 20
+
+
 def load(path: str | Path) -> Config:
     """Read and validate a config file."""
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        with path.open("rb") as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+        if len(data) > MAX_CONFIG_BYTES:
+            raise InputError(f"{path}: larger than {MAX_CONFIG_BYTES >> 20} MiB: not a config")
+        doc = tomllib.loads(data.decode("utf-8"))
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
         raise InputError(f"{path}: cannot read ({e.__class__.__name__})") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML ({e})") from None
+    except RecursionError:  # tomllib recurses into nested arrays and tables
+        raise InputError(f"{path}: not valid TOML (nested too deep)") from None
     f: ConfigFile = _Reader(str(path), path.resolve().parent).table(ConfigFile, doc, "")
     cam = f.camera
     replay = cam.driver == CameraDriver.REPLAY

@@ -34,10 +34,11 @@ from tracker.app.config import (
     PriorSource,
     RobotDriver,
     Unreachable,
+    zenoh_open_problem,
 )
 from tracker.app.logs import event
 from tracker.app.slot import LatestSlot
-from tracker.camera import CameraModel
+from tracker.camera import CameraModel, image_size_problem
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline, PoseResult
 from tracker.schema import Status, encode, listed, new_run_id, pose_message, status_header
@@ -70,12 +71,19 @@ def _replay_camera(cfg: Config) -> CameraSetup:
 
     c = cfg.camera
     rec = Recording(c.replay.path)
+    model = rec.camera
+    if c.calibration:  # the recording's own camera_info, unless the config names one
+        model = load_calibration(cfg)
+        if (model.width, model.height) != (rec.camera.width, rec.camera.height):
+            raise InputError(
+                f"{cfg.path}: camera.calibration: {model.width}×{model.height}, but the frames "
+                f"of {c.replay.path} are {rec.camera.width}×{rec.camera.height}"
+            )
     # Decoded frames are kept: preload only what fits in the budget (3 bytes a pixel
     # bounds grey and colour alike).
     size = len(rec) * rec.camera.width * rec.camera.height * 3
     preload = size <= c.replay.preload_mb * 2**20
     cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=preload)
-    model = camera_info.load(c.calibration) if c.calibration else rec.camera
     T_base_cam, T_tcp_tool = cfg.T_base_cam, cfg.T_tcp_tool
     if cfg.extrinsics_source == ExtrinsicsSource.RECORDING:
         T_base_cam, T_tcp_tool = rec.T_base_cam, rec.T_tcp_tool
@@ -87,14 +95,23 @@ def _replay_camera(cfg: Config) -> CameraSetup:
     return CameraSetup(cam, model, T_base_cam, T_tcp_tool)
 
 
+def load_calibration(cfg: Config) -> CameraModel:
+    """``camera.calibration``, read; what is wrong with it is an InputError naming the key."""
+    try:
+        model = camera_info.load(cfg.camera.calibration)
+    except InputError as e:
+        raise InputError(f"{cfg.path}: camera.calibration: {e}") from None
+    if (p := image_size_problem(model.width, model.height)) is not None:
+        raise InputError(f"{cfg.path}: camera.calibration: {cfg.camera.calibration}: {p}")
+    return model
+
+
 def _opencv_camera(cfg: Config) -> CameraSetup:
     from drivers.opencv_camera import OpenCVCamera
 
     o = cfg.camera.opencv
     cam = OpenCVCamera(o.device, o.width, o.height, o.fps, o.fourcc)
-    return CameraSetup(
-        cam, camera_info.load(cfg.camera.calibration), cfg.T_base_cam, cfg.T_tcp_tool
-    )
+    return CameraSetup(cam, load_calibration(cfg), cfg.T_base_cam, cfg.T_tcp_tool)
 
 
 def _sim_camera(cfg: Config) -> CameraSetup:
@@ -102,7 +119,7 @@ def _sim_camera(cfg: Config) -> CameraSetup:
     from tracker.sim.render import ToolMark
 
     o, m = cfg.camera.sim, cfg.marker
-    model = camera_info.load(cfg.camera.calibration)
+    model = load_calibration(cfg)
     mark = ToolMark(points=np.array(m.points), color=tuple(m.color_bgr))
     cam = SimCamera(
         o.robot_host, model, cfg.T_base_cam, cfg.T_tcp_tool,
@@ -194,6 +211,36 @@ def open_camera(cfg: Config, camera) -> None:
         raise InputError(f"{cfg.path}: {key}: {why}") from None
 
 
+#: How long the daemon waits at start for a live camera's first frame, to check its size (s).
+FIRST_FRAME_S = 2.0
+
+
+def check_first_frame(cfg: Config, model: CameraModel, camera) -> object | None:
+    """A live camera's first frame (``drivers.protocols.Frame``), checked against the
+    calibration: frames of another size can never be detected, so that is an InputError
+    naming ``camera.calibration`` (exit 2). None when no frame came within
+    :data:`FIRST_FRAME_S` (the capture loop takes over, and the first frame is checked
+    as it comes). A replay's size is its recording's (checked when built); the sim camera
+    renders at the calibration."""
+    from drivers.protocols import CameraError
+
+    if cfg.camera.driver in (CameraDriver.REPLAY, CameraDriver.SIM):
+        return None
+    try:
+        frame = camera.read_latest(FIRST_FRAME_S)
+    except CameraError:
+        return None
+    if frame is not None:
+        h, w = frame.image.shape[:2]
+        if (w, h) != (model.width, model.height):
+            key = CAMERA_SOURCE_KEYS.get(cfg.camera.driver, "camera.driver")
+            raise InputError(
+                f"{cfg.path}: camera.calibration: {model.width}×{model.height}, but {key} "
+                f"gives {w}×{h} frames"
+            )
+    return frame
+
+
 def build_sinks(cfg: Config, calibration: dict) -> list:
     """The pose sinks (``drivers.protocols.PoseSink``): Zenoh, always."""
     from drivers.zenoh_io import TrackerPublisher, session_config
@@ -206,9 +253,9 @@ def build_sinks(cfg: Config, calibration: dict) -> list:
             calibration=calibration,
             key_prefix=z.key_prefix,
         )
-    except Exception as e:  # zenoh.ZError: endpoint in use, unknown host, ...
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
-        raise InputError(f"{cfg.path}: zenoh: cannot open the session ({msg})") from None
+    except Exception as e:  # zenoh.ZError: endpoint in use, not an address here, ...
+        key, what = zenoh_open_problem(z, str(e) or e.__class__.__name__)
+        raise InputError(f"{cfg.path}: {key}: {what}") from None
     return [zenoh_sink]
 
 
@@ -348,7 +395,9 @@ class Daemon:
     def _open_camera(self) -> None:
         try:
             open_camera(self.cfg, self.camera)
+            first = check_first_frame(self.cfg, self.model, self.camera)
         except BaseException:
+            self.camera.close()
             if self.robot is not None:
                 self.robot.close()
             for s in self.sinks:
@@ -356,6 +405,8 @@ class Daemon:
             raise
         event(log, "info", "camera open", camera=self.cfg.camera.name,
               driver=str(self.cfg.camera.driver))  # fmt: skip
+        if first is not None:
+            self._slot.put(first)  # processed like any other
 
     def run(self) -> int:
         """Process frames until stopped or the camera's stream ends; returns 0. A camera

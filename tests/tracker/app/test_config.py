@@ -559,7 +559,9 @@ def good(tp, meta) -> st.SearchStrategy:
     if tp in (int, float):
         lo, hi = math.ceil(meta["lo"]), math.floor(meta["hi"])
         ints = st.integers(lo, hi)
-        return ints if tp is int else ints | st.floats(meta["lo"], meta["hi"], allow_nan=False)
+        nums = ints if tp is int else ints | st.floats(meta["lo"], meta["hi"], allow_nan=False)
+        check = meta["check"]  # e.g. camera.replay.speed: 0, or from 0.01
+        return nums if check is None else nums.filter(lambda v: check(v) is None)
     return st.sampled_from(list(tp))
 
 
