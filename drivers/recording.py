@@ -20,9 +20,11 @@ without its newline (the one a crash can cut). Everything else that is wrong is 
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import queue
+import struct
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -35,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tracker import camera_info
-from tracker.camera import CameraModel
+from tracker.camera import CameraModel, image_size_problem
 from tracker.errors import InputError
 from tracker.marks import bgr_problem, points_problem
 from tracker.transforms import rigid_problem
@@ -60,19 +62,62 @@ class Marker:
     color_bgr: tuple[int, int, int]
 
 
+#: Longest line of frames.jsonl (bytes): a frame's line with both matrices is ~1 KB.
+MAX_LINE_BYTES = 64 * 1024
+#: Largest recording.json (bytes): a camera_info and a few matrices.
+MAX_META_BYTES = 1 << 20
+#: Longest frame image path (characters).
+MAX_PATH_CHARS = 1024
+#: seq and t_ns are 64-bit integers (t_ns: ns of a monotonic clock).
+_INT64 = (-(2**63), 2**63 - 1)
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: PNG colour types read as 8-bit grey, BGR (palette too) or BGRA.
+_PNG_COLOUR_TYPES = {0: "grey", 2: "RGB", 3: "palette", 6: "RGBA"}
+
+
 def _matrix(value: Any, where: str, key: str) -> NDArray | None:
     if value is None:
         return None
-    problem = rigid_problem(value)
+    try:
+        problem = rigid_problem(value)
+    except OverflowError:  # an integer beyond any float
+        problem = "a number too large"
     if problem is not None:
         raise InputError(f"{where}: {key}: {problem}")
     return np.array(value, dtype=np.float64)
 
 
-def _int(value: Any, where: str, key: str) -> int:
+def _int(value: Any, where: str, key: str, lo: int = _INT64[0]) -> int:
     if not isinstance(value, int) or isinstance(value, bool):
-        raise InputError(f"{where}: {key}: expected an integer, got {value!r}")
+        raise InputError(f"{where}: {key}: expected an integer, got {_short(value)}")
+    if not lo <= value <= _INT64[1]:
+        raise InputError(f"{where}: {key}: {_short(value)} is not a 64-bit integer ≥ {lo}")
     return value
+
+
+def _short(v: Any, limit: int = 60) -> str:
+    """``repr(v)``, cut to ``limit`` characters (a 400-digit number stays one short line)."""
+    r = repr(v)
+    return r if len(r) <= limit else f"{r[: limit - 12]}… ({len(r)} chars)"
+
+
+def _json(raw: bytes, where: str) -> Any:
+    """One JSON document; what is not (bad UTF-8, bad JSON, a number of more digits than
+    Python converts, nesting beyond the recursion limit) is an InputError naming ``where``."""
+    try:
+        return json.loads(raw)
+    except (ValueError, RecursionError) as e:  # JSONDecodeError and UnicodeDecodeError too
+        raise InputError(f"{where}: not valid JSON ({e.__class__.__name__})") from None
+
+
+def _png_header(data: bytes) -> tuple[int, int, int, int] | None:
+    """(width, height, bit depth, colour type) from a PNG's IHDR, or None if ``data`` is
+    not a PNG: read before decoding, so a small file that would decode to gigabytes is
+    refused for what it says it is."""
+    if len(data) < 26 or data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR":
+        return None
+    w, h = struct.unpack(">II", data[16:24])
+    return w, h, data[24], data[25]
 
 
 class Recording:
@@ -85,10 +130,11 @@ class Recording:
             raise InputError(f"{self.path}: not a recording directory")
         if not meta_path.is_file():
             raise InputError(f"{meta_path}: missing")
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"{meta_path}: not valid JSON ({e.__class__.__name__})") from None
+        with meta_path.open("rb") as fh:
+            data = fh.read(MAX_META_BYTES + 1)
+        if len(data) > MAX_META_BYTES:
+            raise InputError(f"{meta_path}: larger than {MAX_META_BYTES >> 20} MiB")
+        meta = _json(data, str(meta_path))
         if not isinstance(meta, dict):
             raise InputError(f"{meta_path}: expected a JSON object")
         if meta.get("format") != FORMAT:
@@ -97,6 +143,10 @@ class Recording:
             )
         self.meta = meta
         self.camera: CameraModel = camera_info.from_dict(meta.get("camera"), f"{meta_path}: camera")
+        if (p := image_size_problem(self.camera.width, self.camera.height)) is not None:
+            raise InputError(f"{meta_path}: camera: {p}")
+        # Frames are read only from inside the folder: a symlink out of it is refused.
+        self._root = self.path.resolve()
         self.T_base_cam = _matrix(meta.get("T_base_cam"), str(meta_path), "T_base_cam")
         self.T_tcp_tool = _matrix(meta.get("T_tcp_tool"), str(meta_path), "T_tcp_tool")
         self.marker = self._marker(meta.get("marker"), str(meta_path))
@@ -120,32 +170,27 @@ class Recording:
         fp = self.path / "frames.jsonl"
         if not fp.is_file():
             raise InputError(f"{fp}: missing")
-        data = fp.read_bytes()
-        lines = data.split(b"\n")
-        if lines and lines[-1] != b"":
-            lines = lines[:-1]  # a line cut by a crash: not counted
         out: list[FrameRecord] = []
-        for no, raw in enumerate(lines, start=1):
+        for no, raw in _lines(fp):
             if not raw.strip():
                 continue
             where = f"{fp}:{no}"
-            try:
-                obj = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                raise InputError(f"{where}: not valid JSON") from None
+            obj = _json(raw, where)
             if not isinstance(obj, dict):
                 raise InputError(f"{where}: expected a JSON object")
-            seq = _int(obj.get("seq"), where, "seq")
+            seq = _int(obj.get("seq"), where, "seq", lo=0)
             where = f"{fp}:{no} (seq {seq})"
             t_ns = _int(obj.get("t_ns"), where, "t_ns")
             img = obj.get("image")
             if (
                 not isinstance(img, str)
                 or not img
+                or len(img) > MAX_PATH_CHARS
+                or "\0" in img
                 or Path(img).is_absolute()
                 or ".." in Path(img).parts
             ):
-                raise InputError(f"{where}: image: expected a relative path, got {img!r}")
+                raise InputError(f"{where}: image: expected a relative path, got {_short(img)}")
             if out and seq <= out[-1].seq:
                 raise InputError(f"{where}: seq: {seq} not after {out[-1].seq}")
             if out and t_ns <= out[-1].t_ns:
@@ -171,22 +216,52 @@ class Recording:
         return (self.frames[-1].t_ns - self.frames[0].t_ns) / 1e9
 
     def image(self, i: int) -> NDArray[np.uint8]:
-        """Decoded image of frame i (by position); InputError naming the seq if bad."""
+        """Decoded image of frame i (by position); InputError naming the seq if bad.
+
+        Only a PNG inside the recording's folder, of the camera's size and 8 bits deep, is
+        decoded: the size is read from its header first, so no file costs more memory than
+        a frame of the camera."""
         rec = self.frames[i]
-        p = self.path / rec.image
-        if not p.is_file():
-            raise InputError(f"{self.path}: seq {rec.seq}: {rec.image}: missing")
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None or img.dtype != np.uint8 or img.ndim not in (2, 3):
-            raise InputError(f"{self.path}: seq {rec.seq}: {rec.image}: cannot decode as 8-bit PNG")
-        if img.shape[:2] != (self.camera.height, self.camera.width):
-            raise InputError(
-                f"{self.path}: seq {rec.seq}: {rec.image}: size {img.shape[1]}×{img.shape[0]}, "
-                f"camera is {self.camera.width}×{self.camera.height}"
-            )
+        where = f"{self.path}: seq {rec.seq}: {rec.image}"
+        data = self._png_bytes(rec.image, where)
+        header = _png_header(data)
+        if header is None:
+            raise InputError(f"{where}: not a PNG")
+        w, h, depth, colour = header
+        cam_w, cam_h = self.camera.width, self.camera.height
+        if (w, h) != (cam_w, cam_h):
+            raise InputError(f"{where}: size {w}×{h}, camera is {cam_w}×{cam_h}")
+        if depth != 8 or colour not in _PNG_COLOUR_TYPES:
+            raise InputError(f"{where}: a {depth}-bit PNG of colour type {colour}, expected 8-bit "
+                             "grey, RGB or RGBA")  # fmt: skip
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None or img.dtype != np.uint8 or img.shape[:2] != (cam_h, cam_w):
+            raise InputError(f"{where}: cannot decode as 8-bit PNG")
         if img.ndim == 3 and img.shape[2] == 4:
-            img = img[:, :, :3]
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)  # a copy: the BGRA buffer is freed
         return img
+
+    def _png_bytes(self, name: str, where: str) -> bytes:
+        """The file ``name`` of the recording, read whole: refused when it resolves outside
+        the recording's folder (a symlink out of it), or is larger than any PNG of a
+        camera frame can be."""
+        # Stored (incompressible) 8-bit RGBA plus the row filters and chunk overhead.
+        limit = self.camera.width * self.camera.height * 4 * 2 + (1 << 20)
+        try:
+            p = (self.path / name).resolve()
+            if not p.is_relative_to(self._root):
+                raise InputError(f"{where}: outside the recording (it is {p})")
+            if not p.is_file():
+                raise InputError(f"{where}: missing")
+            with p.open("rb") as fh:
+                data = fh.read(limit + 1)
+        except OSError as e:  # a name too long, a loop of symlinks, no permission, ...
+            raise InputError(
+                f"{where}: cannot read ({e.strerror or e.__class__.__name__})"
+            ) from None
+        if len(data) > limit:
+            raise InputError(f"{where}: larger than any PNG of a frame ({limit} bytes)")
+        return data
 
     def check_images(self) -> None:
         """Decode every image (slow); raises on the first bad one."""
@@ -196,6 +271,19 @@ class Recording:
     def __iter__(self) -> Iterator[tuple[FrameRecord, NDArray[np.uint8]]]:
         for i, rec in enumerate(self.frames):
             yield rec, self.image(i)
+
+
+def _lines(fp: Path) -> Iterator[tuple[int, bytes]]:
+    """(line number, line) of frames.jsonl, each at most :data:`MAX_LINE_BYTES`; a last
+    line without its newline (the one a crash can cut) is left out."""
+    with fp.open("rb") as fh:
+        for no in itertools.count(1):
+            raw = fh.readline(MAX_LINE_BYTES + 1)
+            if len(raw) > MAX_LINE_BYTES:
+                raise InputError(f"{fp}:{no}: longer than {MAX_LINE_BYTES} bytes")
+            if not raw.endswith(b"\n"):
+                return  # the end, or a line cut by a crash: not counted
+            yield no, raw
 
 
 def _mat(a: NDArray | None) -> list | None:

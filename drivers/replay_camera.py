@@ -35,6 +35,28 @@ def sleep_until(deadline_ns: int) -> None:
         time.sleep(left - _SPIN_S if left > _SPIN_S else 0)
 
 
+def decoded_bytes(recording: Recording) -> int:
+    """The memory all decoded frames take (bytes): every frame is the camera's size (the
+    reader refuses others before decoding), 3 bytes a pixel at most."""
+    return len(recording) * recording.camera.width * recording.camera.height * 3
+
+
+def memory_bytes() -> int | None:
+    """This machine's physical memory (bytes), or None where it cannot be read."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def preload_fits(recording: Recording, budget_bytes: int) -> bool:
+    """Whether decoding every frame at start stays within ``budget_bytes`` and half of the
+    machine's memory (a budget larger than the machine must not make the daemon swap)."""
+    need = decoded_bytes(recording)
+    mem = memory_bytes()
+    return need <= budget_bytes and (mem is None or need <= mem // 2)
+
+
 class ReplayCamera:
     """Camera protocol over a ``tracker-recording/1`` directory."""
 
@@ -58,11 +80,13 @@ class ReplayCamera:
         self._t0: int | None = None
 
     def _load(self, i: int):
-        """The decoded image of frame i, or the InputError that says why it cannot be."""
+        """The decoded image of frame i, or an InputError that says why it cannot be."""
         try:
             return self.recording.image(i)
         except InputError as e:
-            return e
+            # A new error, without the traceback: the raised one's frames hold the locals
+            # of the decoding (a whole image), and a preloaded error is kept for the run.
+            return InputError(str(e))
 
     # ------------------------------------------------------------------ protocol
 

@@ -67,7 +67,7 @@ class CameraSetup:
 
 def _replay_camera(cfg: Config) -> CameraSetup:
     from drivers.recording import Recording
-    from drivers.replay_camera import ReplayCamera
+    from drivers.replay_camera import ReplayCamera, preload_fits
 
     c = cfg.camera
     rec = Recording(c.replay.path)
@@ -79,10 +79,8 @@ def _replay_camera(cfg: Config) -> CameraSetup:
                 f"{cfg.path}: camera.calibration: {model.width}×{model.height}, but the frames "
                 f"of {c.replay.path} are {rec.camera.width}×{rec.camera.height}"
             )
-    # Decoded frames are kept: preload only what fits in the budget (3 bytes a pixel
-    # bounds grey and colour alike).
-    size = len(rec) * rec.camera.width * rec.camera.height * 3
-    preload = size <= c.replay.preload_mb * 2**20
+    # Decoded frames are kept: preload only what fits in the budget and the machine.
+    preload = preload_fits(rec, c.replay.preload_mb * 2**20)
     cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=preload)
     T_base_cam, T_tcp_tool = cfg.T_base_cam, cfg.T_tcp_tool
     if cfg.extrinsics_source == ExtrinsicsSource.RECORDING:
