@@ -24,6 +24,7 @@ import itertools
 import json
 import os
 import queue
+import shutil
 import struct
 import threading
 from collections.abc import Iterator
@@ -286,6 +287,16 @@ def _lines(fp: Path) -> Iterator[tuple[int, bytes]]:
             yield no, raw
 
 
+def _why_not_written(folder: Path) -> str:
+    """Why OpenCV could not write a file in ``folder`` (it only says it did not)."""
+    try:
+        if shutil.disk_usage(folder).free < (1 << 20):
+            return " (the disk is full)"
+    except OSError as e:
+        return f" ({e.strerror})"
+    return ""
+
+
 def _mat(a: NDArray | None) -> list | None:
     return None if a is None else [[float(v) for v in row] for row in np.asarray(a)]
 
@@ -399,7 +410,7 @@ class RecordingWriter:
                 final = self.path / name
                 tmp = final.with_name(f".{final.name}.tmp.png")
                 if not cv2.imwrite(str(tmp), image, self._params):
-                    raise OSError(f"cannot write {tmp}")
+                    raise OSError(f"cannot write {tmp}{_why_not_written(self.path)}")
                 os.replace(tmp, final)
                 rec: dict[str, Any] = {"seq": seq, "t_ns": t_ns, "image": name}
                 if T_tcp is not None:

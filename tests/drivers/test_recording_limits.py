@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 import pytest
 from helpers import free_port
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
-from drivers.recording import MAX_LINE_BYTES, Recording, RecordingWriter
+from drivers.recording import Recording, RecordingWriter
 from tracker.errors import InputError
 from tracker.sim.scenes import demo_camera
 
@@ -122,7 +122,7 @@ JSONL = {
         _line(T_base_tcp=[[1, 0, 0, int("9" * 400)], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
         "T_base_tcp",
     ),
-    "a 1 MB line": (_line(pad="x" * 1_000_000), f"longer than {MAX_LINE_BYTES} bytes"),
+    "a 1 MB line": (_line(pad="x" * 1_000_000), "longer than 65536 bytes"),
     "image as a 10 kB path": (_line(image="a" * 10_000), "image: expected a relative path"),
     "image with a NUL": (_line(image="frames/a\0.png"), "image: expected a relative path"),
 }
@@ -270,6 +270,8 @@ def _open_or_input_error(rec: Path) -> None:
     line=st.integers(0, 2),
     raw=st.none() | st.binary(max_size=200),
 )
+@example(edits={}, line=1, raw=b"[" * 5000)  # RecursionError
+@example(edits={"T_base_tcp": [[10**400] * 4] * 4}, line=0, raw=None)  # OverflowError
 def test_random_frame_lines_open_or_are_an_input_error(base_recording, edits, line, raw):
     fp = base_recording / "frames.jsonl"
     good = fp.read_bytes()

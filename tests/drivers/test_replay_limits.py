@@ -6,6 +6,7 @@ from __future__ import annotations
 import gc
 import json
 import math
+import os
 import struct
 import tracemalloc
 import zlib
@@ -17,7 +18,7 @@ import pytest
 from helpers import free_port
 
 from drivers.recording import RecordingWriter
-from drivers.replay_camera import ReplayCamera, memory_bytes
+from drivers.replay_camera import ReplayCamera
 from tracker.errors import InputError
 from tracker.sim.scenes import demo_camera
 
@@ -131,8 +132,9 @@ def test_a_budget_larger_than_the_machine_does_not_preload(tmp_path):
     from tracker.app.config import load
     from tracker.app.service import build_camera
 
-    mem = memory_bytes()
-    if mem is None:
+    try:
+        mem = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
         pytest.skip("this system does not say how much memory it has")
     frames = math.ceil(mem / 2 / (16384 * 16384 * 3)) + 1  # just over half the memory
     rec = huge_recording(tmp_path / "huge", frames)

@@ -46,13 +46,15 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
     by_frames = frames is not None
     t0 = time.monotonic()
     n = 0
+    writer = None
     try:
         open_camera(cfg, camera)
-        with RecordingWriter(
+        writer = RecordingWriter(
             out_path, setup.model, marker=marker, T_base_cam=setup.T_base_cam,
             T_tcp_tool=setup.T_tcp_tool,
             source=cfg.camera.driver,
-        ) as writer, Progress(
+        )  # fmt: skip
+        with writer, Progress(
             "record", frames if by_frames else seconds, "frames" if by_frames else "s"
         ) as progress:  # fmt: skip
             while not stop["flag"]:
@@ -69,6 +71,8 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
                     raise InputError(f"{cfg.path}: camera: {e}") from None
                 if f is None:
                     continue
+                if writer.error is not None:
+                    break  # a full or lost disk: stop here, close() says why
                 T_base_tcp = f.T_base_tcp
                 if robot is not None:
                     T_base_tcp = robot.pose_at(f.t_ns).T
@@ -76,6 +80,10 @@ def record(config: str, out: str, frames: int | None, seconds: float | None) -> 
                 writer.write(f.image, f.t_ns, seq=f.seq, T_base_tcp=T_base_tcp)
                 n += 1
         dropped = writer.dropped
+    except OSError as e:  # the writer's: a full disk, a lost drive, no permission
+        n_ok = 0 if writer is None else writer.written
+        kept = f" after {n_ok} frames (those are kept)" if n_ok else " before its first frame"
+        raise InputError(f"{out_path}: recording stopped{kept}: {e}") from None
     finally:
         camera.close()
         if robot is not None:

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import pytest
 from helpers import REPO, free_port, run_cli
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from tracker.app.config import load
@@ -505,6 +505,8 @@ def _load_or_input_error(cfg: Path) -> None:
         max_size=6,
     )
 )
+@example(edits={"camera.replay.speed": 10**400})  # OverflowError in the seed's reader
+@example(edits={"marker.detector": {"a\nb": 1}})  # a quoted key with a newline
 def test_random_values_in_a_valid_config_load_or_are_an_input_error(fuzz_folder, edits):
     case = C("x", {k: _toml_value(v) for k, v in edits.items()})
     cfg = fuzz_folder / "fuzz.toml"
@@ -513,6 +515,7 @@ def test_random_values_in_a_valid_config_load_or_are_an_input_error(fuzz_folder,
 
 
 @given(data=st.binary(max_size=300) | st.text(max_size=300).map(str.encode))
+@example(data=b"x = " + b"[" * 5000)  # RecursionError in tomllib
 def test_random_bytes_are_an_input_error(fuzz_folder, data):
     cfg = fuzz_folder / "bytes.toml"
     cfg.write_bytes(data)
