@@ -7,9 +7,12 @@ unit, extra checks and a one-line doc. One generic reader (:class:`_Reader`) wal
 rules that tie keys of different tables together are all in :func:`_check`.
 
 Unknown keys and sections, wrong types (``true`` is not a number), numbers that are NaN,
-infinite or out of range, values not among the choices, missing keys and missing files are
-an :class:`InputError` with one line ``<file>: <section.key>: <what>``; the command line
-turns it into exit code 2. Relative paths are relative to the config file's folder, so a
+infinite, beyond any float or out of range, values not among the choices, missing keys and
+missing files are an :class:`InputError` with one line ``<file>: <section.key>: <what>``;
+the command line turns it into exit code 2. Zenoh endpoints are checked here too (protocol,
+host, port), and :func:`zenoh_open_problem` names the key when the session still does not
+open (a port in use): Zenoh's own messages, with its build's source paths, never reach
+the user. Relative paths are relative to the config file's folder, so a
 config means the same files from any working directory.
 """
 
