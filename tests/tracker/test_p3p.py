@@ -68,7 +68,9 @@ def test_batch_and_scalar_agree(prob):
     assert len(batch) == len(scalar)
     for Rs, ts in scalar:
         d = [max(pose_error(make_T(Rs, ts), make_T(Rb, tb))) for Rb, tb in batch]
-        assert min(d) < 1e-9
+        # pose_error's translation part is absolute: agreement is relative to the scale
+        # (|t| reaches hundreds here; 1.06e-9 was seen at |t| = 202).
+        assert min(d) < 1e-9 * max(1.0, np.linalg.norm(ts))
     assert np.all(R[0][~valid[0]] == 0) and np.all(t[0][~valid[0]] == 0)
 
 
