@@ -174,6 +174,8 @@ class RobotHealth:
     states: int = 0  # state reports received
     commands: int = 0  # motion commands sent
     reconnects: int = 0
+    #: Reports refused at the boundary (a non-finite number, a non-rigid pose, …): never used.
+    refused: int = 0
     last_error: str | None = None
     #: Age (s) of the newest state report when health() was called; None before one.
     state_age_s: float | None = None

@@ -7,15 +7,16 @@ each new report through a pipe, and reconnects with backoff; a thread here recei
 reports (a blocking ``recv`` releases the GIL), puts the controller's timestamps on this
 host's clock (:class:`tracker.timing.ClockMap`) and keeps a short
 :class:`tracker.timing.PoseHistory`, so the prior for a frame is the TCP pose
-interpolated at the frame's capture time. A report with a non-finite number or an
-unknown mode is refused and counted, never used.
+interpolated at the frame's capture time. A report with a non-finite number, a pose
+that is no rigid transform, or an unknown mode is refused (:func:`state_from_report`),
+counted in ``health().refused`` and logged (the first, then once per 10 s with the
+count), never used.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import multiprocessing as mp
 import os
 import threading
@@ -26,6 +27,7 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from drivers.protocols import RobotHealth, RobotMode, RobotState, SafetyMode
+from tracker.checks import Refusals, number_problem, numbers_problem, rigid_problem
 from tracker.timing import DevicePoses, PoseAt, PoseHistory
 from tracker.transforms import T_from_rotvec
 
@@ -88,19 +90,40 @@ def _reader(host: str, frequency_hz: float, conn: Connection, stop) -> None:  # 
     conn.send(("stopped", None))
 
 
+#: The controller's timestamp (s since it started): finite, 0 to 1e9 s (30 years).
+MAX_CONTROLLER_S = 1e9
+
+
 def state_from_report(report: tuple, t_ns: int) -> RobotState:
-    """A :class:`RobotState` from the child's raw report; ValueError if any number is not
-    finite or a mode is unknown."""
+    """A :class:`RobotState` from the child's raw report; ValueError (nothing else) if a
+    field has the wrong shape, a number is not finite, the timestamp is outside
+    0–:data:`MAX_CONTROLLER_S`, the TCP pose is no rigid transform
+    (:func:`tracker.checks.rigid_problem`: a translation beyond 1 km, a rotation vector
+    too large to turn into one) or a mode is unknown."""
+    if not isinstance(report, tuple | list) or len(report) != 8:
+        raise ValueError("robot report: expected 8 fields")
     _, ts, pose, q, speed, robot_mode, safety_mode, runtime_state = report
-    numbers = [ts, *pose, *q, *speed]
-    if len(pose) != 6 or len(q) != 6 or len(speed) != 6:
-        raise ValueError("robot report: expected 6 values for pose, q and speed")
-    if not all(isinstance(x, float | int) and math.isfinite(x) for x in numbers):
-        raise ValueError("robot report: a number is not finite")
+    for name, v in (("actual_TCP_pose", pose), ("actual_q", q), ("actual_TCP_speed", speed)):
+        problem = numbers_problem(v, (6,))
+        if problem is not None:
+            raise ValueError(f"robot report: {name}: {problem}")
+    problem = number_problem(ts)
+    if problem is None and not 0.0 <= ts <= MAX_CONTROLLER_S:
+        problem = f"{ts:g} s, outside 0–{MAX_CONTROLLER_S:g} s"
+    if problem is not None:
+        raise ValueError(f"robot report: timestamp: {problem}")
+    with np.errstate(all="ignore"):  # a huge rotation vector: the check below says so
+        T_base_tcp = T_from_rotvec(pose[3:], pose[:3])
+    problem = rigid_problem(T_base_tcp)
+    if problem is not None:
+        raise ValueError(f"robot report: actual_TCP_pose: {problem}")
+    for name, v in (("robot_mode", robot_mode), ("safety_mode", safety_mode)):
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise ValueError(f"robot report: {name}: expected an integer, got {v!r}")
     return RobotState(
         t_ns=t_ns,
         t_controller_s=float(ts),
-        T_base_tcp=T_from_rotvec(pose[3:], pose[:3]),
+        T_base_tcp=T_base_tcp,
         q=np.array(q, dtype=np.float64),
         tcp_twist=np.array(speed, dtype=np.float64),
         robot_mode=RobotMode(robot_mode),
@@ -133,6 +156,7 @@ class URRobot:
         )
         self._poses = DevicePoses(history, clock_window=max(1, int(10 * frequency_hz)))
         self._health = RobotHealth()
+        self._refusals = Refusals()
         self._latest: RobotState | None = None
         self._cond = threading.Condition()
         self._ctx = mp.get_context("spawn")  # no fork of a process with Zenoh's threads
@@ -224,16 +248,20 @@ class URRobot:
                 return
 
     def _on_state(self, report: tuple) -> None:
-        host_ns, ts = report[0], report[1]
         try:
             state = state_from_report(report, t_ns=0)  # checks every number, ts included
         except ValueError as e:
             with self._cond:
                 self._health.last_error = str(e)
-            log.warning("robot report refused", extra={"fields": {"error": str(e)}})
+                self._health.refused += 1
+                n = self._refusals.refuse(str(e), time.monotonic_ns())
+            if n is not None:  # the first of a burst, then one line per interval
+                log.warning("robot report refused", extra={"fields": {
+                    "host": self.host, "error": str(e), "refused_since_last": n,
+                    "refused": self._refusals.count}})  # fmt: skip
             return
         with self._cond:
-            t_ns = self._poses.add(ts, host_ns, state.T_base_tcp)
+            t_ns = self._poses.add(state.t_controller_s, report[0], state.T_base_tcp)
             self._latest = replace(state, t_ns=t_ns)
             self._health.states += 1
             self._cond.notify_all()

@@ -10,6 +10,11 @@ The client never queues without bound and never waits without a timeout: ``poses
 hands out the newest pose (or every pose through a bounded queue, counting what it
 drops) and raises :class:`TrackerUnavailable` when the daemon is silent or its
 liveliness token goes; queries retry until their timeout, then raise the same.
+
+The client trusts no publisher: every payload is decoded strictly and validated
+(:func:`tracker.schema.pose_from_payload`) before it becomes a :class:`Pose`; one that
+does not is skipped, counted (``PoseStream.invalid``, ``TrackerClient.invalid``) and
+logged (the first, then once per 10 s with the count), and never raises.
 """
 
 from __future__ import annotations
@@ -27,7 +32,17 @@ from dataclasses import replace
 import zenoh
 
 from drivers.protocols import RobotHealth, RobotState, SinkHealth
-from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX, Pose, keys, robot_pose_from_message
+from tracker.checks import Refusals
+from tracker.schema import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_PREFIX,
+    MAX_MESSAGE_BYTES,
+    Pose,
+    decode,
+    keys,
+    pose_from_payload,
+    robot_pose_from_message,
+)
 from tracker.timing import DevicePoses, PoseAt, PoseHistory
 
 
@@ -143,6 +158,7 @@ QUERY_TIMEOUT_S = 2.0
 _RETRY_S = 0.05
 
 log = logging.getLogger("tracker.client")
+robot_log = logging.getLogger("drivers.zenoh_robot")
 
 
 class TrackerUnavailable(ConnectionError):
@@ -166,11 +182,22 @@ class _Mailbox:
         self.fifo: deque[bytes] = deque()
         self.slots: dict[str, bytes] = {}
         self.dropped = self.skipped = 0
+        #: Payloads over MAX_MESSAGE_BYTES, refused before they are queued.
+        self.oversize = 0
         self.appended = self.consumed = 0  # every mode: messages put; taken or dropped
         self.alive: set[str] = set()
         #: (token key, messages put by then) once no token is left after one was seen.
         self.gone: tuple[str, int] | None = None
         self.closed = False
+
+    def put_sample(self, sample: zenoh.Sample) -> None:
+        """A Zenoh callback: queue the sample's payload, unless it is too big to be a
+        pose (then only counted: a flood of huge payloads must not fill the memory)."""
+        if len(sample.payload) > MAX_MESSAGE_BYTES:
+            with self.cond:
+                self.oversize += 1
+            return
+        self.put(str(sample.key_expr), sample.payload.to_bytes())
 
     def put(self, key: str, payload: bytes) -> None:
         with self.cond:
@@ -249,11 +276,11 @@ class PoseStream:
         self.key, self._client, self._timeout = k["pose"], client, timeout
         self._box = box = _Mailbox(every, queue)
         self._seen_dropped, self._in_burst = 0, False
+        self._refusals = Refusals()
+        self._seen_oversize = 0
         # The callbacks hold the mailbox, never the stream: dropping the stream frees it.
         self._subs = [
-            client.session.declare_subscriber(
-                self.key, lambda s: box.put(str(s.key_expr), s.payload.to_bytes())
-            ),
+            client.session.declare_subscriber(self.key, box.put_sample),
             client.session.liveliness().declare_subscriber(
                 k["alive"],
                 lambda s: box.liveliness(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
@@ -269,33 +296,64 @@ class PoseStream:
     def skipped(self) -> int:
         return self._box.skipped
 
+    @property
+    def invalid(self) -> int:
+        """Messages skipped because they are not valid ``tracker.pose/1``: not JSON, NaN
+        or infinity, a wrong shape, a non-rigid matrix, fields that contradict the
+        status, over the size limit (:func:`tracker.schema.validate`)."""
+        return self._refusals.count + self._box.oversize - self._seen_oversize
+
     def __iter__(self) -> PoseStream:
         return self
 
     def __next__(self) -> Pose:
+        # The timeout is for a *valid* pose: a publisher of garbage looks like silence.
+        deadline = None if self._timeout is None else time.monotonic() + self._timeout
         while True:
-            kind, got = self._box.take(self._timeout)
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            kind, got = self._box.take(left)
             self._report_drops()
+            self._count_oversize()
             if kind == "pose":
-                try:
-                    return Pose.from_message(json.loads(got))
-                except ValueError:
-                    continue  # not a tracker.pose/1 message (JSON errors are ValueErrors)
+                pose, problem = pose_from_payload(got)
+                if pose is not None:
+                    return pose
+                self._refused(problem)
+                continue
             self.close()
             if kind == "closed":
                 raise StopIteration
-            if kind == "gone":
-                what = (
-                    f"the tracker publishing {self.key} stopped (its liveliness token {got} went)"
-                )
-                check = "restart `tracker run`, then call poses() again (a new run_id)"
-            elif self._box.alive:
-                what = f"no pose on {self.key} within {self._timeout:g} s"
-                check = "the daemon is alive but publishes nothing: see its log and status key"
-            else:
-                what = f"no pose on {self.key} within {self._timeout:g} s"
-                check = "is `tracker run` running for this camera and listening there"
-            raise TrackerUnavailable(self._client._unavailable(what, check))
+            raise TrackerUnavailable(self._client._unavailable(*self._why(kind, got)))
+
+    def _why(self, kind: str, got: object) -> tuple[str, str]:
+        """What happened and what to check, for a stream that ends (``gone``, ``timeout``)."""
+        if kind == "gone":
+            what = f"the tracker publishing {self.key} stopped (its liveliness token {got} went)"
+            return what, "restart `tracker run`, then call poses() again (a new run_id)"
+        what = f"no pose on {self.key} within {self._timeout:g} s"
+        if self.invalid:
+            what += f" ({self.invalid} invalid messages skipped: PoseStream.invalid)"
+            return what, "another publisher on this key? see the warnings logged"
+        if self._box.alive:
+            return what, "the daemon is alive but publishes nothing: see its log and status key"
+        return what, "is `tracker run` running for this camera and listening there"
+
+    def _refused(self, problem: str, n: int = 1) -> None:
+        """Count invalid messages; log the first of a burst, then once per 10 s."""
+        n = self._refusals.refuse(problem, time.monotonic_ns(), n)
+        if n is not None:
+            log.warning(
+                "poses() on %s: skipped %d invalid message(s), the last: %s "
+                "(%d so far: PoseStream.invalid)",
+                self.key, n, problem, self.invalid,
+            )  # fmt: skip
+
+    def _count_oversize(self) -> None:
+        """Payloads the callback refused for their size, counted as refusals here."""
+        new = self._box.oversize - self._seen_oversize
+        if new > 0:
+            self._seen_oversize = self._box.oversize
+            self._refused(f"a payload over {MAX_MESSAGE_BYTES} bytes", new)
 
     def _report_drops(self) -> None:
         """Warn once per burst: a burst is consecutive reads that each find new drops."""
@@ -346,6 +404,21 @@ class TrackerClient:
         self.prefix, self.connect, self.mode = key_prefix, list(connect), mode
         self.session = zenoh.open(session_config(mode, (), connect, multicast_scouting))
         self._streams: weakref.WeakSet[PoseStream] = weakref.WeakSet()
+        self._refusals = Refusals()
+
+    @property
+    def invalid(self) -> int:
+        """Replies to :meth:`latest` and :meth:`calibration` skipped as invalid (a
+        stream counts its own: ``PoseStream.invalid``)."""
+        return self._refusals.count
+
+    def _refused(self, key: str, problem: str) -> None:
+        n = self._refusals.refuse(problem, time.monotonic_ns())
+        if n is not None:
+            log.warning(
+                "reply on %s skipped: %s (%d invalid replies so far: TrackerClient.invalid)",
+                key, problem, self.invalid,
+            )  # fmt: skip
 
     def _unavailable(self, what: str, check: str) -> str:
         """A :class:`TrackerUnavailable` message: what happened, where, what to check."""
@@ -367,15 +440,20 @@ class TrackerClient:
             time.sleep(_RETRY_S)
 
     def latest(self, camera: str, timeout: float = QUERY_TIMEOUT_S) -> Pose | None:
-        """The newest pose of ``camera``; None if its daemon answers but has none yet.
-        :class:`TrackerUnavailable` if no daemon answers within ``timeout`` s."""
+        """The newest pose of ``camera``; None if its daemon answers but has none yet, or
+        answers only with invalid messages (skipped, counted in :attr:`invalid` and
+        logged; never raised). :class:`TrackerUnavailable` if no daemon answers within
+        ``timeout`` s."""
         key = keys(self.prefix, camera)["latest"]
         replies = self._query(key, timeout)
         for reply in replies:
             if reply.ok is not None:
-                return Pose.from_message(json.loads(reply.ok.payload.to_bytes()))
+                pose, problem = pose_from_payload(reply.ok.payload.to_bytes())
+                if pose is not None:
+                    return pose
+                self._refused(key, problem)
         if replies:
-            return None  # an error reply: "no pose yet"
+            return None  # an error reply ("no pose yet"), or nothing valid
         raise TrackerUnavailable(self._unavailable(
             f"no tracker answered on {key} within {timeout:g} s",
             "is `tracker run` running for this camera and listening there",
@@ -385,12 +463,22 @@ class TrackerClient:
         """The camera's intrinsics, extrinsics and marker as the daemon serves them;
         :class:`TrackerUnavailable` if no daemon answers within ``timeout`` s."""
         key = keys(self.prefix, camera)["calibration"]
-        for reply in self._query(key, timeout):
+        replies = self._query(key, timeout)
+        for reply in replies:
             if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
+                try:
+                    calibration = decode(reply.ok.payload.to_bytes())
+                except ValueError as e:
+                    self._refused(key, f"not JSON ({e})")
+                    continue
+                if isinstance(calibration, dict):
+                    return calibration
+                self._refused(key, "not a JSON object")
+        what = f"no tracker answered on {key} within {timeout:g} s"
+        if replies:
+            what = f"no valid calibration on {key} ({len(replies)} replies, none a JSON object)"
         raise TrackerUnavailable(self._unavailable(
-            f"no tracker answered on {key} within {timeout:g} s",
-            "is `tracker run` running for this camera and listening there",
+            what, "is `tracker run` running for this camera and listening there"
         ))  # fmt: skip
 
     def alive(self, camera: str = "*", timeout: float = 1.0) -> bool:
@@ -398,22 +486,22 @@ class TrackerClient:
         asked for up to ``timeout`` s (so False takes the whole timeout)."""
         return bool(self._query(keys(self.prefix, camera)["alive"], timeout, liveliness=True))
 
-    def messages(
+    def payloads(
         self, key: str, timeout: float | None = None, backlog: int = 1000
-    ) -> Iterator[dict]:
-        """Raw JSON messages on a key expression (e.g. ``tracker/*/status``), in order; a
-        consumer more than ``backlog`` behind loses the oldest, never the newest. Stops
-        (no exception) after ``timeout`` s without a message (None: never)."""
+    ) -> Iterator[tuple[str, bytes | None]]:
+        """``(key, payload)`` of every sample on a key expression, in order, unparsed; a
+        consumer more than ``backlog`` behind loses the oldest, never the newest; a
+        payload over :data:`tracker.schema.MAX_MESSAGE_BYTES` is given as None (its key
+        still says where it came from). Stops (no exception) after ``timeout`` s
+        without a sample (None: never)."""
         buf: deque = deque(maxlen=backlog)
         cond = threading.Condition()
 
         def on_sample(sample) -> None:
-            try:
-                msg = json.loads(sample.payload.to_bytes())
-            except ValueError:
-                return  # not JSON: not ours
+            big = len(sample.payload) > MAX_MESSAGE_BYTES
+            item = (str(sample.key_expr), None if big else sample.payload.to_bytes())
             with cond:
-                buf.append(msg)
+                buf.append(item)
                 cond.notify()
 
         sub = self.session.declare_subscriber(key, on_sample)
@@ -422,10 +510,27 @@ class TrackerClient:
                 with cond:
                     if not buf and not cond.wait_for(lambda: bool(buf), timeout):
                         return
-                    msg = buf.popleft()
-                yield msg
+                    item = buf.popleft()
+                yield item
         finally:
             sub.undeclare()
+
+    def messages(
+        self, key: str, timeout: float | None = None, backlog: int = 1000
+    ) -> Iterator[dict]:
+        """Raw JSON messages on a key expression (e.g. ``tracker/*/status``), in order; a
+        consumer more than ``backlog`` behind loses the oldest, never the newest. Only
+        strict JSON is given (:func:`tracker.schema.decode`: no NaN or infinity, no
+        payload over the size limit); anything else is skipped. Stops (no exception)
+        after ``timeout`` s without a message (None: never)."""
+        for _, payload in self.payloads(key, timeout, backlog):
+            if payload is None:
+                continue  # over the size limit
+            try:
+                msg = decode(payload)
+            except ValueError:
+                continue  # not JSON: not ours
+            yield msg
 
     def poses(
         self,
@@ -442,7 +547,8 @@ class TrackerClient:
         ``.dropped`` and logged. Raises :class:`TrackerUnavailable` when no pose comes
         within ``timeout`` s (None: wait forever) or the daemon's liveliness token goes
         (it stopped): call ``poses()`` again, and compare ``run_id`` to see a restart.
-        Messages that are not ``tracker.pose/1`` are skipped.
+        Messages that are not valid ``tracker.pose/1`` are skipped, never raised:
+        counted in the stream's ``invalid`` and logged (the first, then once per 10 s).
         """
         stream = PoseStream(self, camera, timeout, every, queue)
         self._streams.add(stream)
@@ -466,8 +572,11 @@ class ZenohRobotLink:
 
     It shares the daemon's session (so it reaches whatever the daemon's endpoints
     reach). The sender's clock is mapped onto this host's by the least-delayed message;
-    a pose older than ``max_age_s`` is never a prior. Malformed messages are counted and
-    never used.
+    a pose older than ``max_age_s`` is never a prior. Malformed messages — not strict
+    JSON, a non-finite or out-of-range ``t_s``, a ``T_base_tcp`` that is no rigid
+    transform (:func:`tracker.schema.robot_pose_from_message`) — are never used: counted
+    in ``health().refused``, the last in ``last_error``, logged (the first, then once per
+    10 s with the count).
     """
 
     def __init__(self, session: zenoh.Session, key: str, max_age_s: float = 0.1) -> None:
@@ -479,6 +588,7 @@ class ZenohRobotLink:
         )  # fmt: skip
         self._poses = DevicePoses(history, clock_window=2000)
         self._health = RobotHealth()
+        self._refusals = Refusals()
         self._lock = threading.Lock()
         self._sub = None
 
@@ -491,10 +601,17 @@ class ZenohRobotLink:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         t_recv = time.monotonic_ns()
         try:
-            t_s, T_base_tcp = robot_pose_from_message(json.loads(sample.payload.to_bytes()))
-        except ValueError as e:  # JSON errors are ValueErrors too
+            t_s, T_base_tcp = robot_pose_from_message(decode(sample.payload.to_bytes()))
+        except ValueError as e:  # decode and the message check raise nothing else
             with self._lock:
                 self._health.last_error = f"{self.key}: {e}"
+                self._health.refused += 1
+                n = self._refusals.refuse(str(e), t_recv)
+            if n is not None:
+                robot_log.warning(
+                    "robot pose refused on %s: %s (%d since the last report, %d in all)",
+                    self.key, e, n, self._refusals.count,
+                )  # fmt: skip
             return
         with self._lock:
             self._poses.add(t_s, t_recv, T_base_tcp)

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tracker._types import F64
+from tracker.checks import camera_problem
 
 # Fixed-point undistortion in OpenCV converges linearly. Stopping at a step of 1e-12
 # leaves ~1e-15 of error (measured, k1 = −0.31 over the whole image); an unreachable
@@ -30,8 +31,12 @@ class CameraModel:
     """Intrinsics of one camera.
 
     K: (3, 3) camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] in pixels (no skew).
-    D: (5,) distortion (k1, k2, p1, p2, k3), dimensionless.
+    D: (5,) distortion (k1, k2, p1, p2, k3), dimensionless (fewer are padded with 0).
     width, height: image size in pixels. name: camera_name of the calibration.
+
+    ValueError at construction unless :func:`tracker.checks.camera_problem` accepts
+    them: finite, focal lengths 1–1e7 px, principal point in the image, sides of
+    1–16384 px, coefficients within ±1000.
     """
 
     K: F64
@@ -41,14 +46,15 @@ class CameraModel:
     name: str = "camera"
 
     def __post_init__(self) -> None:
+        # Every limit of tracker.checks.camera_problem: finite, positive focal lengths,
+        # the principal point in the image, no skew (OpenCV's projection and
+        # undistortion ignore it; so must we, or disagree), a bounded image.
+        problem = camera_problem(self.K, self.D, self.width, self.height)
+        if problem is not None:
+            raise ValueError(f"camera {self.name!r}: {problem}")
         K = np.array(self.K, dtype=np.float64).reshape(3, 3)
-        if K[0, 1] != 0.0:
-            # OpenCV's projection and undistortion ignore skew; so must we, or disagree.
-            raise ValueError(f"camera matrix skew K[0,1] = {K[0, 1]}: must be 0 (OpenCV model)")
         D = np.zeros(5)
         d = np.asarray(self.D, dtype=np.float64).ravel()
-        if d.size > 5:
-            raise ValueError(f"distortion: {d.size} coefficients, plumb-bob has 5 (k1 k2 p1 p2 k3)")
         D[: d.size] = d
         K.setflags(write=False)
         D.setflags(write=False)

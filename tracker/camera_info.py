@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from tracker.camera import CameraModel
+from tracker.checks import camera_problem, numbers_problem
 from tracker.errors import InputError
 
 _REQUIRED = ("image_width", "image_height", "camera_matrix", "distortion_coefficients")
@@ -30,20 +31,18 @@ def _matrix(doc: dict[str, Any], key: str, shape: tuple[int, int], source: str) 
     rows, cols, data = m.get("rows"), m.get("cols"), m.get("data")
     if not isinstance(data, list):
         raise InputError(f"{source}: {key}.data: expected a list of numbers")
-    try:
-        arr = np.array(data, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: {key}.data: not all numbers") from None
-    if arr.ndim != 1:
-        raise InputError(f"{source}: {key}.data: expected a flat list of numbers")
+    problem = numbers_problem(data, (len(data),))
+    if problem == "contains NaN or infinity":
+        raise InputError(f"{source}: {key}.data: contains a non-finite value")
+    if problem is not None:
+        raise InputError(f"{source}: {key}.data: expected a flat list of numbers ({problem})")
+    arr = np.array(data, dtype=np.float64)
     if (rows, cols) != shape and not (key == "distortion_coefficients" and rows == 1):
         raise InputError(
             f"{source}: {key}: rows×cols is {rows}×{cols}, expected {shape[0]}×{shape[1]}"
         )
     if not isinstance(rows, int) or not isinstance(cols, int) or arr.size != rows * cols:
         raise InputError(f"{source}: {key}.data: has {arr.size} values, rows×cols is {rows}×{cols}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{source}: {key}.data: contains a non-finite value")
     return arr.reshape(rows, cols)
 
 
@@ -55,9 +54,6 @@ def from_dict(doc: Any, source: str = "camera_info") -> CameraModel:
         if key not in doc:
             raise InputError(f"{source}: {key}: missing")
     w, h = doc["image_width"], doc["image_height"]
-    for key, v in (("image_width", w), ("image_height", h)):
-        if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-            raise InputError(f"{source}: {key}: expected a positive integer, got {v!r}")
     model = doc.get("distortion_model", "plumb_bob")
     if model != "plumb_bob":
         raise InputError(f"{source}: distortion_model: {model!r} unsupported (only plumb_bob)")
@@ -67,16 +63,11 @@ def from_dict(doc: Any, source: str = "camera_info") -> CameraModel:
         raise InputError(
             f"{source}: distortion_coefficients: plumb_bob takes 5 values, got {D.size}"
         )
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(
-            f"{source}: camera_matrix: focal lengths must be > 0, got {K[0, 0]}, {K[1, 1]}"
-        )
-    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0.0:
-        raise InputError(f"{source}: camera_matrix: not of the form [[fx,0,cx],[0,fy,cy],[0,0,1]]")
-    if K[0, 1] != 0.0:
-        raise InputError(
-            f"{source}: camera_matrix: skew {K[0, 1]} unsupported (OpenCV's model has none)"
-        )
+    # The same limits as CameraModel's (tracker.checks): finite, focal lengths, the
+    # principal point in the image, no skew, a bounded image; said with the field.
+    problem = camera_problem(K, D, w, h)
+    if problem is not None:
+        raise InputError(f"{source}: {problem}")
     if "rectification_matrix" in doc:
         _matrix(doc, "rectification_matrix", (3, 3), source)
     if "projection_matrix" in doc:

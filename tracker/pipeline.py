@@ -13,6 +13,10 @@ known from tracking — then the choice, in this order:
 2. **continuity**: the same test against the last accepted pose, if recent;
 3. otherwise **ambiguous**: every candidate is published, none is chosen.
 
+A prior that is not a finite rigid transform (NaN, infinity, a non-orthonormal rotation:
+:func:`tracker.checks.rigid_problem`) is refused, counted, and the frame is
+``ambiguous`` with reason ``bad_prior``: neither the garbage nor continuity picks.
+
 Poses: ``T_cam_tool`` (4×4, tool → camera) and, with the extrinsics,
 ``T_base_tool = T_base_cam @ T_cam_tool`` (= inv(T_cam_base) @ T_cam_tool). Status:
 ``ok``, ``degraded`` (chosen, but near the danger cylinder, two solutions about to merge,
@@ -32,6 +36,7 @@ from numpy.typing import NDArray
 from tracker import p3p, singularity
 from tracker._types import F64
 from tracker.camera import CameraModel
+from tracker.checks import rigid_problem
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.schema import Status
 from tracker.transforms import angle_between, inv
@@ -122,11 +127,19 @@ class Pipeline:
         # f·c: the front normal dotted with the mark's centre, both in the tool frame.
         self._front_dot_centre = sum(f * c for f, c in zip(self._front, centre, strict=True))
         self.sel = selection or SelectionConfig()
+        for key, T in (("T_base_cam", T_base_cam), ("T_tcp_tool", T_tcp_tool)):
+            if T is not None and (problem := rigid_problem(T)) is not None:
+                raise ValueError(f"pipeline: {key}: {problem}")
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
         self.T_tcp_tool = None if T_tcp_tool is None else np.asarray(T_tcp_tool, dtype=np.float64)
         self._last_T_cam_tool: F64 | None = None
         self._last_t_ns: int | None = None
+        #: Priors refused (not finite, not rigid): each such frame is ``ambiguous``,
+        #: reason ``bad_prior``, whatever continuity would say.
+        self.bad_priors = 0
+        #: Why the last refused prior was refused.
+        self.last_bad_prior: str | None = None
 
     def reset(self) -> None:
         self.detector.reset()
@@ -135,16 +148,27 @@ class Pipeline:
     # ------------------------------------------------------------------ public
 
     def prior_from_robot(self, T_base_tcp: F64 | None) -> F64 | None:
-        """T_cam_tool predicted by the robot's TCP report, when the rig is calibrated."""
+        """T_cam_tool (4×4) predicted by the robot's TCP report ``T_base_tcp`` (4×4, m),
+        when the rig is calibrated; None without one, or when ``T_base_tcp`` is not a
+        finite rigid transform (:func:`tracker.checks.rigid_problem`)."""
         if T_base_tcp is None or self.T_cam_base is None or self.T_tcp_tool is None:
+            return None
+        if rigid_problem(T_base_tcp) is not None:
             return None
         return self.T_cam_base @ np.asarray(T_base_tcp, dtype=np.float64) @ self.T_tcp_tool
 
     def process(
         self, image: NDArray, t_ns: int, seq: int, T_base_tcp: F64 | None = None
     ) -> PoseResult:
-        """One frame (H, W[, 3]) uint8 captured at t_ns (monotonic ns)."""
+        """One frame (H, W[, 3]) uint8 captured at t_ns (monotonic ns); ``T_base_tcp``
+        (4×4, m) the robot's TCP at capture, the prior, if any. A prior that is not a
+        finite rigid transform is never used: counted in ``bad_priors``, and the frame
+        is ``ambiguous`` with reason ``bad_prior`` (or ``lost`` for the detector's)."""
         t0 = time.perf_counter_ns()
+        prior_problem = None if T_base_tcp is None else rigid_problem(T_base_tcp)
+        if prior_problem is not None:
+            self.bad_priors += 1
+            self.last_bad_prior = prior_problem
         det = self.detector.detect(image, t_ns)
         t1 = time.perf_counter_ns()
         res = PoseResult(seq=seq, t_capture_ns=int(t_ns), status=Status.LOST)
@@ -160,9 +184,13 @@ class Pipeline:
             res.quality = {"detector_score": det.score, "n_candidates": 0, "reason": "no_pose"}
             res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1}
             return res
-        prior = self.prior_from_robot(T_base_tcp)
+        prior = None if prior_problem is not None else self.prior_from_robot(T_base_tcp)
         T_cam_ref = prior if prior is not None else self._last_T_cam_tool
-        chosen, how = self._select(cands, prior, t_ns)
+        if prior_problem is not None:
+            # The prior's source is broken: continuity would hide that it is.
+            chosen, how = None, "bad_prior"
+        else:
+            chosen, how = self._select(cands, prior, t_ns)
         if chosen is None:
             res.status = Status.AMBIGUOUS
             res.quality = {

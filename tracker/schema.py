@@ -25,6 +25,7 @@ starts with the same ``camera`` and ``run_id`` (:func:`status_header`). Every fi
 from __future__ import annotations
 
 import json
+import math
 import re
 import secrets
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from tracker.checks import brief, is_number, number_problem, numbers_problem, rigid_problem
 from tracker.transforms import quat_xyzw
 
 if TYPE_CHECKING:
@@ -139,65 +141,203 @@ def encode(msg: dict) -> bytes:
     return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _is_matrix4(v: Any) -> bool:
-    return (
-        isinstance(v, list)
-        and len(v) == 4
-        and all(isinstance(r, list) and len(r) == 4 for r in v)
-        and all(isinstance(x, int | float) and not isinstance(x, bool) for r in v for x in r)
-    )
+#: Largest payload a receiver parses (bytes); a pose message is about 1–3 kB.
+MAX_MESSAGE_BYTES = 1 << 20
+#: Most top-level fields, quality entries and candidates a pose message may have.
+MAX_FIELDS, MAX_QUALITY, MAX_CANDIDATES = 64, 64, 64
+#: Longest camera name, quality key and quality string value (characters).
+MAX_NAME, MAX_TEXT = 256, 1024
+#: Integers (seq, times in ns) are int64 ≥ 0, as ``time.monotonic_ns()`` is.
+MAX_INT = 2**63 - 1
+#: A chosen pose's ``position`` agrees with its matrix to this (m), its quaternion to
+#: ``1 − |q·q_R| ≤ QUAT_AGREE`` (about 1e-4 rad); the quaternion has unit norm to 1e-6.
+POSITION_AGREE_M, QUAT_AGREE, QUAT_NORM_TOL = 1e-6, 1e-9, 1e-6
 
 
-def _field_problems(msg: dict, schema: str, fields: tuple[tuple[str, type], ...]) -> list[str]:
-    """The schema name, the run id and the typed ``fields`` of a message."""
+def _refuse_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _finite_float(text: str) -> float:
+    f = float(text)
+    if not math.isfinite(f):
+        raise ValueError(f"number {text[:20]} overflows a float")
+    return f
+
+
+def decode(payload: bytes | str) -> Any:
+    """A received payload as JSON, strictly: ValueError (never anything else) if it is
+    over :data:`MAX_MESSAGE_BYTES`, not UTF-8, not JSON, has NaN or Infinity (which
+    Python's json reads but JSON has not), a number beyond a float (``1e999``) or an
+    integer of more than 4300 digits, or nesting too deep for the parser."""
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise ValueError(f"{len(payload)} bytes, over the {MAX_MESSAGE_BYTES} a message may have")
+    try:
+        return json.loads(payload, parse_constant=_refuse_constant, parse_float=_finite_float)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+
+
+def _int_problem(key: str, v: Any) -> str | None:
+    if not isinstance(v, int) or isinstance(v, bool):
+        return f"{key}: expected an integer, got {brief(v)}"
+    if not 0 <= v <= MAX_INT:
+        return f"{key}: expected 0 to 2^63 − 1, got {brief(v)}"
+    return None
+
+
+def _header_problems(msg: dict, schema: str, ints: tuple[str, ...]) -> list[str]:
+    """The schema name, the camera, the run id and the integer ``ints`` of a message."""
     errs = []
+    if len(msg) > MAX_FIELDS:
+        errs.append(f"{len(msg)} fields, at most {MAX_FIELDS}")
     if msg.get("schema") != schema:
-        errs.append(f"schema is {msg.get('schema')!r}")
+        errs.append(f"schema is {brief(msg.get('schema'))}")
+    camera = msg.get("camera")
+    if not isinstance(camera, str) or not 0 < len(camera) <= MAX_NAME:
+        errs.append(f"camera: expected a name of 1–{MAX_NAME} characters, got {brief(camera)}")
     run_id = msg.get("run_id")
     if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
-        errs.append(f"run_id: {run_id!r} (expected 16 lowercase hex digits)")
-    for key, kind in fields:
-        v = msg.get(key)
-        if not isinstance(v, kind) or isinstance(v, bool):
-            errs.append(f"{key}: {v!r}")
+        errs.append(f"run_id: {brief(run_id)} (expected 16 lowercase hex digits)")
+    errs += [p for p in (_int_problem(k, msg.get(k)) for k in ints) if p is not None]
     return errs
 
 
+def _optional(msg: dict, key: str, shape: tuple[int, ...]) -> str | None:
+    """``msg[key]`` absent or null, or finite numbers of ``shape``."""
+    v = msg.get(key)
+    if v is None:
+        return None
+    p = numbers_problem(v, shape)
+    return None if p is None else f"{key}: {p}"
+
+
+def _matrix_problems(msg: dict) -> list[str]:
+    """Every matrix and vector field: present where required, the right shape, finite,
+    rigid (poses and candidates)."""
+    errs = []
+    for key in ("T_cam_tool", "T_base_tool"):
+        if key not in msg:
+            errs.append(f"{key}: missing (null when there is no pose)")
+        elif msg[key] is not None and (p := rigid_problem(msg[key])) is not None:
+            errs.append(f"{key}: {p}")
+    for key, shape in (("position", (3,)), ("quaternion_xyzw", (4,)), ("vertices_px", (3, 2))):
+        if (p := _optional(msg, key, shape)) is not None:
+            errs.append(p)
+    q = msg.get("quaternion_xyzw")
+    if q is not None and numbers_problem(q, (4,)) is None:
+        norm = math.hypot(*(float(x) for x in q))
+        if abs(norm - 1.0) > QUAT_NORM_TOL:
+            errs.append(f"quaternion_xyzw: norm {norm:.9g}, not 1")
+    cands = msg.get("candidates")
+    if not isinstance(cands, list) or len(cands) > MAX_CANDIDATES:
+        errs.append(f"candidates: expected a list of at most {MAX_CANDIDATES}, got {brief(cands)}")
+    else:
+        for i, c in enumerate(cands):
+            if (p := rigid_problem(c)) is not None:
+                errs.append(f"candidates[{i}]: {p}")
+                break
+    return errs
+
+
+def _agreement_problems(msg: dict) -> list[str]:
+    """A chosen pose's ``position`` and ``quaternion_xyzw`` are those of its matrix in
+    ``frame`` (called once every field checks on its own)."""
+    T = np.array(msg["T_base_tool" if msg["frame"] == "base" else "T_cam_tool"], dtype=float)
+    errs = []
+    position = [float(x) for x in msg["position"]]
+    if max(abs(a - b) for a, b in zip(position, T[:3, 3].tolist(), strict=True)) > POSITION_AGREE_M:
+        errs.append(f"position: not the translation of the {msg['frame']} pose")
+    q = np.array(msg["quaternion_xyzw"], dtype=float)
+    if 1.0 - abs(float(q @ np.array(quat_xyzw(T[:3, :3])))) / np.linalg.norm(q) > QUAT_AGREE:
+        errs.append(f"quaternion_xyzw: not the rotation of the {msg['frame']} pose")
+    return errs
+
+
+def _status_problems(msg: dict) -> list[str]:
+    """Which fields a status has: ok/degraded a pose (and no candidates), ambiguous
+    candidates (and no pose), lost neither."""
+    status = msg.get("status")
+    if not isinstance(status, str) or status not in STATUSES:
+        return [f"status: expected one of {', '.join(STATUSES)}, got {brief(status)}"]
+    frame = msg.get("frame")
+    if frame not in ("base", "camera", None):
+        return [f"frame: expected base, camera or null, got {brief(frame)}"]
+    pose_keys = ("T_cam_tool", "position", "quaternion_xyzw", "frame")
+    if Status(status).chosen:
+        missing = [k for k in pose_keys if msg.get(k) is None]
+        if missing:
+            return [f"{', '.join(missing)}: null, but status is {status} (a chosen pose)"]
+        if (frame == "base") != (msg.get("T_base_tool") is not None):
+            return ["frame: base exactly when T_base_tool is given"]
+        if msg.get("candidates"):
+            return [f"candidates: given with a chosen pose (status {status})"]
+        return []
+    given = [k for k in (*pose_keys, "T_base_tool") if msg.get(k) is not None]
+    if given:
+        return [f"{', '.join(given)}: given, but status is {status} (no pose chosen)"]
+    if (status == Status.AMBIGUOUS) != bool(msg.get("candidates")):
+        return [f"candidates: ambiguous exactly when there are candidates (status {status})"]
+    return []
+
+
+def _quality_problems(quality: Any) -> list[str]:
+    """``quality``: an object of at most :data:`MAX_QUALITY` entries, each a null, a
+    bool, a finite number, a short string, or a short list of those."""
+    if not isinstance(quality, dict):
+        return [f"quality: expected an object, got {brief(quality)}"]
+    if len(quality) > MAX_QUALITY:
+        return [f"quality: {len(quality)} entries, at most {MAX_QUALITY}"]
+    for k, v in quality.items():
+        if not isinstance(k, str) or len(k) > MAX_NAME:
+            return [f"quality: a key {brief(k)}"]
+        items = v if isinstance(v, list) and len(v) <= MAX_QUALITY else [v]
+        for x in items:
+            if not (
+                x is None
+                or isinstance(x, bool)
+                or (isinstance(x, str) and len(x) <= MAX_TEXT)
+                or (is_number(x) and number_problem(x) is None)
+            ):
+                return [f"quality.{k[:40]}: {brief(x)} (a null, bool, finite number or text)"]
+    return []
+
+
 def validate(msg: Any) -> list[str]:
-    """Problems with a received ``tracker.pose/1`` message (empty if it follows the schema)."""
+    """Problems with a received ``tracker.pose/1`` message (empty if it follows the
+    schema); never raises, whatever ``msg`` is. Checked: every field's type and shape,
+    finite numbers, rigid matrices (orthonormal to 1e-6, det +1,
+    :func:`tracker.checks.rigid_problem`), which fields each status has, a chosen pose's
+    position and quaternion against its matrix, and sizes (fields, candidates, quality,
+    names). A message that validates parses into :class:`Pose` without error."""
     if not isinstance(msg, dict):
         return ["not a JSON object"]
-    errs = _field_problems(
-        msg, SCHEMA,
-        (("camera", str), ("seq", int), ("t_capture_ns", int), ("t_publish_ns", int),
-         ("status", str)),
-    )  # fmt: skip
-    if msg.get("status") not in STATUSES:
-        errs.append(f"status: {msg.get('status')!r}")
-    for key in ("T_cam_tool", "T_base_tool"):
-        v = msg.get(key, "absent")
-        if v is not None and not _is_matrix4(v):
-            errs.append(f"{key}: not 4×4 numbers or null")
-    chosen = msg.get("status") in (Status.OK, Status.DEGRADED)
-    if chosen != (msg.get("T_cam_tool") is not None):
-        errs.append("T_cam_tool must be present exactly when status is ok or degraded")
-    if msg.get("status") == Status.AMBIGUOUS and not msg.get("candidates"):
-        errs.append("ambiguous without candidates")
-    if not isinstance(msg.get("quality"), dict):
-        errs.append("quality: not an object")
-    if msg.get("frame") not in ("base", "camera", None):
-        errs.append(f"frame: {msg.get('frame')!r}")
+    errs = _header_problems(msg, SCHEMA, ("seq", "t_capture_ns", "t_publish_ns"))
+    shapes = _matrix_problems(msg)
+    errs += shapes + _status_problems(msg) + _quality_problems(msg.get("quality"))
+    if not errs and Status(msg["status"]).chosen:
+        errs += _agreement_problems(msg)
     return errs
 
 
 def validate_status(msg: Any) -> list[str]:
     """Problems with the header of a received ``tracker.status/1`` message (empty if
-    fine); the counters after it are informative and not checked."""
+    fine); the counters after it are informative and not checked (a strict
+    :func:`decode` has already refused NaN and infinity)."""
     if not isinstance(msg, dict):
         return ["not a JSON object"]
-    return _field_problems(
-        msg, STATUS_SCHEMA, (("camera", str), ("t_ns", int), ("time_unix_ns", int))
-    )
+    return _header_problems(msg, STATUS_SCHEMA, ("t_ns", "time_unix_ns"))
+
+
+def validate_on_key(key: str, msg: Any) -> list[str]:
+    """Problems with a message received on ``key``: :func:`validate` on a pose key
+    (``…/pose``, ``…/pose/latest``), :func:`validate_status` on ``…/status``; on any
+    other key only that it is JSON (which :func:`decode` has checked)."""
+    if key.endswith("/pose") or key.endswith("/pose/latest"):
+        return validate(msg)
+    if key.endswith("/status"):
+        return validate_status(msg)
+    return []
 
 
 @dataclass(frozen=True)
@@ -235,7 +375,8 @@ class Pose:
 
     @classmethod
     def from_message(cls, msg: dict) -> Pose:
-        """Parse a message dict; ValueError if it does not follow ``tracker.pose/1``."""
+        """Parse a message dict; ValueError if it does not follow ``tracker.pose/1``
+        (:func:`validate`), nothing else."""
         problems = validate(msg)
         if problems:
             raise ValueError(f"not a valid {SCHEMA} message: {problems[0]}")
@@ -248,14 +389,31 @@ class Pose:
             t_capture_ns=msg["t_capture_ns"], t_publish_ns=msg["t_publish_ns"],
             status=Status(msg["status"]),
             frame=msg.get("frame"),
-            T_cam_tool=arr(msg.get("T_cam_tool")), T_base_tool=arr(msg.get("T_base_tool")),
+            T_cam_tool=arr(msg["T_cam_tool"]), T_base_tool=arr(msg["T_base_tool"]),
             position=arr(msg.get("position")), quaternion_xyzw=arr(msg.get("quaternion_xyzw")),
-            candidates=[np.array(c) for c in msg.get("candidates", [])],
-            quality=msg.get("quality", {}), raw=msg,
+            candidates=[np.array(c, dtype=np.float64) for c in msg["candidates"]],
+            quality=msg["quality"], raw=msg,
         )  # fmt: skip
 
 
+def pose_from_payload(payload: bytes | str) -> tuple[Pose | None, str | None]:
+    """A received payload as a :class:`Pose`, or None and why not (never raises)."""
+    try:
+        msg = decode(payload)
+    except ValueError as e:
+        return None, f"not JSON ({e})"
+    problems = validate(msg)
+    if problems:
+        return None, problems[0]
+    return Pose.from_message(msg), None
+
+
 ROBOT_POSE_SCHEMA = "tracker.robot_pose/1"
+
+
+#: ``t_s`` of a robot pose: within ±1e11 s (3000 years: any epoch in seconds; a time in
+#: ms or ns since 1970 is refused).
+MAX_ROBOT_T_S = 1e11
 
 
 def robot_pose_from_message(msg: Any) -> tuple[float, np.ndarray]:
@@ -264,15 +422,17 @@ def robot_pose_from_message(msg: Any) -> tuple[float, np.ndarray]:
         {"schema": "tracker.robot_pose/1", "t_s": float, "T_base_tcp": 4×4}
 
     ``t_s``: when the pose was measured, in seconds on the sender's own steady clock
-    (any epoch; the tracker maps it onto its clock by the least-delayed message).
-    ValueError naming what is wrong."""
-    from tracker.transforms import rigid_problem
-
+    (any epoch; the tracker maps it onto its clock by the least-delayed message), finite
+    and within ±:data:`MAX_ROBOT_T_S`. ``T_base_tcp``: a rigid transform
+    (:func:`tracker.checks.rigid_problem`). ValueError naming what is wrong, nothing else."""
     if not isinstance(msg, dict) or msg.get("schema") != ROBOT_POSE_SCHEMA:
         raise ValueError(f"not a {ROBOT_POSE_SCHEMA} message")
     t_s = msg.get("t_s")
-    if not isinstance(t_s, int | float) or isinstance(t_s, bool) or not np.isfinite(t_s):
-        raise ValueError(f"t_s: expected a finite number, got {t_s!r}")
+    problem = number_problem(t_s)
+    if problem is None and abs(float(t_s)) > MAX_ROBOT_T_S:
+        problem = f"{float(t_s):g} s, beyond ±{MAX_ROBOT_T_S:g} s (seconds expected)"
+    if problem is not None:
+        raise ValueError(f"t_s: {problem}")
     problem = rigid_problem(msg.get("T_base_tcp"))
     if problem is not None:
         raise ValueError(f"T_base_tcp: {problem}")

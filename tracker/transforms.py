@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tracker import checks
 from tracker._types import F64
 
 
@@ -246,30 +247,10 @@ def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[F64, F64]:
 
 
 def rigid_problem(value: object) -> str | None:
-    """Why ``value`` is not a 4×4 rigid transform (nested lists or array), or None if it is.
-
-    For validating files and configs: numbers only, finite, last row 0 0 0 1, an
-    orthonormal rotation with det +1 (to 1e-6).
-    """
-    if not isinstance(value, list | tuple | np.ndarray):
-        return "expected a 4×4 matrix (nested lists of numbers)"
-    rows = np.asarray(value, dtype=object)
-    if rows.shape != (4, 4):
-        return f"expected 4×4, got {'×'.join(map(str, rows.shape)) or 'a scalar'}"
-    if not all(
-        isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
-        for x in rows.ravel()
-    ):
-        return "expected numbers only"
-    a = rows.astype(np.float64)
-    if not np.all(np.isfinite(a)):
-        return "contains NaN or infinity"
-    if not np.allclose(a[3], [0, 0, 0, 1]):
-        return "last row must be 0 0 0 1"
-    R = a[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) <= 0:
-        return "rotation part is not a rotation"
-    return None
+    """Why ``value`` is not a 4×4 rigid transform (nested lists or array), or None if it
+    is: :func:`tracker.checks.rigid_problem` (finite, orthonormal with det +1 to 1e-6,
+    last row 0 0 0 1, translation within ±1 km), for files, configs and messages."""
+    return checks.rigid_problem(value)
 
 
 def is_rotation(R: ArrayLike, tol: float = 1e-6) -> NDArray[np.bool_]:

@@ -59,7 +59,7 @@ def test_reports_are_kept_on_the_host_clock_and_interpolated():
     want = T_from_rotvec(POSE[3:], [0.4 + 0.25 * 0.011, -0.1, 0.3])
     assert got.reason is None and pose_error(got.T, want)[0] < 1e-9
     r._on_state(_report(t0, 100.1, [float("nan")] * 6))
-    assert "not finite" in r.health().last_error and r.health().states == 20
+    assert "NaN or infinity" in r.health().last_error and r.health().states == 20
     r._on_link(False, "connection lost")
     assert r.pose_at(t0).reason == "disconnected"
 

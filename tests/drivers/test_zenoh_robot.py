@@ -19,8 +19,13 @@ from tracker.transforms import R_from_rotvec, make_T
 KEY = "cell/robot/pose"
 
 
+T0 = time.monotonic()
+
+
 def _pose(t_s: float):
-    """A TCP moving at 0.25 m/s along x and turning at 0.5 rad/s about z."""
+    """A TCP moving at 0.25 m/s along x and turning at 0.5 rad/s about z (from T0, so
+    it stays in a robot cell: a translation beyond 1 km is refused)."""
+    t_s -= T0
     return make_T(R_from_rotvec([0.0, 0.0, 0.5 * t_s]), [0.25 * t_s, 0.1, 0.3])
 
 

@@ -9,7 +9,13 @@ import sys
 from collections.abc import Sequence
 
 from tracker.errors import InputError
-from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX
+from tracker.schema import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_PREFIX,
+    MAX_MESSAGE_BYTES,
+    decode,
+    validate_on_key,
+)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -87,24 +93,57 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _subscribe(args: argparse.Namespace) -> int:
+    import time
+
+    from tracker.checks import Refusals
     from tracker.client import TrackerClient
 
-    n = 0
+    n, refusals = 0, Refusals()
     with TrackerClient(connect=args.connect, key_prefix=args.prefix) as c:
         try:
-            for msg in c.messages(args.key or f"{args.prefix}/*/pose", timeout=args.timeout):
-                print(json.dumps(msg), flush=True)
+            for key, payload in c.payloads(args.key or f"{args.prefix}/*/pose", args.timeout):
+                line, problem = _subscribed_line(key, payload)
+                if line is None:
+                    # stdout stays valid JSON lines; what was skipped goes to stderr,
+                    # the first of a burst, then once per 10 s with the count.
+                    k = refusals.refuse(problem, time.monotonic_ns())
+                    if k is not None:
+                        print(f"tracker subscribe: skipped {k} invalid message(s) on {key}: "
+                              f"{problem} ({refusals.count} so far)", file=sys.stderr)  # fmt: skip
+                    continue
+                print(line, flush=True)
                 n += 1
                 if args.count and n >= args.count:
                     break
         except KeyboardInterrupt:
             pass
+    if refusals.count:
+        print(f"tracker subscribe: {refusals.count} invalid messages skipped", file=sys.stderr)
     if args.count and n < args.count:
         print(
             f"tracker subscribe: {n} of {args.count} messages before the timeout", file=sys.stderr
         )
         return 1
     return 0
+
+
+def _subscribed_line(key: str, payload: bytes | None) -> tuple[str | None, str | None]:
+    """``(JSON line, None)`` for a valid message, ``(None, why)`` for any other: over the
+    size limit (``None``), not strict JSON, or a pose/status message that does not
+    validate (:func:`tracker.schema.validate_on_key`)."""
+    if payload is None:
+        return None, f"a payload over {MAX_MESSAGE_BYTES} bytes"
+    try:
+        msg = decode(payload)
+    except ValueError as e:
+        return None, f"not JSON ({e})"
+    problems = validate_on_key(key, msg)
+    if problems:
+        return None, problems[0]
+    try:
+        return json.dumps(msg, allow_nan=False), None
+    except (ValueError, RecursionError) as e:  # decode refuses NaN already: belt and braces
+        return None, f"not printable as JSON ({e.__class__.__name__})"
 
 
 def _record(args: argparse.Namespace) -> int:

@@ -461,6 +461,7 @@ class Daemon:
             "program_running": None if state is None else state.program_running,
             "states": h.states,
             "reconnects": h.reconnects,
+            "refused": h.refused,
             "last_error": h.last_error,
             "prior_missing": dict(self.stats.prior_missing),
         }
@@ -488,6 +489,7 @@ class Daemon:
             "camera_skipped": cam_h.skipped,
             "reconnects": cam_h.reconnects,
             "bad_frames": s.bad_frames,
+            "bad_priors": self.pipeline.bad_priors,
             "publish_errors": sum(sink.health().errors for sink in self.sinks),
         }
         robot = self._robot_status() if self.robot is not None else None
