@@ -117,17 +117,20 @@ def state_from_report(report: tuple, t_ns: int) -> RobotState:
     problem = rigid_problem(T_base_tcp)
     if problem is not None:
         raise ValueError(f"robot report: actual_TCP_pose: {problem}")
-    for name, v in (("robot_mode", robot_mode), ("safety_mode", safety_mode)):
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise ValueError(f"robot report: {name}: expected an integer, got {v!r}")
+    modes = []
+    for name, v, kind in (("robot_mode", robot_mode, RobotMode),
+                          ("safety_mode", safety_mode, SafetyMode)):  # fmt: skip
+        if not isinstance(v, int) or isinstance(v, bool) or v not in kind._value2member_map_:
+            raise ValueError(f"robot report: {name}: {v!r} is not a known {kind.__name__}")
+        modes.append(kind(v))
     return RobotState(
         t_ns=t_ns,
         t_controller_s=float(ts),
         T_base_tcp=T_base_tcp,
         q=np.array(q, dtype=np.float64),
         tcp_twist=np.array(speed, dtype=np.float64),
-        robot_mode=RobotMode(robot_mode),
-        safety_mode=SafetyMode(safety_mode),
+        robot_mode=modes[0],
+        safety_mode=modes[1],
         program_running=runtime_state == _PLAYING,
     )
 

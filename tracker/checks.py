@@ -13,8 +13,9 @@ Limits (``docs/operations-numbers.md`` says where each is applied):
   infinity); an integer that does not fit a float (over ~1.8e308) is refused.
 * a rotation ``R`` (3×3): ``max |RᵀR − I| ≤`` :data:`ROTATION_TOL` and ``det R > 0`` (so
   ``det R = +1`` to the same tolerance). A rotation from UR's rotation vector, a P3P
-  solution or a product of such is orthonormal to ~1e-14; one typed with 6 decimals
-  passes, one in float32 passes.
+  solution or a product of such is orthonormal to ~1e-14, one in float32 to ~1e-7, one
+  typed with 6 decimals to 3e-6: they pass; one typed with 4 decimals may not. A
+  rotation 1e-5 off orthonormal moves a point by 1e-5 of its distance (0.01 mm at 1 m).
 * a rigid transform ``T`` (4×4): numbers, its rotation as above, last row ``0 0 0 1``
   (to :data:`LAST_ROW_TOL`), each translation component within ±:data:`MAX_TRANSLATION_M`.
 * a camera (:func:`camera_problem`): the image at most :data:`MAX_IMAGE_SIDE_PX` a side,
@@ -31,7 +32,7 @@ from typing import Any
 import numpy as np
 
 #: Orthonormality of a rotation: the largest entry of |RᵀR − I|.
-ROTATION_TOL = 1e-6
+ROTATION_TOL = 1e-5
 #: The last row of a rigid transform: each entry within this of 0 0 0 1.
 LAST_ROW_TOL = 1e-9
 #: Largest translation component of a rigid transform (m): a robot cell is metres wide,

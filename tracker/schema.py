@@ -306,7 +306,7 @@ def _quality_problems(quality: Any) -> list[str]:
 def validate(msg: Any) -> list[str]:
     """Problems with a received ``tracker.pose/1`` message (empty if it follows the
     schema); never raises, whatever ``msg`` is. Checked: every field's type and shape,
-    finite numbers, rigid matrices (orthonormal to 1e-6, det +1,
+    finite numbers, rigid matrices (orthonormal to 1e-5, det +1,
     :func:`tracker.checks.rigid_problem`), which fields each status has, a chosen pose's
     position and quaternion against its matrix, and sizes (fields, candidates, quality,
     names). A message that validates parses into :class:`Pose` without error."""

@@ -248,7 +248,7 @@ def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[F64, F64]:
 
 def rigid_problem(value: object) -> str | None:
     """Why ``value`` is not a 4×4 rigid transform (nested lists or array), or None if it
-    is: :func:`tracker.checks.rigid_problem` (finite, orthonormal with det +1 to 1e-6,
+    is: :func:`tracker.checks.rigid_problem` (finite, orthonormal with det +1 to 1e-5,
     last row 0 0 0 1, translation within ±1 km), for files, configs and messages."""
     return checks.rigid_problem(value)
 

@@ -15,7 +15,8 @@ POSE = [0.4, -0.1, 0.3, 0.0, math.pi, 0.0]
 
 
 def _report(host_ns, ts, pose=POSE, robot_mode=7, safety_mode=1, runtime_state=2):
-    return (host_ns, ts, list(pose), [0.0] * 6, [0.0] * 6, robot_mode, safety_mode, runtime_state)
+    pose = list(pose) if isinstance(pose, list) else pose
+    return (host_ns, ts, pose, [0.0] * 6, [0.0] * 6, robot_mode, safety_mode, runtime_state)
 
 
 def test_is_a_robot_link():
@@ -40,11 +41,46 @@ def test_a_report_becomes_a_state_with_its_pose_and_modes():
         {"pose": [0.4, 0.0, 0.3]},
         {"robot_mode": 42},
         {"safety_mode": 0},
+        {"robot_mode": 7.5},
+        {"pose": [1500.0, 0.0, 300.0, 0.0, 0.0, 0.0]},  # millimetres: beyond 1 km
+        {"pose": [0.4, 0.0, 0.3, 1e300, 1e300, 0.0]},  # no rotation comes of it
+        {"pose": [0.4, 0.0, 0.3, 0.0, 10**400, 0.0]},
+        {"pose": None},
+        {"pose": ["0.4", 0.0, 0.3, 0.0, 0.0, 0.0]},
+        {"pose": [True] * 6},
+        {"ts": float("nan")},
+        {"ts": -1.0},
+        {"ts": 1e300},
+        {"ts": None},
     ],
 )
 def test_a_bad_report_is_refused(bad):
-    with pytest.raises(ValueError):
-        state_from_report(_report(5, 1.25, **bad), t_ns=7)
+    bad = dict(bad)
+    ts = bad.pop("ts", 1.25)
+    with pytest.raises(ValueError, match="robot report"):
+        state_from_report(_report(5, ts, **bad), t_ns=7)
+
+
+def test_a_malformed_report_is_refused_not_raised():
+    for report in (None, (), (1, 2, 3), "report", (5, 1.25, POSE, [0.0] * 6)):
+        with pytest.raises(ValueError, match="robot report"):
+            state_from_report(report, t_ns=7)
+
+
+def test_bad_reports_are_counted_never_a_prior_and_logged_once_per_burst(caplog):
+    r = URRobot("127.0.0.1", frequency_hz=500.0)
+    r._on_link(True, None)
+    t0 = time.monotonic_ns()
+    r._on_state(_report(t0, 100.0))
+    with caplog.at_level("WARNING", logger="drivers.ur_robot"):
+        for k in range(1, 501):  # a second of NaN poses at 500 Hz
+            r._on_state(_report(t0 + k * 2_000_000, 100.0 + 0.002 * k, [float("nan")] * 6))
+    h = r.health()
+    assert (h.refused, h.states) == (500, 1)
+    refused = [rec for rec in caplog.records if rec.getMessage() == "robot report refused"]
+    assert len(refused) == 1  # one line for the burst, not 500
+    assert refused[0].fields["refused_since_last"] == 1
+    assert r.pose_at(t0 + 500 * 2_000_000).T is None  # the last good one is long stale
 
 
 def test_reports_are_kept_on_the_host_clock_and_interpolated():

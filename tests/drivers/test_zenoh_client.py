@@ -3,16 +3,21 @@
 what they drop, and TrackerUnavailable instead of a hang when no daemon answers or it
 stops."""
 
+import json
 import logging
+import math
 import threading
 import time
 
+import numpy as np
 import pytest
+import zenoh
 from helpers import free_port, wait_until
 
 from drivers.zenoh_io import TrackerClient, TrackerPublisher, TrackerUnavailable, session_config
 from tracker.pipeline import PoseResult
 from tracker.schema import Status, encode, new_run_id, pose_message
+from tracker.transforms import R_from_rotvec, make_T
 
 CAM = "zcam"
 
@@ -185,3 +190,125 @@ def test_closing_the_client_ends_its_streams():
     assert not th.is_alive() and out == []
     with pytest.raises(ValueError, match="queue"):
         TrackerClient.poses(c, CAM, every=True, queue=0)
+
+
+# ------------------------------------------------------------------ a publisher of garbage
+
+
+def _good(seq: int) -> bytes:
+    res = PoseResult(seq=seq, t_capture_ns=time.monotonic_ns(), status=Status.OK)
+    res.T_cam_tool = make_T(R_from_rotvec([0.1, 0.2, 0.3]), [0.0, 0.05, 0.5])
+    return encode(pose_message(res, CAM, time.monotonic_ns(), "00000000000000aa"))
+
+
+def _edited(**over) -> bytes:
+    """A good message with fields replaced, as Python's json writes it (NaN too)."""
+    return json.dumps({**json.loads(_good(99)), **over}).encode()
+
+
+NAN4 = [[math.nan] * 4] * 4
+#: What a confused, buggy or hostile publisher on a pose key may send.
+BAD_PAYLOADS = [
+    _edited(T_cam_tool=NAN4),  # NaN marked ok: reached the user before
+    _edited(position=[math.inf, 0.0, 0.0]),
+    _edited(quaternion_xyzw=[math.nan] * 4),
+    _edited(candidates=None),  # these three raised inside poses() before
+    _edited(candidates=5),
+    _edited(quality=None),
+    _edited(seq=10**400),
+    _edited(T_cam_tool=(2 * np.eye(4)).tolist()),
+    _edited(status="ambiguous"),  # a pose with a status that has none
+    b'{"schema": "tracker.pose/1", "seq": 1e999}',
+    b"NaN",
+    b"not json at all",
+    b"[" * 100_000,
+    b"\xff\x00\xfe",
+    b"",
+    b"[1, 2, 3]",
+    b" " * ((1 << 20) + 10),  # over the size limit (1 MiB): never queued or parsed
+]
+
+
+def _garbage_publisher(port: int):
+    tx = zenoh.open(session_config("peer", [f"tcp/127.0.0.1:{port}"], []))
+    return tx, tx.declare_publisher(f"tracker/{CAM}/pose")
+
+
+def test_a_publisher_of_garbage_never_ends_the_loop_and_the_good_poses_get_through(caplog):
+    port = free_port()
+    tx, pub = _garbage_publisher(port)
+    try:
+        with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+            stream = c.poses(CAM, timeout=5.0, every=True, queue=1000)
+            assert wait_until(lambda: pub.matching_status.matching, 5.0)
+            with caplog.at_level(logging.WARNING, logger="tracker.client"):
+                for seq in range(3):
+                    pub.put(_good(seq))
+                    for bad in BAD_PAYLOADS:
+                        pub.put(bad)
+                pub.put(_good(3))
+                got = []
+                for pose in stream:  # the user's loop: it must never see an exception
+                    got.append(pose)
+                    if pose.seq == 3:
+                        break
+            assert [p.seq for p in got] == [0, 1, 2, 3]
+            assert all(p.ok and np.all(np.isfinite(p.T_cam_tool)) for p in got)
+            assert stream.invalid == 3 * len(BAD_PAYLOADS)
+            warnings = [r.getMessage() for r in caplog.records if r.name == "tracker.client"]
+            assert len(warnings) == 1 and "PoseStream.invalid" in warnings[0], warnings
+            stream.close()
+    finally:
+        pub.undeclare()
+        tx.close()
+
+
+def test_a_stream_of_only_garbage_is_unavailable_at_the_timeout_and_says_so():
+    port = free_port()
+    tx, pub = _garbage_publisher(port)
+    stop = threading.Event()
+
+    def flood():
+        while not stop.wait(0.01):
+            pub.put(_edited(T_cam_tool=NAN4))
+
+    th = threading.Thread(target=flood)
+    th.start()
+    try:
+        with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+            stream = c.poses(CAM, timeout=1.0)  # newest mode: each garbage replaces the last
+            t0 = time.monotonic()
+            with pytest.raises(TrackerUnavailable, match="invalid messages skipped"):
+                next(stream)
+            assert time.monotonic() - t0 < 2.0  # garbage does not reset the timeout
+            assert stream.invalid > 10
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        pub.undeclare()
+        tx.close()
+
+
+def test_latest_skips_bad_replies_and_never_raises_for_them():
+    port = free_port()
+    tx = zenoh.open(session_config("peer", [f"tcp/127.0.0.1:{port}"], []))
+    reply = {"payload": b""}
+    key = f"tracker/{CAM}/pose/latest"
+    q = tx.declare_queryable(key, lambda query: query.reply(key, reply["payload"]))
+    calib_key = f"tracker/{CAM}/calibration"
+    qc = tx.declare_queryable(calib_key, lambda query: query.reply(calib_key, reply["payload"]))
+    try:
+        with TrackerClient(connect=[f"tcp/127.0.0.1:{port}"]) as c:
+            for n, bad in enumerate(BAD_PAYLOADS[:-1], start=1):  # a reply has no size cap
+                reply["payload"] = bad
+                assert c.latest(CAM, timeout=5.0) is None  # answered, nothing valid
+                assert c.invalid == n
+            reply["payload"] = b"[1, 2]"
+            with pytest.raises(TrackerUnavailable, match="no valid calibration"):
+                c.calibration(CAM, timeout=5.0)
+            reply["payload"] = _good(7)
+            assert c.latest(CAM, timeout=5.0).seq == 7
+    finally:
+        q.undeclare()
+        qc.undeclare()
+        tx.close()

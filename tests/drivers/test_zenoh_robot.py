@@ -106,3 +106,52 @@ def test_malformed_messages_are_refused_and_said():
     link.close()
     tx.close()
     rx.close()
+
+
+def test_nan_inf_non_rigid_and_huge_poses_are_counted_and_never_a_prior(caplog):
+    rx, tx = _sessions()
+    link = ZenohRobotLink(rx, KEY)
+    link.connect()
+    pub = tx.declare_publisher(KEY)
+    eye = np.eye(4).tolist()
+
+    def msg(t_s, T):
+        return json.dumps({"schema": ROBOT_POSE_SCHEMA, "t_s": t_s, "T_base_tcp": T})
+
+    sheared = np.eye(4)
+    sheared[0, 1] = 0.01
+    mm = np.eye(4)
+    mm[:3, 3] = [1400.0, -100.0, 300.0]  # millimetres
+    bad = [
+        msg(1.0, [[math.nan] * 4] * 4),  # the finding (json.dumps writes NaN)
+        msg(1.0, [[math.inf, 0, 0, 0], *eye[1:]]),
+        msg(math.nan, eye),
+        msg(1.0, sheared.tolist()),
+        msg(1.0, np.diag([1.0, -1.0, 1.0, 1.0]).tolist()),  # a reflection
+        msg(1.0, mm.tolist()),
+        msg(10**400, eye),  # an integer no float holds
+        msg(1.0, [[10**400, 0, 0, 0], *eye[1:]]),
+        msg(1e300, eye),  # finite, but its clock would overflow
+        msg(1.7e18, eye),  # nanoseconds, not seconds
+        '{"schema": "tracker.robot_pose/1", "t_s": 1e999, "T_base_tcp": [[1]]}',
+        "[" * 100_000,  # deeper than any parser recursion
+        b"\xff\xfe garbage",
+    ]
+    try:
+        time.sleep(0.3)  # the publisher's route to the subscriber
+        with caplog.at_level("WARNING", logger="drivers.zenoh_robot"):
+            for m in bad:
+                pub.put(m)
+            assert wait_until(lambda: link.health().refused == len(bad), 3.0), link.health()
+        h = link.health()
+        assert h.states == 0 and link.pose_at(time.monotonic_ns()).T is None
+        assert len([r for r in caplog.records if "robot pose refused" in r.getMessage()]) == 1
+        # The link still works: a good pose after the garbage is the prior.
+        pub.put(msg(time.monotonic(), eye))
+        assert wait_until(lambda: link.health().states == 1, 2.0)
+        assert link.pose_at(link._poses.history.newest_ns).T is not None
+    finally:
+        pub.undeclare()
+        link.close()
+        tx.close()
+        rx.close()

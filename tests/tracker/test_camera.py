@@ -159,3 +159,40 @@ def test_ideal_pixel_map_undistorts_every_pixel_once():
     back = np.array(small.ideal_to_pixels([tuple(p) for p in m.tolist()]))
     grid = np.stack(np.meshgrid(np.arange(64), np.arange(48)), axis=-1).reshape(-1, 2)
     assert np.abs(back - grid).max() < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda s: s.replace("812.5, 0.0, 319.2", ".nan, 0.0, 319.2"), "non-finite"),
+        (lambda s: s.replace("0.0, 808.1, 241.7", "0.0, .inf, 241.7"), "non-finite"),
+        (lambda s: s.replace("812.5, 0.0, 319.2", "0.0, 0.0, 319.2"), "focal lengths"),
+        (lambda s: s.replace("812.5, 0.0, 319.2", "-812.5, 0.0, 319.2"), "focal lengths"),
+        (lambda s: s.replace("812.5, 0.0, 319.2", "812.5, 0.0, 3192.0"), "principal point"),
+        (lambda s: s.replace("812.5, 0.0, 319.2", f"{10**400}, 0.0, 319.2"), "camera_matrix"),
+        (lambda s: s.replace("image_width: 640", "image_width: 1000000000"), "image_width"),
+        (lambda s: s.replace("image_width: 640", "image_width: 640.0"), "image_width"),
+        (lambda s: s.replace("[-0.31, 0.12,", "[-31000.0, 0.12,"), "distortion_coefficients"),
+        (lambda s: s.replace("[-0.31, 0.12,", "[.nan, 0.12,"), "distortion_coefficients"),
+    ],
+)
+def test_impossible_numbers_in_a_file_are_one_line_naming_the_field(edit, field):
+    with pytest.raises(InputError) as e:
+        camera_info.loads(edit(ROS_FILE), "cam.yaml")
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("cam.yaml: ") and field in msg, msg
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"K": np.where(np.eye(3, dtype=bool), np.nan, K)},
+        {"K": K * [[0.0], [1.0], [1.0]]},
+        {"D": np.array([np.inf, 0, 0, 0, 0])},
+        {"width": 0},
+        {"height": 10**6},
+    ],
+)
+def test_a_camera_model_is_never_built_from_impossible_numbers(over):
+    with pytest.raises(ValueError, match="camera 'c'"):
+        CameraModel(**{"K": K, "D": D, "width": 640, "height": 480, "name": "c", **over})

@@ -6,7 +6,7 @@ import pytest
 from tracker.camera import CameraModel
 from tracker.detect import DetectorConfig
 from tracker.pipeline import Pipeline
-from tracker.schema import validate
+from tracker.schema import pose_message, validate
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
 from tracker.transforms import R_from_rotvec, inv, make_T, pose_error
@@ -56,8 +56,6 @@ def test_prior_chooses_and_reports_through_the_schema():
     T_base_cam = make_T(R_from_rotvec([0.3, -0.2, 0.1]), [0.2, -0.1, 0.9])
     T_tcp_tool = make_T(R_from_rotvec([0.0, 0.0, 0.5]), [0.0, 0.0, 0.04])
     pl = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=T_base_cam, T_tcp_tool=T_tcp_tool)
-    from tracker.schema import pose_message
-
     for i, (img, T) in enumerate(_frames(rd.TOOL_TRIANGLE, n=6)):
         T_base_tcp = T_base_cam @ T @ inv(T_tcp_tool)
         res = pl.process(img, i * 33_000_000, i, T_base_tcp)
@@ -103,3 +101,57 @@ def test_a_degraded_pose_says_why_and_an_ok_one_has_no_reason():
     assert reasons["degraded"] <= {"near_singular", "close_solutions"}
     assert "near_singular" in reasons["degraded"]
     assert reasons["ambiguous"] == {"prior_undecided"}  # two solutions both near the prior
+
+
+def _sheared(T):
+    T = T.copy()
+    T[0, 1] += 0.05
+    return T
+
+
+def _reflected(T):
+    T = T.copy()
+    T[:3, 2] *= -1.0
+    return T
+
+
+@pytest.mark.parametrize(
+    "spoil",
+    [
+        lambda T: np.full((4, 4), np.nan),  # the finding: all NaN
+        lambda T: np.where(np.eye(4, dtype=bool), np.nan, T),
+        lambda T: np.where(np.arange(16).reshape(4, 4) == 3, np.inf, T),
+        lambda T: T * np.r_[1.01, 1.01, 1.01, 1.0][:, None],  # scaled: not a rotation
+        _sheared,
+        _reflected,
+        lambda T: T.tolist(),  # a valid one as lists is still a prior (and fine)
+    ],
+)
+def test_a_bad_prior_never_chooses_and_continuity_does_not_cover_for_it(spoil):
+    T_base_cam = make_T(R_from_rotvec([0.3, -0.2, 0.1]), [0.2, -0.1, 0.9])
+    T_tcp_tool = make_T(R_from_rotvec([0.0, 0.0, 0.5]), [0.0, 0.0, 0.04])
+    pl = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=T_base_cam, T_tcp_tool=T_tcp_tool)
+    frames = list(_frames(rd.TOOL_TRIANGLE, n=8))
+    # Two frames with the true prior: a pose is chosen, so continuity has a reference.
+    for i, (img, T) in enumerate(frames[:2]):
+        assert pl.process(img, i * 33_000_000, i, T_base_cam @ T @ inv(T_tcp_tool)).status.chosen
+    bad = 0
+    for i, (img, T) in enumerate(frames[2:], start=2):
+        prior = spoil(T_base_cam @ T @ inv(T_tcp_tool))
+        res = pl.process(img, i * 33_000_000, i, prior)
+        if isinstance(prior, list):
+            assert res.status.chosen and res.selected_by == "prior"
+            continue
+        bad += 1
+        assert res.status == "ambiguous" and res.quality["reason"] == "bad_prior"
+        assert res.T_cam_tool is None and len(res.candidates) >= 2
+        assert pl.prior_from_robot(prior) is None
+        assert validate(pose_message(res, "cam", 0)) == []
+    assert pl.bad_priors == bad and (bad == 0) == (pl.last_bad_prior is None)
+
+
+def test_non_rigid_extrinsics_are_refused_at_construction():
+    T = make_T(R_from_rotvec([0.3, -0.2, 0.1]), [0.2, -0.1, 0.9])
+    for key, bad in (("T_base_cam", np.full((4, 4), np.nan)), ("T_tcp_tool", 2 * T)):
+        with pytest.raises(ValueError, match=key):
+            Pipeline(CAM, rd.TOOL_TRIANGLE, **{"T_base_cam": T, "T_tcp_tool": T, key: bad})
