@@ -95,7 +95,16 @@ def numbers_problem(value: object, shape: tuple[int, ...]) -> str | None:
                 return f"expected {dims(shape)}, got {_dims_of(value, len(shape))}"
             below.extend(v)
         level = below
-    for x in level:
+    return _leaves_problem(level)
+
+
+def _leaves_problem(leaves: list) -> str | None:
+    """Why the innermost values are not all finite numbers, or None."""
+    for x in leaves:
+        if type(x) is float:  # the common case first: is_number's isinstance is slower
+            if not math.isfinite(x):
+                return "contains NaN or infinity"
+            continue
         if not is_number(x):
             return "expected numbers only"
         try:
@@ -123,8 +132,13 @@ def rigid_problem(value: object) -> str | None:
     rotation with det +1 (to :data:`ROTATION_TOL`), translation within
     ±:data:`MAX_TRANSLATION_M` m. Fast for a float array (a few µs: the per-frame prior).
     """
+    # The common cases in plain floats (several times faster than the general walk): a
+    # float array (the per-frame prior), lists of floats (a received message).
     if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == (4, 4):
-        rows = value.tolist()  # the per-frame path: plain floats are several times faster
+        rows = value.tolist()
+    else:
+        rows = value if _is_float_rows(value, 4, 4) else None
+    if rows is not None:
         if not all(math.isfinite(x) for r in rows for x in r):
             return "contains NaN or infinity"
     else:
@@ -145,6 +159,16 @@ def rigid_problem(value: object) -> str | None:
             "millimetres, or garbage?)"
         )
     return None
+
+
+def _is_float_rows(value: object, n: int, m: int) -> bool:
+    """``value`` is a list of ``n`` lists of ``m`` Python floats."""
+    return (
+        type(value) is list
+        and len(value) == n
+        and all(type(r) is list and len(r) == m for r in value)
+        and all(type(x) is float for r in value for x in r)
+    )
 
 
 def _rotation_rows(R: list[list[float]]) -> str | None:

@@ -17,7 +17,9 @@
 ``N`` are unread (counted in the stream's ``dropped``). ``Pose.run_id`` changes when the
 daemon restarts (its ``seq`` starts again). Needs eclipse-zenoh. Poses are
 ``tracker.pose/1`` messages (see :mod:`tracker.schema`, ``docs/pose-schema.md``) parsed
-into :class:`Pose`. A thin facade: the transport lives in :mod:`drivers.zenoh_io`.
+into :class:`Pose`; a message that does not validate (NaN, a wrong shape, a non-rigid
+matrix, …) is skipped and counted in the stream's ``invalid``, never raised. A thin
+facade: the transport lives in :mod:`drivers.zenoh_io`.
 """
 
 from drivers.zenoh_io import (

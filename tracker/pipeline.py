@@ -151,9 +151,13 @@ class Pipeline:
         """T_cam_tool (4×4) predicted by the robot's TCP report ``T_base_tcp`` (4×4, m),
         when the rig is calibrated; None without one, or when ``T_base_tcp`` is not a
         finite rigid transform (:func:`tracker.checks.rigid_problem`)."""
-        if T_base_tcp is None or self.T_cam_base is None or self.T_tcp_tool is None:
+        if T_base_tcp is None or rigid_problem(T_base_tcp) is not None:
             return None
-        if rigid_problem(T_base_tcp) is not None:
+        return self._mapped_prior(T_base_tcp)
+
+    def _mapped_prior(self, T_base_tcp: F64) -> F64 | None:
+        """:meth:`prior_from_robot` for a ``T_base_tcp`` already checked."""
+        if self.T_cam_base is None or self.T_tcp_tool is None:
             return None
         return self.T_cam_base @ np.asarray(T_base_tcp, dtype=np.float64) @ self.T_tcp_tool
 
@@ -184,7 +188,9 @@ class Pipeline:
             res.quality = {"detector_score": det.score, "n_candidates": 0, "reason": "no_pose"}
             res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1}
             return res
-        prior = None if prior_problem is not None else self.prior_from_robot(T_base_tcp)
+        prior = None
+        if T_base_tcp is not None and prior_problem is None:
+            prior = self._mapped_prior(T_base_tcp)
         T_cam_ref = prior if prior is not None else self._last_T_cam_tool
         if prior_problem is not None:
             # The prior's source is broken: continuity would hide that it is.

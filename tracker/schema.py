@@ -242,14 +242,18 @@ def _matrix_problems(msg: dict) -> list[str]:
 
 def _agreement_problems(msg: dict) -> list[str]:
     """A chosen pose's ``position`` and ``quaternion_xyzw`` are those of its matrix in
-    ``frame`` (called once every field checks on its own)."""
-    T = np.array(msg["T_base_tool" if msg["frame"] == "base" else "T_cam_tool"], dtype=float)
+    ``frame`` (called once every field checks on its own, so all are finite numbers)."""
+    T = [
+        [float(x) for x in row]
+        for row in msg["T_base_tool" if msg["frame"] == "base" else "T_cam_tool"]
+    ]
     errs = []
     position = [float(x) for x in msg["position"]]
-    if max(abs(a - b) for a, b in zip(position, T[:3, 3].tolist(), strict=True)) > POSITION_AGREE_M:
+    if max(abs(p - row[3]) for p, row in zip(position, T, strict=False)) > POSITION_AGREE_M:
         errs.append(f"position: not the translation of the {msg['frame']} pose")
-    q = np.array(msg["quaternion_xyzw"], dtype=float)
-    if 1.0 - abs(float(q @ np.array(quat_xyzw(T[:3, :3])))) / np.linalg.norm(q) > QUAT_AGREE:
+    q = [float(x) for x in msg["quaternion_xyzw"]]
+    q_R = quat_xyzw([row[:3] for row in T[:3]])
+    if 1.0 - abs(sum(a * b for a, b in zip(q, q_R, strict=True))) / math.hypot(*q) > QUAT_AGREE:
         errs.append(f"quaternion_xyzw: not the rotation of the {msg['frame']} pose")
     return errs
 
@@ -291,8 +295,10 @@ def _quality_problems(quality: Any) -> list[str]:
     for k, v in quality.items():
         if not isinstance(k, str) or len(k) > MAX_NAME:
             return [f"quality: a key {brief(k)}"]
-        items = v if isinstance(v, list) and len(v) <= MAX_QUALITY else [v]
+        items = v if isinstance(v, list) and len(v) <= MAX_QUALITY else (v,)
         for x in items:
+            if type(x) is float and math.isfinite(x):
+                continue  # the common case, cheaply
             if not (
                 x is None
                 or isinstance(x, bool)
