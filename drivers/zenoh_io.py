@@ -601,17 +601,18 @@ class ZenohRobotLink:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         t_recv = time.monotonic_ns()
         try:
+            if len(sample.payload) > MAX_MESSAGE_BYTES:  # not even copied
+                raise ValueError(f"a payload over {MAX_MESSAGE_BYTES} bytes")
             t_s, T_base_tcp = robot_pose_from_message(decode(sample.payload.to_bytes()))
         except ValueError as e:  # decode and the message check raise nothing else
             with self._lock:
                 self._health.last_error = f"{self.key}: {e}"
                 self._health.refused += 1
                 n = self._refusals.refuse(str(e), t_recv)
-            if n is not None:
-                robot_log.warning(
-                    "robot pose refused on %s: %s (%d since the last report, %d in all)",
-                    self.key, e, n, self._refusals.count,
-                )  # fmt: skip
+            if n is not None:  # the first of a burst, then one line per interval
+                robot_log.warning("robot pose refused", extra={"fields": {
+                    "key": self.key, "error": str(e), "refused_since_last": n,
+                    "refused": self._refusals.count}})  # fmt: skip
             return
         with self._lock:
             self._poses.add(t_s, t_recv, T_base_tcp)

@@ -386,6 +386,11 @@ class Pose:
         problems = validate(msg)
         if problems:
             raise ValueError(f"not a valid {SCHEMA} message: {problems[0]}")
+        return cls._from_valid(msg)
+
+    @classmethod
+    def _from_valid(cls, msg: dict) -> Pose:
+        """A message that :func:`validate` accepted (so nothing here can fail)."""
 
         def arr(v):
             return None if v is None else np.array(v, dtype=np.float64)
@@ -411,7 +416,7 @@ def pose_from_payload(payload: bytes | str) -> tuple[Pose | None, str | None]:
     problems = validate(msg)
     if problems:
         return None, problems[0]
-    return Pose.from_message(msg), None
+    return Pose._from_valid(msg), None
 
 
 ROBOT_POSE_SCHEMA = "tracker.robot_pose/1"
