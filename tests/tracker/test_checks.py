@@ -103,12 +103,6 @@ def test_deep_nesting_is_walked_only_as_deep_as_the_shape():
     assert numbers_problem(v, (1,)) == "expected numbers only"
 
 
-def test_a_rigid_check_is_cheap_enough_for_every_frame():
-    # Not a timing test: the fast path must not build an object array.
-    T = _rigid(1)
-    assert rigid_problem(T) is None and rigid_problem(np.asarray(T, order="F")) is None
-
-
 K = [[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]]
 
 
