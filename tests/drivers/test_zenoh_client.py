@@ -231,7 +231,9 @@ BAD_PAYLOADS = [
 
 def _garbage_publisher(port: int):
     tx = zenoh.open(session_config("peer", [f"tcp/127.0.0.1:{port}"], []))
-    return tx, tx.declare_publisher(f"tracker/{CAM}/pose")
+    # BLOCK, not the default DROP: under load every message must arrive to be counted.
+    block = zenoh.CongestionControl.BLOCK
+    return tx, tx.declare_publisher(f"tracker/{CAM}/pose", congestion_control=block)
 
 
 def test_a_publisher_of_garbage_never_ends_the_loop_and_the_good_poses_get_through(caplog):
