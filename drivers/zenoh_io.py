@@ -4,7 +4,9 @@
 Keys (``<p>`` the key prefix, default ``tracker``; ``<cam>`` the camera name; built by
 :func:`tracker.schema.keys`): ``<p>/<cam>/pose`` (one ``tracker.pose/1`` JSON per frame,
 congestion control DROP), ``<p>/<cam>/status`` (periodic ``tracker.status/1``), liveliness
-token ``<p>/<cam>/alive``, queryables ``<p>/<cam>/pose/latest`` and ``<p>/<cam>/calibration``.
+token ``<p>/<cam>/alive`` (the daemon holds it while poses flow), queryables
+``<p>/<cam>/pose/latest`` (an error reply instead of a stale pose) and
+``<p>/<cam>/calibration``.
 
 The client never queues without bound and never waits without a timeout: ``poses()``
 hands out the newest pose (or every pose through a bounded queue, counting what it
@@ -42,8 +44,16 @@ class TrackerPublisher:
         camera: str,
         calibration: dict,
         key_prefix: str = DEFAULT_PREFIX,
+        alive: bool = True,
     ) -> None:
         self.session = zenoh.open(config)
+        try:
+            self._declare(camera, calibration, key_prefix, alive)
+        except BaseException:
+            self.session.close()  # never a session left open by a half-built publisher
+            raise
+
+    def _declare(self, camera: str, calibration: dict, key_prefix: str, alive: bool) -> None:
         self.keys = keys(key_prefix, camera)
         json_enc = zenoh.Encoding.APPLICATION_JSON
         self._pose = self.session.declare_publisher(
@@ -55,9 +65,15 @@ class TrackerPublisher:
         )
         self._status = self.session.declare_publisher(self.keys["status"], encoding=json_enc)
         self._robot = self.session.declare_publisher(self.keys["robot"], encoding=json_enc)
-        self._token = self.session.liveliness().declare_token(self.keys["alive"])
-        self._latest: bytes | None = None
         self._lock = threading.Lock()
+        self._token_lock = threading.Lock()  # never held by a Zenoh callback
+        self._token = None
+        #: Serve ``pose/latest`` only while the newest pose is at most this old (s; None:
+        #: any age): the daemon sets it to its watchdog's bound.
+        self.stale_after_s: float | None = None
+        self._latest: bytes | None = None
+        self._latest_ns = 0  # monotonic ns when _latest was published
+        self.set_alive(alive)
         self._calibration = json.dumps(calibration).encode()
         self._q_latest = self.session.declare_queryable(
             self.keys["latest"], self._on_latest, complete=True
@@ -67,11 +83,35 @@ class TrackerPublisher:
         )
         self._health = SinkHealth()
 
+    @property
+    def alive(self) -> bool:
+        """Whether the liveliness token is declared."""
+        return self._token is not None
+
+    def set_alive(self, alive: bool) -> None:
+        """Declare the liveliness token (``<p>/<cam>/alive``) or withdraw it; a
+        subscriber sees a PUT or a DELETE. While it is withdrawn ``pose/latest`` answers
+        an error instead of the pose (the pose stream has stopped)."""
+        with self._token_lock:
+            if alive and self._token is None:
+                self._token = self.session.liveliness().declare_token(self.keys["alive"])
+            elif not alive and self._token is not None:
+                token, self._token = self._token, None
+                token.undeclare()
+
     def _on_latest(self, query: zenoh.Query) -> None:
+        alive = self._token is not None
         with self._lock:
             payload = self._latest
+            age_s = (time.monotonic_ns() - self._latest_ns) / 1e9
+        bound = self.stale_after_s
         if payload is None:
             query.reply_err(b'{"error": "no pose yet"}')
+        elif not alive or (bound is not None and age_s > bound):
+            # Never an old pose as if it were current: say how old the newest one is.
+            why = "stalled" if not alive else "stale"
+            err = {"error": f"{why}: the newest pose is {age_s:.3f} s old", "age_s": age_s}
+            query.reply_err(json.dumps(err).encode())
         else:
             # Reply on our own key, so a wildcard query can tell the cameras apart.
             query.reply(self.keys["latest"], payload, encoding=zenoh.Encoding.APPLICATION_JSON)
@@ -84,7 +124,7 @@ class TrackerPublisher:
     def publish_pose(self, message: dict, payload: bytes) -> None:
         """Publish one pose (its JSON ``payload``; never blocks: DROP under congestion)."""
         with self._lock:
-            self._latest = payload
+            self._latest, self._latest_ns = payload, time.monotonic_ns()
         if self._put(self._pose, payload):
             self._health.published += 1
 
@@ -111,11 +151,17 @@ class TrackerPublisher:
         return bool(self._pose.matching_status.matching)
 
     def close(self) -> None:
-        ents = (self._q_latest, self._q_calib, self._token, self._robot, self._status, self._pose)
+        """Undeclare everything (the token first) and close the session; idempotent.
+        An entity that fails to undeclare does not keep the session open."""
+        with self._token_lock:
+            token, self._token = self._token, None
+        ents = (token, self._q_latest, self._q_calib, self._robot, self._status, self._pose)
         for ent in ents:
-            with contextlib.suppress(Exception):  # closing anyway
-                ent.undeclare()
-        self.session.close()
+            if ent is not None:
+                with contextlib.suppress(Exception):  # closing anyway
+                    ent.undeclare()
+        if not self.session.is_closed():
+            self.session.close()
 
 
 def session_config(
