@@ -49,6 +49,11 @@ class FaultyCamera:
         self._skipped_at_loss: int | None = None  # the camera's skipped count then
         self._skipped_lost = 0  # of the camera's skipped, those that were lost
 
+    @property
+    def paced(self) -> bool:
+        """The wrapped camera's (see :attr:`drivers.replay_camera.ReplayCamera.paced`)."""
+        return getattr(self.camera, "paced", True)
+
     def open(self) -> None:
         if self._down_until is not None:
             if time.monotonic_ns() < self._down_until:

@@ -1,7 +1,9 @@
 """A recording played back as if it were a camera.
 
 Frame i becomes available at ``start + (t_i − t_0) / speed`` on the monotonic clock
-(``speed=0``: as fast as the reader reads). ``read_next`` waits for the next frame in
+(``speed=0``: whenever the reader asks — :attr:`ReplayCamera.paced` is False). Looped,
+one pass lasts the recording plus one mean frame interval (a single frame:
+:data:`LOOP_INTERVAL_S`), at ``speed`` too. ``read_next`` waits for the next frame in
 order; ``read_latest`` returns the newest available one and counts the ones it jumps
 over. Each frame's ``t_ns`` is the monotonic time it became available (its "capture"),
 ``t_source_ns`` the recording's stamp; the recorded robot pose and ground truth ride
@@ -24,6 +26,8 @@ from tracker.errors import InputError
 # Sleep until this close to a deadline, then poll with sleep(0) — which releases the GIL,
 # so a paced replay never starves the thread that processes its frames.
 _SPIN_S = 0.0002
+#: A looped one-frame recording has no frame interval: it plays at this one (s, at speed 1).
+LOOP_INTERVAL_S = 1 / 30
 
 
 def sleep_until(deadline_ns: int) -> None:
@@ -56,6 +60,7 @@ class ReplayCamera:
         self._opened = False
         self._next = 0  # position of the next frame to deliver, counting loops
         self._t0: int | None = None
+        self._period_ns = self._loop_period_ns()
 
     def _load(self, i: int):
         """The decoded image of frame i, or the InputError that says why it cannot be."""
@@ -98,20 +103,28 @@ class ReplayCamera:
     def _rec(self, k: int):
         return self.recording.frames[k % self._n()]
 
+    @property
+    def paced(self) -> bool:
+        """Whether frames come on the recorded schedule (speed > 0); unpaced, a frame is
+        there whenever the reader asks, so a reader should take only what it can use."""
+        return self.speed > 0
+
+    def _loop_period_ns(self) -> int:
+        """How long one pass lasts at speed 1 (ns): the recording plus one mean frame
+        interval (a one-frame recording has none: :data:`LOOP_INTERVAL_S`)."""
+        frames = self.recording.frames
+        span = frames[-1].t_ns - frames[0].t_ns
+        if len(frames) < 2:
+            return int(LOOP_INTERVAL_S * 1e9)
+        return span + max(1, span // (len(frames) - 1))
+
     def _schedule_ns(self, k: int) -> int:
         """Monotonic time at which frame position k (loops counted) is available."""
         if self.speed == 0:
             return 0
         frames = self.recording.frames
-        n = self._n()
-        loops, i = divmod(k, n)
-        # One loop lasts the recording plus one mean frame interval.
-        period = (
-            frames[-1].t_ns
-            - frames[0].t_ns
-            + max(1, (frames[-1].t_ns - frames[0].t_ns) // max(1, n - 1))
-        )
-        rel = loops * period + frames[i].t_ns - frames[0].t_ns
+        loops, i = divmod(k, self._n())
+        rel = loops * self._period_ns + frames[i].t_ns - frames[0].t_ns
         return (self._t0 or 0) + int(rel / self.speed)
 
     def _due_index(self, now: int) -> int:

@@ -119,3 +119,38 @@ def test_read_latest_past_the_end_gives_the_last_frame_then_the_end(small_record
     assert f.seq == 29 and cam.health().skipped == 29
     with pytest.raises(EndOfStream):
         cam.read_latest(0.1)
+
+
+def _first_frames(tmp_path, recording, n: int):
+    import shutil
+
+    rec = tmp_path / f"rec{n}"
+    shutil.copytree(recording, rec)
+    lines = (rec / "frames.jsonl").read_text().splitlines()[:n]
+    (rec / "frames.jsonl").write_text("\n".join(lines) + "\n")
+    return rec
+
+
+@pytest.mark.parametrize("n", [1, 2])
+@pytest.mark.parametrize("speed", [1.0, 0.5])
+def test_a_looped_one_or_two_frame_recording_follows_its_schedule_and_speed(
+    small_recording, tmp_path, n, speed
+):
+    cam = ReplayCamera(_first_frames(tmp_path, small_recording, n), speed=speed, loop=True,
+                       preload=True)  # fmt: skip
+    cam.open()
+    got = [(cam.read_latest(1.0), time.monotonic_ns()) for _ in range(12)]
+    # small_recording is 60 fps; one frame has no interval: LOOP_INTERVAL_S, 30 fps.
+    interval_s = 1 / 30 if n == 1 else 1 / 60
+    t = np.array([f.t_ns for f, _ in got])
+    # One frame per interval / speed, none jumped over, each delivered when due.
+    assert np.allclose(np.diff(t) / 1e9, interval_s / speed, atol=1e-6)
+    assert [f.seq for f, _ in got] == list(range(12))
+    assert cam.health().skipped == 0
+    late = np.array([r - f.t_ns for f, r in got])
+    assert np.median(late) < 2e6
+
+
+def test_only_a_replay_at_speed_0_is_unpaced(small_recording):
+    assert ReplayCamera(small_recording, speed=1.0).paced
+    assert not ReplayCamera(small_recording, speed=0).paced

@@ -35,7 +35,14 @@ class LatestSlot(Generic[T]):
             if self._item is None and not self._closed:
                 self._cond.wait(timeout)
             item, self._item = self._item, None
+            self._cond.notify_all()  # a producer may wait for the slot to empty
         return item
+
+    def wait_empty(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s until nothing is unread (or closed); True if so. A
+        producer that must not drop (an unpaced source) waits here before each put."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._item is None or self._closed, timeout)
 
     def close(self) -> None:
         """No more items will come; wakes a waiting consumer."""
