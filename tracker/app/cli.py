@@ -75,13 +75,18 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # First thing: a stop signal during start-up (imports, preloading, the robot's
+    # connect timeout) is then a clean stop with a log line, not a silent death.
+    from tracker.app.signals import StopSignals
+
+    signals = StopSignals().install()
     from tracker.app import config as cfgmod
     from tracker.app import logs
     from tracker.app.service import Daemon, run_until_signal
 
     cfg = cfgmod.load(args.config)
     logs.configure(cfg.log_level)
-    return run_until_signal(Daemon(cfg))
+    return run_until_signal(Daemon(cfg, signals.first_name), signals=signals)
 
 
 def _demo(args: argparse.Namespace) -> int:

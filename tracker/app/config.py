@@ -442,6 +442,11 @@ class DaemonConfig:
         default=2.0, metadata=_meta("time between status lines", lo=0.1, hi=3600, unit="s")
     )
     log_level: LogLevel = field(default=LogLevel.INFO, metadata=_meta("the lowest level logged"))
+    stall_s: float = field(
+        default=0.3,
+        metadata=_meta("no pose for this long (or 4 frame intervals) withdraws the liveliness "
+                       "token", lo=0.05, hi=60, unit="s"),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -502,6 +507,7 @@ class Config:
     log_level: LogLevel
     robot: RobotConfig | None
     view: ViewConfig = ViewConfig()
+    stall_s: float = 0.3
 
 
 #: Keys that were renamed: the unknown-key error names the new one.
@@ -740,6 +746,7 @@ def load(path: str | Path) -> Config:
         zenoh=f.zenoh,
         status_interval_s=f.daemon.status_interval_s,
         log_level=f.daemon.log_level,
+        stall_s=f.daemon.stall_s,
         robot=f.robot,
         view=f.view,
     )

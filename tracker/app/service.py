@@ -27,6 +27,7 @@ import numpy as np
 
 from tracker import camera_info
 from tracker._types import F64
+from tracker.app import logs
 from tracker.app.config import (
     CameraDriver,
     Config,
@@ -36,8 +37,10 @@ from tracker.app.config import (
     Unreachable,
     compressed_stream,
 )
-from tracker.app.logs import event
+from tracker.app.logs import Summarised, event
+from tracker.app.signals import StopSignals
 from tracker.app.slot import LatestSlot
+from tracker.app.watchdog import FLOWING, Watchdog
 from tracker.camera import CameraModel
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline, PoseResult
@@ -53,6 +56,9 @@ READ_TIMEOUT_S = 0.2
 IDLE_WAIT_S = 0.1
 #: Latencies kept for the status line (frames): at 1 kHz, the last 5 s.
 LATENCY_WINDOW = 5000
+#: A warning that can repeat at frame rate (bad frames, lost frames, failed reopens) is
+#: logged the first time, then summarised at most this often (s).
+SUMMARY_EVERY_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -139,14 +145,16 @@ ROBOT_DRIVERS: dict[RobotDriver, Callable[[Config], object]] = {
 }
 
 
-def connect_robot(cfg: Config):
+def connect_robot(cfg: Config, should_stop: Callable[[], object] = lambda: None):
     """The configured robot link, connected; when it does not answer within
     ``robot.connect_timeout_s``: exit 2 naming it, or (``on_unreachable = "wait"``) go on
-    and let the status say it is lost."""
+    and let the status say it is lost. The wait ends early once ``should_stop()``."""
     robot = ROBOT_DRIVERS[cfg.robot.driver](cfg)
     robot.connect()
     deadline = time.monotonic() + cfg.robot.connect_timeout_s
     while not robot.health().connected and time.monotonic() < deadline:
+        if should_stop():
+            return robot  # the daemon stops before it starts: nothing to report
         time.sleep(0.02)
     h = robot.health()
     if not h.connected:
@@ -240,10 +248,18 @@ class FrameReport:
 
 
 class Daemon:
-    """One camera stream: capture thread → pipeline → sinks, until stopped or the end."""
+    """One camera stream: capture thread → pipeline → sinks, until stopped or the end.
 
-    def __init__(self, cfg: Config) -> None:
+    ``should_stop``: polled by the start-up waits and the processing loop (about every
+    ``IDLE_WAIT_S``); true (a reason: the signal's name) stops the daemon. `tracker run`
+    passes its :meth:`tracker.app.signals.StopSignals.requested`, so a signal stops it
+    cleanly at any time, start-up included.
+    """
+
+    def __init__(self, cfg: Config, should_stop: Callable[[], object] | None = None) -> None:
         self.cfg = cfg
+        self._stop = threading.Event()
+        self._should_stop = should_stop or (lambda: None)
         #: This run's id, in every pose and status message: a restart shows as a new one.
         self.run_id = new_run_id()
         setup = build_camera(cfg)
@@ -267,10 +283,9 @@ class Daemon:
         self.robot = None
         if cfg.prior == PriorSource.ROBOT:
             try:
-                self.robot = connect_robot(cfg)
+                self.robot = connect_robot(cfg, self._should_stop)
             except BaseException:
-                for sink in self.sinks:
-                    sink.close()
+                self._close_sinks()
                 raise
         elif cfg.prior == PriorSource.ZENOH:
             from drivers.zenoh_io import ZenohRobotLink
@@ -282,8 +297,15 @@ class Daemon:
         #: Called with a FrameReport after each frame reached the sinks.
         self.observers: list[Callable[[FrameReport], None]] = []
         self._slot: LatestSlot = LatestSlot()
-        self._stop = threading.Event()
         self._warned_shape: tuple | None = None
+        self._last = {"frames": 0, "t": time.monotonic(), "detected": 0}
+        #: Poses flowing or not: holds the liveliness token (see :meth:`_alive_changed`).
+        self.watchdog = Watchdog(cfg.stall_s, self._alive_changed)
+        every = SUMMARY_EVERY_S
+        self._bad_frames = Summarised(log, "warning", "bad frame skipped", every)
+        self._camera_drops = Summarised(log, "warning", "camera lost frames", every)
+        self._reopen_fails = Summarised(log, "warning", "camera reopen failed", every)
+        self._summaries = (self._bad_frames, self._camera_drops, self._reopen_fails)
         #: The live view page (view.enabled): fed by an observer, served by its own threads.
         self.view = None
         if cfg.view.enabled:
@@ -294,10 +316,7 @@ class Daemon:
                                      marker_points=np.array(m.points), stats=self.stats,
                                      where=str(cfg.path))  # fmt: skip
             except BaseException:
-                if self.robot is not None:
-                    self.robot.close()
-                for sink in self.sinks:
-                    sink.close()
+                self._close_links()
                 raise
             self.observers.append(self.view.observe)
 
@@ -310,14 +329,21 @@ class Daemon:
     def _capture(self) -> None:
         from drivers.protocols import CameraError, EndOfStream
 
-        backoff, opened = BACKOFF_S[0], True  # run() opened it
+        backoff, opened, lost_at = BACKOFF_S[0], True, 0.0  # run() opened it
+        # An unpaced source (a replay at speed 0) has a frame whenever asked: take one
+        # only when the processor took the last, instead of replacing it (a "drop").
+        paced = getattr(self.camera, "paced", True)
+        seen_dropped = self.camera.health().dropped
         while not self._stop.is_set():
             try:
                 if not opened:
                     self.camera.open()
                     opened, backoff = True, BACKOFF_S[0]
                     event(log, "info", "camera open", camera=self.cfg.camera.name,
-                          driver=str(self.cfg.camera.driver))  # fmt: skip
+                          driver=str(self.cfg.camera.driver),
+                          after_s=round(time.monotonic() - lost_at, 3))  # fmt: skip
+                if not paced and not self._slot.wait_empty(READ_TIMEOUT_S):
+                    continue
                 frame = self.camera.read_latest(READ_TIMEOUT_S)
                 if frame is not None and self._slot.put(frame):
                     self.stats.drops += 1  # the processor is behind: drop, never queue
@@ -330,78 +356,137 @@ class Daemon:
                     event(log, "warning", "camera lost, reconnecting", error=str(e),
                           backoff_s=backoff)  # fmt: skip
                     self.camera.close()
-                    opened = False
+                    opened, lost_at = False, time.monotonic()
+                else:
+                    self._reopen_fails.add(error=str(e), backoff_s=backoff,
+                                           down_s=round(time.monotonic() - lost_at, 3))  # fmt: skip
                 self._stop.wait(backoff)
                 backoff = min(2.0 * backoff, BACKOFF_S[1])
             except Exception as e:  # the capture loop must survive anything
                 event(log, "error", "capture error", error=repr(e))
                 self._stop.wait(backoff)
                 backoff = min(2.0 * backoff, BACKOFF_S[1])
+            seen_dropped = self._count_camera_drops(seen_dropped)
+
+    def _count_camera_drops(self, seen: int) -> int:
+        """Say when the camera lost frames (an undecodable recorded frame, a gap in a
+        live stream): the first at once, then a summary every ``SUMMARY_EVERY_S``."""
+        try:
+            h = self.camera.health()
+        except Exception:  # a health that raises is the capture loop's to report
+            return seen
+        if h.dropped > seen:
+            self._camera_drops.add(h.dropped - seen, dropped=h.dropped, error=h.last_error)
+        return h.dropped
 
     # ------------------------------------------------------------------ processing
 
     def stop(self) -> None:
-        """Ask the daemon to stop. Safe from a signal handler: it only sets an Event (the
-        handler interrupts the main thread, which may hold any other lock); the loops
-        see it within ``IDLE_WAIT_S`` / ``READ_TIMEOUT_S``."""
+        """Ask the daemon to stop (from any thread, not from a signal handler: that is
+        ``should_stop``'s job); the loops see it within ``IDLE_WAIT_S`` /
+        ``READ_TIMEOUT_S``."""
         self._stop.set()
+
+    def _stopping(self) -> bool:
+        if not self._stop.is_set():
+            why = self._should_stop()
+            if why:
+                event(log, "info", "stop requested", reason=str(why))
+                self._stop.set()
+        return self._stop.is_set()
 
     def _open_camera(self) -> None:
         try:
             open_camera(self.cfg, self.camera)
         except BaseException:
-            if self.robot is not None:
-                self.robot.close()
-            for s in self.sinks:
-                s.close()
+            self._close_links()
             raise
         event(log, "info", "camera open", camera=self.cfg.camera.name,
               driver=str(self.cfg.camera.driver))  # fmt: skip
 
     def run(self) -> int:
         """Process frames until stopped or the camera's stream ends; returns 0. A camera
-        that does not open raises InputError before anything started."""
+        that does not open raises InputError before anything started. Asked to stop
+        before it started, it opens nothing more, logs its final status and returns 0."""
+        if self._stopping():
+            event(log, "info", "stopped during start-up", run_id=self.run_id)
+            self._shutdown(None)
+            return 0
         self._open_camera()
         keys = getattr(self.sinks[0], "keys", None)
         event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys,
-              run_id=self.run_id)  # fmt: skip
-        if self.view is not None:
-            self.view.start()
-            event(log, "info", "live view", url=self.view.url)
-        t_cap = threading.Thread(target=self._capture, name="capture", daemon=True)
-        t_cap.start()
-        next_status = time.monotonic() + self.cfg.status_interval_s
-        last = {"frames": 0, "t": time.monotonic(), "detected": 0}
-        use_recorded_prior = self.cfg.prior == PriorSource.RECORDING
+              run_id=self.run_id, stall_s=self.cfg.stall_s)  # fmt: skip
+        t_cap = None
         try:
-            while not self._stop.is_set():
-                frame = self._slot.take(IDLE_WAIT_S)
-                if frame is None and self._slot.closed:
-                    # The capture thread puts its last frame before it closes the slot.
-                    frame = self._slot.take(0.0)
-                    if frame is None:
-                        break
-                if frame is not None:
-                    self._process(frame, use_recorded_prior)
-                if time.monotonic() >= next_status:
-                    self._status(last)
-                    next_status += self.cfg.status_interval_s
-        finally:
-            self._stop.set()
             if self.view is not None:
-                self.view.close()
-            t_cap.join(timeout=2 * READ_TIMEOUT_S + 0.1)
-            self.camera.close()
-            self._status(last, final=True)
-            if self.robot is not None:
-                self.robot.close()
-            for s in self.sinks:
-                try:
-                    s.close()
-                except Exception as e:  # close the others anyway
-                    event(log, "error", "sink close failed", sink=s.name, error=repr(e))
-            event(log, "info", "tracker stopped")
+                self.view.start()
+                event(log, "info", "live view", url=self.view.url)
+            t_cap = threading.Thread(target=self._capture, name="capture", daemon=True)
+            t_cap.start()
+            self.watchdog.start()
+            self._loop()
+        finally:
+            self._shutdown(t_cap)
         return 0
+
+    def _loop(self) -> None:
+        next_status = time.monotonic() + self.cfg.status_interval_s
+        self._last = {"frames": 0, "t": time.monotonic(), "detected": 0}
+        use_recorded_prior = self.cfg.prior == PriorSource.RECORDING
+        while not self._stopping():
+            frame = self._slot.take(IDLE_WAIT_S)
+            if frame is None and self._slot.closed:
+                # The capture thread puts its last frame before it closes the slot.
+                frame = self._slot.take(0.0)
+                if frame is None:
+                    break
+            if frame is not None:
+                self._process(frame, use_recorded_prior)
+            if time.monotonic() >= next_status:
+                next_status += self.cfg.status_interval_s
+                self._step("status", lambda: self._status(self._last))
+                for r in self._summaries:
+                    r.tick()  # a summary is due even if no new one came
+        if self.stats.frames == 0 and self._slot.closed:
+            h = self.camera.health()
+            event(log, "warning", "the stream ended without a pose",
+                  camera_dropped=h.dropped, bad_frames=self.stats.bad_frames,
+                  error=h.last_error)  # fmt: skip
+
+    def _step(self, what: str, fn: Callable[[], object]) -> None:
+        """Run one step that must not stop the daemon (or its shutdown): log its error."""
+        try:
+            fn()
+        except Exception as e:
+            event(log, "error", f"{what} failed", error=repr(e))
+
+    def _shutdown(self, t_cap: threading.Thread | None) -> None:
+        """Every step runs whatever the others raise: the Zenoh session is always
+        closed (its token goes with it), and the last lines are always logged."""
+        self._stop.set()
+        self._step("watchdog stop", self.watchdog.stop)
+        if self.view is not None:
+            self._step("live view close", self.view.close)
+        if t_cap is not None:
+            t_cap.join(timeout=2 * READ_TIMEOUT_S + 0.1)
+        self._step("camera close", self.camera.close)
+        for r in self._summaries:
+            self._step("summary", lambda r=r: r.tick(force=True))  # what is pending
+        self._step("final status", lambda: self._status(self._last, final=True))
+        self._close_links()
+        event(log, "info", "tracker stopped", run_id=self.run_id)
+
+    def _close_links(self) -> None:
+        if self.robot is not None:
+            self._step("robot close", self.robot.close)
+        self._close_sinks()
+
+    def _close_sinks(self) -> None:
+        for s in self.sinks:
+            try:
+                s.close()
+            except Exception as e:  # close the others anyway
+                event(log, "error", "sink close failed", sink=s.name, error=repr(e))
 
     def _process(self, frame, use_recorded_prior: bool) -> None:
         s = self.stats
@@ -419,13 +504,13 @@ class Daemon:
             payload = encode(msg)
         except Exception as e:  # a bad frame must not stop the daemon
             s.bad_frames += 1
-            event(log, "warning", "bad frame skipped", seq=getattr(frame, "seq", None),
-                  error=repr(e))  # fmt: skip
+            self._bad_frames.add(seq=getattr(frame, "seq", None), error=repr(e))
             return
         t_pub = time.monotonic_ns()
         for sink in self.sinks:
             sink.publish_pose(msg, payload)
         t_done = time.monotonic_ns()
+        self.watchdog.beat()
         s.frames += 1
         s.by_status[res.status] += 1
         s.detected += res.status != Status.LOST
@@ -438,6 +523,28 @@ class Daemon:
                 except Exception as e:  # an observer must not stop the frame path
                     event(log, "error", "observer failed", observer=repr(observe),
                           error=repr(e))  # fmt: skip
+
+    # ------------------------------------------------------------------ liveliness
+
+    def _alive_changed(self, state: str, seconds: float) -> None:
+        """The watchdog's thread: hold the token exactly while poses flow, say so in the
+        log, and send a status at once (the periodic one may be stuck too)."""
+        flowing = state == FLOWING
+        bound = self.watchdog.bound_s()
+        for sink in self.sinks:
+            if hasattr(sink, "set_alive"):
+                sink.stale_after_s = bound
+                sink.set_alive(flowing)
+        if flowing:
+            event(log, "info", "poses flowing", after_s=round(seconds, 3),
+                  stalls=self.watchdog.stalls)  # fmt: skip
+        else:
+            event(log, "warning", "stalled: no pose, liveliness token withdrawn",
+                  no_pose_s=round(seconds, 3), bound_s=round(bound, 3),
+                  stalls=self.watchdog.stalls)  # fmt: skip
+        # Out of cycle, from this thread: the periodic window is left where it is.
+        self._publish_status(self._status_fields(time.monotonic(), dict(self._last)),
+                             with_robot=False)  # fmt: skip
 
     def _robot_prior(self, t_ns: int):
         """The robot's T_base_tcp at the frame's capture time, or None (counted by why:
@@ -466,14 +573,15 @@ class Daemon:
             "prior_missing": dict(self.stats.prior_missing),
         }
 
-    def _status(self, last: dict, final: bool = False) -> None:
+    def _status_fields(self, now: float, last: dict) -> dict:
+        """The status since ``last`` (the counts at the previous status)."""
         s = self.stats
-        now = time.monotonic()
         dt = max(1e-9, now - last["t"])
         frames = s.frames - last["frames"]
         recent = list(s.latency_ns)[-frames:] if frames else []
         lat = np.array(recent, dtype=np.float64) / 1e6
         cam_h = self.camera.health()
+        age = self.watchdog.age_s()
         status = {
             "camera": self.cfg.camera.name,
             "fps": round(frames / dt, 1),
@@ -490,39 +598,53 @@ class Daemon:
             "reconnects": cam_h.reconnects,
             "bad_frames": s.bad_frames,
             "publish_errors": sum(sink.health().errors for sink in self.sinks),
+            "alive": self.watchdog.state == FLOWING,
+            "stalls": self.watchdog.stalls,
+            "stall_bound_s": round(self.watchdog.bound_s(), 3),
+            "pose_age_ms": None if age is None else round(age * 1e3, 1),
+            "log_lost": logs.lost(),
         }
-        robot = self._robot_status() if self.robot is not None else None
-        if robot is not None:
-            status["robot"] = robot
+        if self.robot is not None:
+            status["robot"] = self._robot_status()
+        return status
+
+    def _status(self, last: dict, final: bool = False) -> None:
+        """Log the status since ``last`` (the previous one's counts: moved on here) and
+        send it to the sinks; ``final``: the last one, logged only."""
+        now = time.monotonic()
+        status = self._status_fields(now, last)
+        s = self.stats
         last.update(frames=s.frames, t=now, detected=s.detected)
         event(log, "info", "final status" if final else "status", **status)
         if not final:
-            header = status_header(self.cfg.camera.name, self.run_id, time.monotonic_ns(),
-                                   time.time_ns())  # fmt: skip
-            for sink in self.sinks:
-                try:
-                    sink.publish_status({**header, **status})
-                    if robot is not None:
-                        sink.publish_robot(robot)
-                except Exception as e:  # a status is not worth a crash, but say so
-                    event(log, "warning", "status not sent", sink=sink.name, error=repr(e))
+            self._publish_status(status, with_robot=True)
+
+    def _publish_status(self, status: dict, with_robot: bool) -> None:
+        for sink in self.sinks:
+            if hasattr(sink, "set_alive"):
+                sink.stale_after_s = self.watchdog.bound_s()
+        header = status_header(self.cfg.camera.name, self.run_id, time.monotonic_ns(),
+                               time.time_ns())  # fmt: skip
+        robot = status.get("robot") if with_robot else None
+        for sink in self.sinks:
+            try:
+                sink.publish_status({**header, **status})
+                if robot is not None:
+                    sink.publish_robot(robot)
+            except Exception as e:  # a status is not worth a crash, but say so
+                event(log, "warning", "status not sent", sink=sink.name, error=repr(e))
 
 
-def run_until_signal(daemon: Daemon, seconds: float | None = None) -> int:
-    """Run ``daemon`` in this (the main) thread until SIGINT/SIGTERM, the end of its
-    stream, or ``seconds``; returns its exit code."""
-    import signal
-
-    got: list[str] = []
-
-    def stop(signum, _frame) -> None:
-        # Only set the flag here: the handler interrupts the main thread, which may hold
-        # any lock at that moment.
-        got.append(signal.Signals(signum).name)
-        daemon.stop()
-
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+def run_until_signal(
+    daemon: Daemon, seconds: float | None = None, signals: StopSignals | None = None
+) -> int:
+    """Run ``daemon`` in this (the main) thread until SIGINT/SIGTERM/SIGHUP, the end of
+    its stream, or ``seconds``; returns its exit code. ``signals``: handlers installed
+    earlier (`tracker run` installs them first thing) and given to the daemon as its
+    ``should_stop``; None installs them now."""
+    if signals is None:
+        signals = StopSignals().install()
+        daemon._should_stop = signals.first_name
     timer = None
     if seconds is not None:
         timer = threading.Timer(seconds, daemon.stop)
@@ -531,6 +653,7 @@ def run_until_signal(daemon: Daemon, seconds: float | None = None) -> int:
     rc = daemon.run()
     if timer is not None:
         timer.cancel()
-    if got:
-        event(log, "info", "stopped by signal", signal=got[0])
+    if signals.received:
+        event(log, "info", "stopped by signal", signal=signals.received[0],
+              signals=len(signals.received))  # fmt: skip
     return rc
