@@ -6,7 +6,8 @@ of its own checks every ``poll_s``. No beat for longer than :meth:`Watchdog.boun
 camera is not stalled between two frames) — is a stall; the next beat ends it. Each
 change of state calls ``on_change(state, seconds)`` from the watchdog's thread:
 ``"flowing"`` (seconds: the gap between the last two beats), ``"stalled"`` (seconds since the last
-beat, or since the start when there never was one).
+beat, or since the start when there never was one: the first pose gets
+:data:`FIRST_POSE_S`).
 
 The watchdog's thread needs the GIL to run: a frame path stuck in a C call that holds
 the GIL for good stops it too (Python code, NumPy, OpenCV and Zenoh calls release it
@@ -28,6 +29,9 @@ STARTING, FLOWING, STALLED = "starting", "flowing", "stalled"
 INTERVALS = 64
 #: The bound is at least this many typical frame intervals.
 INTERVALS_PER_BOUND = 4
+#: The first pose may take this long after the start before that is a stall (s): the
+#: first frames of a camera (exposure, a first decode) are slower than the rest.
+FIRST_POSE_S = 2.0
 
 
 class Watchdog:
@@ -93,7 +97,9 @@ class Watchdog:
         elif last is not None and last >= self._since_ns:
             gap = self._intervals[-1] if self._intervals else now - self._since_ns
             self._change(FLOWING, gap / 1e9, now)
-        elif self.state == STARTING and (now - self._since_ns) / 1e9 > self.bound_s():
+        elif self.state == STARTING and (now - self._since_ns) / 1e9 > max(
+            FIRST_POSE_S, self.bound_s()
+        ):
             self._change(STALLED, (now - self._since_ns) / 1e9, now)
 
     def _change(self, state: str, seconds: float, now: int) -> None:

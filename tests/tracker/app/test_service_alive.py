@@ -399,7 +399,7 @@ def test_a_recording_of_only_bad_frames_is_warned_about(tmp_path, small_recordin
     rec = _corrupt(tmp_path, small_recording, range(30))
     d, _ = _in_process(tmp_path, rec, replay=f"speed = 1.0\nloop = {str(loop).lower()}")
     th = _run_in_thread(d)
-    th.join(timeout=1.5)
+    th.join(timeout=2.6)  # past FIRST_POSE_S
     d.stop()
     th.join(timeout=5)
     assert d.stats.frames == 0

@@ -2,7 +2,7 @@
 
 import pytest
 
-from tracker.app.watchdog import FLOWING, STALLED, STARTING, Watchdog
+from tracker.app.watchdog import FIRST_POSE_S, FLOWING, STALLED, STARTING, Watchdog
 
 
 class Clock:
@@ -49,11 +49,14 @@ def test_flowing_at_the_first_beat_stalled_after_the_bound_and_back_at_the_next(
     assert w.state == FLOWING and changes[-1] == (FLOWING, 0.81)
 
 
-def test_no_pose_ever_is_a_stall_too(dog):
+def test_no_pose_ever_is_a_stall_too_after_the_first_pose_s_grace(dog):
     w, clock, changes = dog
-    clock.advance(0.31)
+    clock.advance(FIRST_POSE_S)
     w.check()
-    assert w.state == STALLED and changes == [(STALLED, 0.31)]
+    assert w.state == STARTING  # a slow first frame is no stall
+    clock.advance(0.01)
+    w.check()
+    assert w.state == STALLED and changes == [(STALLED, FIRST_POSE_S + 0.01)]
     assert w.stalls == 0  # it never flowed
 
 
