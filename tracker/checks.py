@@ -7,7 +7,7 @@ arrays, strings, huge integers). Callers add the file, field or key and refuse t
 an :class:`tracker.errors.InputError` for a file, a counted and logged refusal for a
 stream (:class:`Refusals`).
 
-Limits (``docs/operations-numbers.md`` says where each is applied):
+Limits (``docs/operations.md ("Numbers from outside")`` says where each is applied):
 
 * numbers: ``int`` or ``float`` (NumPy's too), not ``bool``; finite (no NaN, no
   infinity); an integer that does not fit a float (over ~1.8e308) is refused.

@@ -95,7 +95,7 @@ def test_an_absurd_camera_size_is_refused_at_open(tmp_path, run_cli):
     with pytest.raises(InputError) as e:
         Recording(rec)
     assert str(e.value) == (
-        f"{rec / 'recording.json'}: camera: image_width: 1000000000 px, expected 1–16384"
+        f"{rec / 'recording.json'}: camera: image_width: expected 1–16384 px, got 1000000000"
     )
     assert "image_width" in one_line(run_cli("inspect", rec))
 
