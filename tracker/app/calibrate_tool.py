@@ -339,6 +339,8 @@ def run_hand_eye(args: argparse.Namespace) -> int:
             f"{obs.recording}: hand-eye: {e}: move the tool through rotations about "
             "different axes (tilt it both ways, and turn it)"
         ) from None
+    except ValueError as e:
+        raise InputError(f"{obs.recording}: hand-eye: {e}") from None
     if cal.frames.n_used < args.min_frames:
         raise InputError(
             f"{obs.recording}: only {cal.frames.n_used} usable frames (need at least "

@@ -41,9 +41,10 @@ from tracker.calib.tool import (
     perturb,
     pick,
     residual_scale,
+    residuals,
     sigmas,
 )
-from tracker.transforms import inv, make_T, quat_from_R, rotvec_from_R, skew
+from tracker.transforms import inv, make_T, rotvec_from_R, skew
 
 #: The minimal solution from three noisy frames predicts the others only roughly: its
 #: consensus is counted within the gates times this, then refitted.
@@ -127,11 +128,7 @@ def _predict(Y: F64, B: F64, X: F64) -> F64:
 
 def _count(Y: F64, X: F64, B: F64, cands: Stacked, gates: Gates, factor: float) -> tuple:
     """(frames with a candidate within factor × gates of Y B_i X, −Σ their best cost)."""
-    P = _predict(Y, B, X)[cands.frame]
-    dR = np.swapaxes(P[:, :3, :3], 1, 2) @ cands.C[:, :3, :3]
-    q = quat_from_R(dR)
-    dr = 2.0 * np.arctan2(np.linalg.norm(q[:, :3], axis=1), np.abs(q[:, 3]))
-    dt = np.linalg.norm(cands.C[:, :3, 3] - P[:, :3, 3], axis=1)
+    dt, dr = residuals(_predict(Y, B, X)[cands.frame], cands.C)
     cost = np.maximum(dt / gates.translation, dr / gates.rotation) / factor
     best = np.minimum.reduceat(cost, cands.first[cands.has()])
     inside = best <= 1.0
@@ -230,10 +227,15 @@ def _ransac(
                 best = (score, Y, X)
         if best is not None and best[0][0] >= 0.9 * len(usable):
             break
-    if best is None:
+    if tried == 0:
         raise MotionError(
             f"no three frames whose robot motions turn by ≥ {math.degrees(min_rotation):.0f}° "
-            "about different axes and whose candidates agree with them"
+            "about different axes"
+        )
+    if best is None:
+        raise ValueError(
+            f"in {tried} triples of frames no candidates move as the robot does (do the "
+            "robot poses belong to the frames?)"
         )
     return best[1], best[2], best[0][0]
 
@@ -252,7 +254,8 @@ def calibrate_hand_eye(
     ``iterations``: triples of frames tried (drawn with ``seed``); ``min_rotation``
     (rad): the least robot rotation between two frames of a triple. Raises
     :class:`MotionError` when no triple turns enough about different axes, ValueError
-    with fewer than three frames with candidates.
+    with fewer than three frames with candidates or when no candidates move as the
+    robot does.
     """
     gates = gates or Gates()
     B = np.asarray(T_base_tcp, dtype=np.float64)

@@ -113,7 +113,7 @@ class ToolCalibration:
 class Stacked:
     """Every frame's candidates in one stack. C: (M, 4, 4); frame: (M,) frame index of
     each (frames in order); n_frames: N; first: (N,) index of each frame's first
-    candidate (M for a frame without)."""
+    candidate (for a frame without: where the next one starts)."""
 
     C: F64
     frame: NDArray[np.int64]
@@ -153,21 +153,21 @@ def pick(P_frames: F64, cands: Stacked, gates: Gates) -> FrameResiduals:
     N = cands.n_frames
     chosen = np.full(N, -1, dtype=np.int64)
     trans, rot = np.full(N, math.nan), np.full(N, math.nan)
-    reason = [NO_CANDIDATES] * N
+    reason = np.full(N, NO_CANDIDATES, dtype=object)
     if len(cands.C):
         dt, dr = residuals(P_frames[cands.frame], cands.C)
         cost = np.maximum(dt / gates.translation, dr / gates.rotation)
-        inside = cost <= 1.0
-        for f in np.flatnonzero(cands.has()):
-            idx = np.flatnonzero(cands.frame == f)
-            best = idx[np.argmin(cost[idx])]
-            trans[f], rot[f] = dt[best], dr[best]
-            n_in = int(np.count_nonzero(inside[idx]))
-            if n_in == 1:
-                chosen[f], reason[f] = best - cands.first[f], ""
-            else:
-                reason[f] = FAR if n_in == 0 else AMBIGUOUS
-    return FrameResiduals(chosen, trans, rot, tuple(reason))
+        has = cands.has()
+        starts = cands.first[has]
+        # Sorted by frame, then cost: each frame's nearest candidate leads its run.
+        nearest = np.lexsort((cost, cands.frame))[starts]
+        n_in = np.add.reduceat((cost <= 1.0).astype(np.int64), starts)
+        f = np.flatnonzero(has)
+        trans[f], rot[f] = dt[nearest], dr[nearest]
+        one = n_in == 1
+        chosen[f[one]] = nearest[one] - starts[one]
+        reason[f] = np.where(one, "", np.where(n_in == 0, FAR, AMBIGUOUS))
+    return FrameResiduals(chosen, trans, rot, tuple(str(r) for r in reason))
 
 
 def chosen_poses(cands: Stacked, frames: FrameResiduals) -> tuple[NDArray[np.int64], F64]:

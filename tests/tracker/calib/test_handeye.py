@@ -82,3 +82,14 @@ def test_fewer_than_three_frames_with_candidates_is_an_error():
     C = [C[0], C[1]] + [np.zeros((0, 4, 4))] * 3
     with pytest.raises(ValueError, match="fewer than three"):
         handeye.calibrate_hand_eye(B, C)
+
+
+def test_reports_of_other_frames_explain_almost_nothing():
+    B, C, _, _ = views(40, seed=1)
+    B = B[np.random.default_rng(0).permutation(40)]  # each report with another frame
+    try:
+        cal = handeye.calibrate_hand_eye(B, C)
+    except ValueError as e:
+        assert "move as the robot does" in str(e)
+    else:
+        assert cal.frames.n_used < 5
