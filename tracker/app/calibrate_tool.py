@@ -130,11 +130,14 @@ def observe(args: argparse.Namespace, what: str) -> Observations:
     )  # fmt: skip
 
 
-def _gates(args: argparse.Namespace) -> tool.Gates:
+def _checked(args: argparse.Namespace) -> tool.Gates:
+    """The gates from the arguments, each checked (bad: one line, exit 2)."""
     if not (0 < args.gate_mm <= 1000):
         raise InputError(f"--gate-mm: {args.gate_mm} (expected 0–1000 mm)")
     if not (0 < args.gate_deg <= 45):
         raise InputError(f"--gate-deg: {args.gate_deg} (expected 0–45°)")
+    if args.min_frames < 3:
+        raise InputError(f"--min-frames: {args.min_frames} (expected at least 3)")
     return tool.Gates(args.gate_mm / 1000.0, math.radians(args.gate_deg))
 
 
@@ -294,7 +297,7 @@ def _fragment(lines: list[str], T_base_cam: F64, T_tcp_tool: F64, cam_note: str)
 
 
 def run_tool(args: argparse.Namespace) -> int:
-    gates = _gates(args)
+    gates = _checked(args)
     out = _out_path(args)
     obs = observe(args, "tool")
     if obs.T_base_cam is None:
@@ -327,7 +330,7 @@ def run_tool(args: argparse.Namespace) -> int:
 
 
 def run_hand_eye(args: argparse.Namespace) -> int:
-    gates = _gates(args)
+    gates = _checked(args)
     out = _out_path(args)
     obs = observe(args, "hand-eye")
     n_with = sum(len(c) > 0 for c in obs.candidates)

@@ -153,6 +153,10 @@ def test_config_gives_T_base_cam_and_the_mark(noisy, run_cli, tmp_path):
     r = run_cli("calibrate", "tool", no_cam, "--config", cfg)
     assert r.returncode == 0, r.stderr
     assert f"T_base_cam: from {cfg}" in r.stdout
+    # Without --out the fragment follows the table on stdout.
+    frag = tomllib.loads(r.stdout[r.stdout.index("# tracker calibrate tool") :])["extrinsics"]
+    assert np.allclose(frag["T_base_cam"], rig.T_base_cam, atol=1e-9)
+    assert pose_error(np.array(frag["T_tcp_tool"]), rig.T_tcp_tool)[0] < 2e-3  # 40 frames
     # A mark of another colour is not found: no frame can be used.
     cfg.write_text(cfg.read_text().replace("[marker]\n", "[marker]\ncolor_bgr = [200, 40, 40]\n"))
     r = run_cli("calibrate", "tool", no_cam, "--config", cfg)
@@ -206,6 +210,8 @@ def test_bad_arguments_are_one_line(noisy, run_cli, tmp_path):
     _only_error(r, "--out", "does not exist")
     r = run_cli("calibrate", "tool", rec, "--gate-mm", "0")
     _only_error(r, "--gate-mm")
+    r = run_cli("calibrate", "hand-eye", rec, "--min-frames", "2")
+    _only_error(r, "--min-frames")
     r = run_cli("calibrate", "hand-eye", tmp_path / "nothing-here")
     _only_error(r, "not a recording directory")
     broken = _variant(rec, tmp_path / "broken", n=12)
