@@ -3,7 +3,7 @@ a rendered recording whose robot reports carry 2 mm / 0.5° of jitter (per axis)
 
 import json
 import math
-import shutil
+import os
 import tomllib
 
 import numpy as np
@@ -51,15 +51,16 @@ def tool_run(noisy, tmp_path_factory):
 
 def _variant(src, dst, n=None, edit_frame=None, edit_meta=None):
     """A copy of recording ``src`` at ``dst``: its first n frames, each line and the
-    metadata edited in place by the given functions."""
-    dst.mkdir()
-    (dst / "frames").symlink_to(src / "frames")
+    metadata edited in place by the given functions. The PNGs are hard links (a symlink
+    out of the recording is refused)."""
+    (dst / "frames").mkdir(parents=True)
     meta = json.loads((src / "recording.json").read_text())
     if edit_meta:
         edit_meta(meta)
     (dst / "recording.json").write_text(json.dumps(meta))
     lines = [json.loads(x) for x in (src / "frames.jsonl").read_text().splitlines()][:n]
     for rec in lines:
+        os.link(src / rec["image"], dst / rec["image"])
         if edit_frame:
             edit_frame(rec)
     (dst / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
@@ -215,8 +216,7 @@ def test_bad_arguments_are_one_line(noisy, run_cli, tmp_path):
     r = run_cli("calibrate", "hand-eye", tmp_path / "nothing-here")
     _only_error(r, "not a recording directory")
     broken = _variant(rec, tmp_path / "broken", n=12)
-    (broken / "frames").unlink()
-    shutil.copytree(rec / "frames", broken / "frames")
+    (broken / "frames" / "000004.png").unlink()  # a new file, not the shared one
     (broken / "frames" / "000004.png").write_bytes(b"not a png")
     r = run_cli("calibrate", "tool", broken)
     _only_error(r, "seq 4", "000004.png")
