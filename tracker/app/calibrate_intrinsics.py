@@ -94,11 +94,15 @@ def _labels(paths: Sequence[Path]) -> list[str]:
 def find_all(
     paths: Sequence[Path], board: ci.Board, partial: bool, what: str
 ) -> tuple[list[ci.View | None], tuple[int, int]]:
-    """Every image's corners (None: no board) and the images' (width, height)."""
+    """Every image's corners (None: no board) and the images' (width, height). While no
+    image has shown the board, the first few are measured for the board they do show:
+    two that agree on another size stop the run with the error that says so (the
+    finders are slow to fail, a whole folder would take long to say it)."""
     views: list[ci.View | None] = []
     size: tuple[int, int] | None = None
+    seen: Counter[tuple[int, int]] = Counter()
     with Progress(f"{what}: corners", total=len(paths), unit="images") as prog:
-        for p in paths:
+        for k, p in enumerate(paths):
             img = read_image(p)
             h, w = img.shape[:2]
             if size is None:
@@ -110,6 +114,14 @@ def find_all(
                 )
             views.append(ci.find(img, board, partial=partial))
             prog.update()
+            if views[-1] is None and not any(views) and k < _MEASURE_AT_MOST:
+                seen.update([ci.measure(img)])
+                hint = other_board(seen, k + 1, board, need=2)
+                if hint and k + 1 < len(paths):
+                    raise InputError(
+                        f"no {board.cols}x{board.rows} board (inner corners) in the first "
+                        f"{k + 1} images{hint}"
+                    )
     assert size is not None
     return views, size
 
@@ -119,25 +131,35 @@ def _list(names: Sequence[str], most: int = 8) -> str:
     return shown if len(names) <= most else f"{shown} and {len(names) - most} more"
 
 
+def other_board(seen: Counter, looked: int, board: ci.Board, need: int = 2) -> str:
+    """What to say when images show a board of another size than ``board``: "; they show
+    a 9x6 board ...", or "" unless ``need`` of them agree on it. seen:
+    how many of the ``looked`` images showed each (cols, rows) (None: no board)."""
+    sizes = [(s, n) for s, n in seen.most_common() if s is not None]
+    if not sizes:
+        return ""
+    (cols, rows), n = sizes[0]
+    if {cols, rows} == {board.cols, board.rows} or n < need:
+        return ""
+    hint = (
+        f"; they show a {cols}x{rows} board ({n} of {looked} looked at): "
+        f"--board {cols}x{rows}? (COLSxROWS counts inner corners, the squares less one)"
+    )
+    if cols * rows < board.cols * board.rows:
+        hint += ", or --partial for boards cut by the image edge"
+    return hint
+
+
 def no_board_error(paths: Sequence[Path], board: ci.Board, where: str = "") -> InputError:
     """The error for images none of which shows ``board``: which images, and the board
     they do show when it is another size (measured on a few of them)."""
     size = f"{board.cols}x{board.rows}"
     text = f"no {size} board (inner corners) found in any of the {len(paths)} images{where}"
     step = max(1, len(paths) // _MEASURE_AT_MOST)
-    tried = list(paths[::step][:_MEASURE_AT_MOST])
-    seen = Counter(s for s in (ci.measure(read_image(p)) for p in tried) if s is not None)
-    if seen:
-        (cols, rows), n = seen.most_common(1)[0]
-        if {cols, rows} != {board.cols, board.rows}:
-            hint = (
-                f"; they show a {cols}x{rows} board ({n} of {len(tried)} looked at): "
-                f"--board {cols}x{rows}? (COLSxROWS counts inner corners, the squares less one)"
-            )
-            if cols * rows < board.cols * board.rows:
-                hint += ", or --partial for boards cut by the image edge"
-            return InputError(text + hint)
-    return InputError(f"{text}: {_list(_labels(paths))}")
+    tried = paths[::step][:_MEASURE_AT_MOST]
+    seen = Counter(ci.measure(read_image(p)) for p in tried)
+    hint = other_board(seen, len(tried), board, need=1)
+    return InputError(text + hint if hint else f"{text}: {_list(_labels(paths))}")
 
 
 # ---------------------------------------------------------------------------- output

@@ -36,7 +36,7 @@ from tracker.transforms import R_from_rotvec, make_T
 #: The order of OpenCV's standard deviations (stdDeviationsIntrinsics, first 9).
 PARAMETERS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
-_SB_EXHAUSTIVE = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
+_SB_EXHAUSTIVE = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_NORMALIZE_IMAGE
 _CLASSIC = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
@@ -185,15 +185,28 @@ def canonical(gray: NDArray[np.uint8], grid: F64) -> F64:
     return np.ascontiguousarray(best)
 
 
+def _largest_grid(gray: NDArray[np.uint8], seeds: Sequence[int]) -> F64 | None:
+    """The largest grid (rows, cols, 2) of checkerboard corners ``CALIB_CB_LARGER`` grows
+    from a seed of k × k corners, over the seeds' sizes ``seeds`` (it does not always grow
+    a small seed to the whole board), trimmed to the corners inside the image."""
+    h, w = gray.shape[:2]
+    best = None
+    for k in seeds:
+        ok, pts, meta = cv2.findChessboardCornersSBWithMeta(gray, (k, k), flags=cv2.CALIB_CB_LARGER)
+        if not ok or meta is None:
+            continue
+        grid = _trim(pts.reshape(meta.shape[0], meta.shape[1], 2).astype(np.float64), w, h, 2.0)
+        if min(grid.shape[:2], default=0) >= 2 and (best is None or grid.size > best.size):
+            best = grid
+    return best
+
+
 def _partial(gray: NDArray[np.uint8], board: Board) -> F64 | None:
     """The largest whole grid (rows', cols', 2) of the board's corners in view, at least
     half the board's, or None."""
-    ok, pts, meta = cv2.findChessboardCornersSBWithMeta(gray, (3, 3), flags=cv2.CALIB_CB_LARGER)
-    if not ok or meta is None:
-        return None
-    h, w = gray.shape[:2]
-    grid = _trim(pts.reshape(meta.shape[0], meta.shape[1], 2).astype(np.float64), w, h, 2.0)
-    if min(grid.shape[:2], default=0) < 2:
+    small = min(board.rows, board.cols)
+    grid = _largest_grid(gray, sorted({max(3, small - 1), 4, 3}, reverse=True))
+    if grid is None:
         return None
     r, c = grid.shape[:2]
     big, small = sorted((board.rows, board.cols), reverse=True)
@@ -231,14 +244,12 @@ def find(image: NDArray, board: Board, partial: bool = False) -> View | None:
 
 
 def measure(image: NDArray) -> tuple[int, int] | None:
-    """(cols, rows) of the largest checkerboard of inner corners seen whole in ``image``,
-    whatever its size (for telling the user the board they gave is not the one shown)."""
-    ok, _, meta = cv2.findChessboardCornersSBWithMeta(
-        _gray(image), (3, 3), flags=cv2.CALIB_CB_LARGER
-    )
-    if not ok or meta is None:
+    """(cols, rows), cols ≥ rows, of the largest checkerboard of inner corners seen in
+    ``image``, whatever its size (to tell the user the board given is not the one shown)."""
+    grid = _largest_grid(_gray(image), (5, 4, 3))
+    if grid is None:
         return None
-    rows, cols = meta.shape[:2]
+    rows, cols = grid.shape[:2]
     return (cols, rows) if cols >= rows else (rows, cols)
 
 

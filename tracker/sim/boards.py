@@ -9,6 +9,7 @@ first inner corner, :class:`tracker.sim.render.Checkerboard`) into the camera (m
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -193,15 +194,20 @@ def webcam_effects(rng: np.random.Generator, seed: int) -> rd.Effects:
 
 
 def photo_set(
-    camera: CameraModel, board: rd.Checkerboard, n: int, seed: int = 0
+    camera: CameraModel,
+    board: rd.Checkerboard,
+    n: int,
+    seed: int = 0,
+    backgrounds: Sequence[NDArray[np.uint8]] | None = None,
 ) -> list[tuple[NDArray[np.uint8], F64]]:
     """``n`` webcam-like views [(image (H, W, 3) BGR, T_cam_board)] of ``board``: poses
-    covering the image (:func:`covering_poses`), photo-like backgrounds (three of them),
-    :func:`webcam_effects`."""
+    covering the image (:func:`covering_poses`), :func:`webcam_effects`, over the
+    ``backgrounds`` in turn (default: three photo-like ones)."""
     rng = np.random.default_rng(seed)
-    backgrounds = [rd.photo_like(camera.width, camera.height, seed * 10 + k) for k in range(3)]
+    if backgrounds is None:
+        backgrounds = [rd.photo_like(camera.width, camera.height, seed * 10 + k) for k in range(3)]
     out = []
     for i, T in enumerate(covering_poses(camera, board, n, seed=seed)):
         fx = webcam_effects(rng, seed * 1000 + i)
-        out.append((view(camera, board, T, fx, backgrounds[i % 3]), T))
+        out.append((view(camera, board, T, fx, backgrounds[i % len(backgrounds)]), T))
     return out
