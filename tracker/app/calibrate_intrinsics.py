@@ -455,11 +455,13 @@ def _run_stereo(args: argparse.Namespace) -> int:
         raise InputError("--out, --cam0-info and --cam1-info must be three different files")
     dir0, dir1 = Path(args.cam0), Path(args.cam1)
     paths0, paths1, common = _pairs(dir0, dir1)
-    views0, size0 = find_all(paths0, board, False, "stereo cam0")
-    views1, size1 = find_all(paths1, board, False, "stereo cam1")
-    for views, paths, d in ((views0, paths0, dir0), (views1, paths1, dir1)):
+    found = []
+    for i, (paths, d) in enumerate(((paths0, dir0), (paths1, dir1))):
+        views, size = find_all(paths, board, False, f"stereo cam{i}")
         if all(v is None for v in views):
             raise no_board_error(paths, board, where=f" of {d}")
+        found.append((views, size))
+    (views0, size0), (views1, size1) = found
     names = [dir0.resolve().name or "cam0", dir1.resolve().name or "cam1"]
     cam0, trust0 = _intrinsics(args.intrinsics0, views0, paths0, board, size0, names[0],
                                args.outlier_ratio)  # fmt: skip

@@ -9,14 +9,18 @@ corners (``cols`` of them), y down the ``rows``. A board of COLSxROWS counts inn
 corners (the squares less one each way).
 
 Corners: ``cv2.findChessboardCornersSB`` first (as asked, then exhaustively), OpenCV's
-classic finder as the fallback, then ``cv2.cornerSubPix`` on both: on rendered views the
-sector-based finder's own corners carry a systematic error of ~0.1 px that moves the
-focal length by 0.4–0.8 %; the gradient refinement removes it (0.03 %, measured in
-``tests/tracker/calib/test_intrinsics.py``). With ``partial``, a board cut by the image
-edge is taken too (``CALIB_CB_LARGER``: the largest whole grid of corners seen, at least
-half the board): any rectangle of a checkerboard's corners is a checkerboard of the same
-square, so such a view still constrains the intrinsics (not a stereo pair, whose two
-views must number their corners alike).
+classic finder as the fallback, then ``cv2.cornerSubPix`` on all of them: on rendered
+webcam views the sector-based finder's own corners are off by ~0.1 px, in a way that
+does not average out (0.12–0.16 px RMS against 0.035–0.043 px refined, five rendered
+sets); calibrated on them as found, the focal length is off by up to 0.4 % and the
+principal point by up to 1.7 %, refined by at most 0.16 % (docs/calibration-intrinsics.md).
+The command calibrates on both and keeps the better fit (the refined one, so far).
+
+With ``partial``, a board cut by the image edge is taken too (``CALIB_CB_LARGER``: the
+largest whole grid of corners seen, at least half the board): any rectangle of a
+checkerboard's corners is a checkerboard of the same square, so such a view still
+constrains the intrinsics (not a stereo pair, whose two views must number their corners
+alike).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from tracker.transforms import R_from_rotvec, make_T
 PARAMETERS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 _SB_EXHAUSTIVE = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_NORMALIZE_IMAGE
+_LARGER = cv2.CALIB_CB_LARGER | cv2.CALIB_CB_EXHAUSTIVE
 _CLASSIC = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
@@ -187,12 +192,13 @@ def canonical(gray: NDArray[np.uint8], grid: F64) -> F64:
 
 def _largest_grid(gray: NDArray[np.uint8], seeds: Sequence[int]) -> F64 | None:
     """The largest grid (rows, cols, 2) of checkerboard corners ``CALIB_CB_LARGER`` grows
-    from a seed of k × k corners, over the seeds' sizes ``seeds`` (it does not always grow
-    a small seed to the whole board), trimmed to the corners inside the image."""
+    (exhaustively: otherwise it often stops short of the board's edge) from a seed of
+    k × k corners, over the seeds' sizes ``seeds``, trimmed to the corners inside the
+    image."""
     h, w = gray.shape[:2]
     best = None
     for k in seeds:
-        ok, pts, meta = cv2.findChessboardCornersSBWithMeta(gray, (k, k), flags=cv2.CALIB_CB_LARGER)
+        ok, pts, meta = cv2.findChessboardCornersSBWithMeta(gray, (k, k), flags=_LARGER)
         if not ok or meta is None:
             continue
         grid = _trim(pts.reshape(meta.shape[0], meta.shape[1], 2).astype(np.float64), w, h, 2.0)
@@ -205,7 +211,7 @@ def _partial(gray: NDArray[np.uint8], board: Board) -> F64 | None:
     """The largest whole grid (rows', cols', 2) of the board's corners in view, at least
     half the board's, or None."""
     small = min(board.rows, board.cols)
-    grid = _largest_grid(gray, sorted({max(3, small - 1), 4, 3}, reverse=True))
+    grid = _largest_grid(gray, sorted({max(3, small - 1), 3}, reverse=True))
     if grid is None:
         return None
     r, c = grid.shape[:2]
@@ -246,7 +252,7 @@ def find(image: NDArray, board: Board, partial: bool = False) -> View | None:
 def measure(image: NDArray) -> tuple[int, int] | None:
     """(cols, rows), cols ≥ rows, of the largest checkerboard of inner corners seen in
     ``image``, whatever its size (to tell the user the board given is not the one shown)."""
-    grid = _largest_grid(_gray(image), (5, 4, 3))
+    grid = _largest_grid(_gray(image), (4, 3))
     if grid is None:
         return None
     rows, cols = grid.shape[:2]

@@ -97,6 +97,8 @@ def test_the_bent_board_is_named_and_dropped_and_the_others_kept(calibrated):
     assert not any("dropped" in line for name, line in rows.items() if name != "bent.png")
     assert "warning: bent.png: dropped" in r.stderr
     assert "views: 24 used, 1 dropped, 2 without a board, of 27 images" in r.stdout
+    # Without --partial the board cut by the image edge is no board.
+    assert re.search(r"^partial.png +- +- +no board$", r.stdout, re.M), r.stdout
     doc = json.loads((out / "corners.json").read_text())
     used = {os.path.basename(im["path"]): im.get("used") for im in doc["images"]}
     assert used["bent.png"] is False and used["v00.png"] is True and used["empty.png"] is None
@@ -157,10 +159,6 @@ def test_boards_cut_by_the_image_edge_are_used_with_partial(photos, tmp_path, ru
     assert float(rms) < 2 * rms_line(r.stdout)  # it fits as well as the whole boards
     assert "views: 13 used, 0 dropped, 0 without a board, of 13 images" in r.stdout
     assert not (tmp_path / "c-report.png").exists()
-    # Without --partial the same photo is a photo without a board.
-    r = run_cli("calibrate", "intrinsics", *some[:3], d / "partial.png", *ARGS,
-                "--out", tmp_path / "d.yaml", "--no-report")  # fmt: skip
-    assert re.search(r"^partial.png +- +- +no board$", r.stdout, re.M), r.stdout
 
 
 @pytest.fixture(scope="module")
@@ -226,15 +224,15 @@ def out(tmp_path):
 
 def test_a_board_size_other_than_the_one_shown_says_which_it_is(photos, tmp_path, out, run_cli):
     d, _ = photos
-    some = [d / n for n in ("empty.png", "v00.png", "v03.png", "v06.png", "v09.png")]
+    some = [d / n for n in ("v00.png", "v03.png", "v06.png")]
     r = run_cli("calibrate", "intrinsics", *some, "--board", "10x7", "--square", "0.025",
                 "--out", out)  # fmt: skip
     # Two images that agree are enough to tell: it stops there.
-    refused(r, tmp_path, "no 10x7 board", "in the first 3 images", "they show a 9x6 board (2 of 3",
+    refused(r, tmp_path, "no 10x7 board", "in the first 2 images", "they show a 9x6 board (2 of 2",
             "--board 9x6")  # fmt: skip
-    r = run_cli("calibrate", "intrinsics", *some[:2], "--board", "10x7", "--square", "0.025",
+    r = run_cli("calibrate", "intrinsics", some[0], "--board", "10x7", "--square", "0.025",
                 "--out", out)  # fmt: skip
-    refused(r, tmp_path, "no 10x7 board", "any of the 2 images", "they show a 9x6 board (1 of 2")
+    refused(r, tmp_path, "no 10x7 board", "any of the 1 images", "they show a 9x6 board (1 of 1")
 
 
 def test_no_board_in_any_image_names_them(photos, tmp_path, out, run_cli):

@@ -31,7 +31,7 @@ ARGS = ("--board", "9x6", "--square", "0.025")
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    """left/ and right/: 14 pairs p00–p13, the mismatched pair zz (left p01, right p02)
+    """left/ and right/: 10 pairs p00–p09, the mismatched pair zz (left p01, right p02)
     and a photo only the left camera took."""
     d = tmp_path_factory.mktemp("rig")
     left, right = d / "left", d / "right"
@@ -39,7 +39,7 @@ def rig(tmp_path_factory):
     right.mkdir()
     rng = np.random.default_rng(3)
     bg0, bg1 = rd.photo_like(640, 480, 40), rd.photo_like(640, 480, 41)
-    for i, T in enumerate(sb.stereo_poses(CAM0, CAM1, T01, BOARD, 14, seed=2)):
+    for i, T in enumerate(sb.stereo_poses(CAM0, CAM1, T01, BOARD, 10, seed=2)):
         img0 = sb.view(CAM0, BOARD, T, sb.webcam_effects(rng, i), bg0)
         img1 = sb.view(CAM1, BOARD, inv(T01) @ T, sb.webcam_effects(rng, 100 + i), bg1)
         cv2.imwrite(str(left / f"p{i:02d}.png"), img0)
@@ -67,7 +67,7 @@ def test_camera_1s_pose_comes_back_within_1_mm_and_0_1_degrees(rig, tmp_path, ru
     # The pair that is not one: named and dropped; the photo without a partner is no pair.
     zz = next(x for x in r.stdout.splitlines() if x.startswith("zz"))
     assert "dropped" in zz
-    assert "pairs: 14 used, 1 dropped, of 15" in r.stdout
+    assert "pairs: 10 used, 1 dropped, of 11" in r.stdout
     assert re.fullmatch(r"RMS \d\.\d{3} px", r.stdout.strip().splitlines()[-1])
 
 
@@ -111,7 +111,7 @@ def test_a_camera_without_a_board_in_any_photo_is_named(rig, tmp_path, run_cli):
     for i in range(3):
         cv2.imwrite(str(blank / f"p{i:02d}.png"), np.full((480, 640, 3), 128, np.uint8))
     (tmp_path / "out").mkdir()
-    r = run_cli("calibrate", "stereo", rig / "left", blank, *ARGS,
+    r = run_cli("calibrate", "stereo", blank, rig / "right", *ARGS,
                 "--out", tmp_path / "out" / "s.toml")  # fmt: skip
     refused(r, tmp_path / "out", "no 9x6 board", f"of {blank}", "p00.png")
 

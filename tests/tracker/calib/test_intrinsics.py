@@ -13,22 +13,23 @@ from tracker.sim import boards as sb
 from tracker.sim import render as rd
 
 CAM = sb.webcam()
+SMALL = sb.webcam(320, 240)  # where only the numbering matters: a quarter of the pixels
 B96 = ci.Board(9, 6, 0.025)
 
 
-def render(board: ci.Board, T, seed=0, background=None):
+def render(board: ci.Board, T, cam=SMALL, seed=0):
     rng = np.random.default_rng(seed)
     fx = sb.webcam_effects(rng, seed)
-    return sb.view(CAM, rd.Checkerboard(board.cols, board.rows, board.square), T, fx, background)
+    return sb.view(cam, rd.Checkerboard(board.cols, board.rows, board.square), T, fx)
 
 
-def truth(board: ci.Board, T):
-    return rd.project_points(CAM, T, board.points()).reshape(board.rows, board.cols, 2)
+def truth(board: ci.Board, T, cam=CAM):
+    return rd.project_points(cam, T, board.points()).reshape(board.rows, board.cols, 2)
 
 
 def rolled(board: ci.Board, roll: float, depth=0.5):
     return sb.facing_pose(
-        CAM, rd.Checkerboard(board.cols, board.rows, board.square), 330, 240, depth,
+        SMALL, rd.Checkerboard(board.cols, board.rows, board.square), 165, 120, depth,
         (0.35, -0.3), roll,
     )  # fmt: skip
 
@@ -46,7 +47,7 @@ def test_a_9x6_board_is_numbered_as_printed_however_it_is_turned(roll):
     T = rolled(B96, roll)
     v = ci.find(render(B96, T), B96)
     assert v is not None and v.grid == (6, 9)
-    assert np.abs(v.image_points - truth(B96, T)).max() < 0.15
+    assert np.abs(v.image_points - truth(B96, T, SMALL)).max() < 0.15
 
 
 @pytest.mark.parametrize(
@@ -60,15 +61,22 @@ def test_a_board_symmetric_under_a_half_turn_is_numbered_with_its_first_row_to_t
     T = rolled(board, roll)
     v = ci.find(render(board, T), board)
     assert v is not None
-    expected = truth(board, T)[::-1, ::-1] if reversed_ else truth(board, T)
+    t = truth(board, T, SMALL)
+    expected = t[::-1, ::-1] if reversed_ else t
     assert np.abs(v.image_points - expected).max() < 0.15
     assert v.image_points[0, -1, 0] > v.image_points[0, 0, 0]
 
 
 @pytest.fixture(scope="module")
-def webcam_views():
-    """Six rendered webcam views (photo-like backgrounds, noise, blur, uneven light)."""
-    return sb.photo_set(CAM, rd.Checkerboard(9, 6, 0.025), 6, seed=4)
+def background():
+    return rd.photo_like(640, 480, 5)
+
+
+@pytest.fixture(scope="module")
+def webcam_views(background):
+    """Four rendered 640×480 webcam views (a photo-like background, noise, blur, uneven
+    light)."""
+    return sb.photo_set(CAM, rd.Checkerboard(9, 6, 0.025), 4, seed=4, backgrounds=[background])
 
 
 def test_cornersubpix_refines_the_finders_corners(webcam_views):
@@ -84,8 +92,8 @@ def test_cornersubpix_refines_the_finders_corners(webcam_views):
     assert np.mean(refined) < 0.7 * np.mean(raw)
 
 
-def test_no_board_no_view_and_the_board_shown_is_measured(webcam_views):
-    empty = rd.photo_like(640, 480, 5)
+def test_no_board_no_view_and_the_board_shown_is_measured(webcam_views, background):
+    empty = background
     assert ci.find(empty, B96) is None
     img = webcam_views[0][0]
     assert ci.find(img, ci.Board(10, 7, 0.025)) is None
@@ -94,7 +102,7 @@ def test_no_board_no_view_and_the_board_shown_is_measured(webcam_views):
 
 
 def test_a_board_cut_by_the_image_edge_is_a_smaller_board_with_partial():
-    T = sb.facing_pose(CAM, rd.Checkerboard(9, 6, 0.025), 600, 240, 0.45, (0.2, 0.3), 0.1)
+    T = sb.facing_pose(SMALL, rd.Checkerboard(9, 6, 0.025), 300, 120, 0.45, (0.2, 0.3), 0.1)
     img = render(B96, T)
     assert ci.find(img, B96) is None
     v = ci.find(img, B96, partial=True)
@@ -102,7 +110,7 @@ def test_a_board_cut_by_the_image_edge_is_a_smaller_board_with_partial():
     rows, cols = v.grid
     assert 27 <= rows * cols < 54
     # Every corner found is one of the board's, a square apart from its neighbours.
-    t = truth(B96, T).reshape(-1, 2)
+    t = truth(B96, T, SMALL).reshape(-1, 2)
     nearest = np.linalg.norm(v.pixels()[:, None] - t[None], axis=-1).min(axis=1)
     assert nearest.max() < 0.2
     assert v.object_points(B96).shape == (rows * cols, 3)
