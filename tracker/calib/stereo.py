@@ -3,9 +3,9 @@ triangulation), with ``cv2.stereoCalibrate``: first with each camera's intrinsic
 (from its own views), where pairs that do not fit are found and dropped; then, unless
 the intrinsics are to be kept, everything refined together (both cameras' 9 parameters
 and the relative pose). The joint step matters: one board pose per pair instead of one
-per image ties each camera's views to the other's; on rendered pairs (14 pairs, four
-sets) it takes the relative pose from up to 1.3 mm / 0.10° off to at most 0.07 mm / 0.04°
-(docs/calibration-intrinsics.md).
+per image ties each camera's views to the other's; on rendered pairs (10 pairs, four
+sets) it takes the relative pose from up to 0.64 mm / 0.14° off to at most 0.14 mm /
+0.044° (docs/calibration-intrinsics.md).
 
 ``T_cam0_cam1`` (4×4) maps points in camera 1's frame into camera 0's (metres):
 x_cam0 = T_cam0_cam1 @ x_cam1. OpenCV's (R, T) is the inverse, camera 0 → camera 1.
