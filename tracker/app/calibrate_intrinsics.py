@@ -189,6 +189,12 @@ def check_writable(path: Path, option: str) -> None:
         raise InputError(f"{option} {path}: directory {path.parent} does not exist")
 
 
+def check_ratio(ratio: float) -> None:
+    """--outlier-ratio is a number above 1."""
+    if not ratio > 1.0:
+        raise InputError(f"--outlier-ratio: {ratio}: expected a ratio above 1")
+
+
 def _warn(text: str) -> None:
     print(f"warning: {text}", file=sys.stderr)
 
@@ -293,7 +299,9 @@ def _corners_json(
 def _report_png(cal: ci.Calibration, views, found, labels, ratio: float) -> bytes | None:
     try:
         from tracker.app import intrinsics_report
-    except ImportError:
+    except ImportError as e:
+        if (e.name or "").split(".")[0] != "matplotlib":
+            raise  # our own bug, not a missing extra
         _warn(f"no PNG report: matplotlib is not installed ({_PLOTS_HINT})")
         return None
     return intrinsics_report.png(cal, views, found, labels, ratio)
@@ -322,8 +330,7 @@ def _run_intrinsics(args: argparse.Namespace) -> int:
     for path, opt in ((report, "--report"), (args.corners and Path(args.corners), "--corners")):
         if path:
             check_writable(path, opt)
-    if not (args.outlier_ratio > 1.0):
-        raise InputError(f"--outlier-ratio: {args.outlier_ratio}: expected a ratio above 1")
+    check_ratio(args.outlier_ratio)
     paths = image_paths(args.images)
     labels = _labels(paths)
     views, size = find_all(paths, board, args.partial, "intrinsics")
@@ -453,6 +460,7 @@ def _run_stereo(args: argparse.Namespace) -> int:
         check_writable(p, f"--cam{i}-info")
     if len({out.resolve(), *(p.resolve() for p in info)}) < 3:
         raise InputError("--out, --cam0-info and --cam1-info must be three different files")
+    check_ratio(args.outlier_ratio)
     dir0, dir1 = Path(args.cam0), Path(args.cam1)
     paths0, paths1, common = _pairs(dir0, dir1)
     found = []

@@ -36,8 +36,8 @@ def _errors(ax, cal: ci.Calibration, views, found: Sequence[int], labels, ratio:
     ax.axhline(med, color="k", lw=0.8, ls="--", label=f"median {med:.3f} px")
     ax.axhline(max(ratio * med, 0.15), color=DROPPED, lw=0.8, ls=":", label="drop above")
     ax.set_yscale("log" if np.nanmax(cal.view_rms) > 20 * med else "linear")
-    ax.set_title(f"RMS per image: {len(cal.used)} used, {len(cal.dropped)} dropped, "
-                 f"{len(labels) - len(found)} no board (x)")  # fmt: skip
+    ax.set_title(f"RMS per image: {len(cal.used)} used, {len(cal.dropped)} dropped (red),\n"
+                 f"{len(labels) - len(found)} without a board (grey x)")  # fmt: skip
     ax.set_ylabel("RMS reprojection error [px]")
     if len(labels) <= 40:
         ax.set_xticks(x, labels, rotation=90, fontsize=6)
@@ -65,7 +65,7 @@ def _coverage(ax, cal: ci.Calibration, views, found: Sequence[int], w: int, h: i
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_aspect("equal")
-    ax.set_title(f"corners of the used views: {hit.mean():.0%} of the cells (dropped: x)")
+    ax.set_title(f"corners used: {hit.mean():.0%} of the cells\n(a dropped view's: red x)")
     ax.set_xlabel("u [px]")
     ax.set_ylabel("v [px]")
 
@@ -92,7 +92,10 @@ def _distortion(ax, cal: ci.Calibration, views, found: Sequence[int]) -> None:
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_aspect("equal")
-    ax.set_title(f"distortion up to {mag.max():.1f} px (arrows ×{gain:.2g}; ┄ the corners' hull)")
+    ax.set_title(
+        f"distortion: up to {mag.max():.1f} px (contours)\n"
+        f"arrows ×{gain:.2g}; dashed: the corners' hull"
+    )
     ax.set_xlabel("u [px]")
 
 

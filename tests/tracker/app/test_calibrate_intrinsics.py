@@ -187,7 +187,9 @@ def test_without_matplotlib_the_calibration_is_written_and_one_line_says_why_no_
 ):
     block = tmp_path / "block"
     (block / "matplotlib").mkdir(parents=True)
-    (block / "matplotlib" / "__init__.py").write_text("raise ImportError('blocked for the test')")
+    (block / "matplotlib" / "__init__.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'matplotlib'\", name='matplotlib')"
+    )
     env = {**os.environ, "PYTHONPATH": str(block)}
     r = subprocess.run(
         [sys.executable, "-m", "tracker.app.cli", "calibrate", "intrinsics", str(few_central),
