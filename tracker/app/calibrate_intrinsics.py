@@ -36,6 +36,9 @@ MIN_GOOD_VIEWS = 10
 #: Corners in fewer of the coverage cells than this: a warning (distortion is only
 #: measured where corners were).
 MIN_COVERAGE = 0.5
+#: One standard deviation of fx above this fraction of fx, or of cx above this fraction
+#: of the image width: a warning (a good calibration has ~0.05 % and ~0.1 %).
+MAX_FOCAL_STD, MAX_CENTRE_STD = 0.005, 0.01
 #: How many images to look at for the board actually shown when none shows the board given.
 _MEASURE_AT_MOST = 5
 _PLOTS_HINT = "pip install 'marker-tracker[plots]' (matplotlib)"
@@ -189,6 +192,16 @@ def check_writable(path: Path, option: str) -> None:
         raise InputError(f"{option} {path}: directory {path.parent} does not exist")
 
 
+def calibration_failed(name: str, e: Exception) -> InputError:
+    """The error for views that do not determine a camera (OpenCV gave up, or what it gave
+    is no camera: a principal point outside the image, a negative focal length)."""
+    why = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+    return InputError(
+        f"{name}: the calibration failed ({why}): the views do not pin the camera down; "
+        "add views at other angles, distances and places in the image"
+    )
+
+
 def check_ratio(ratio: float) -> None:
     """--outlier-ratio is a number above 1."""
     if not ratio > 1.0:
@@ -238,8 +251,11 @@ def _choose(
     """Calibrations on the refined and on the finders' own corners; the refined one
     unless the finders' corners fit better (then those: never worse than OpenCV's own)."""
     obj = [v.object_points(board) for v in views]
-    refined = ci.calibrate(obj, [v.pixels() for v in views], size, name, ratio)
-    raw = ci.calibrate(obj, [v.pixels(raw=True) for v in views], size, name, ratio)
+    try:
+        refined = ci.calibrate(obj, [v.pixels() for v in views], size, name, ratio)
+        raw = ci.calibrate(obj, [v.pixels(raw=True) for v in views], size, name, ratio)
+    except (ValueError, cv2.error) as e:
+        raise calibration_failed(name, e) from None
     use_raw = raw.rms < refined.rms
     return (raw if use_raw else refined), (refined if use_raw else raw), use_raw
 
@@ -312,6 +328,12 @@ def _warnings(cal: ci.Calibration, views: Sequence[ci.View], size: tuple[int, in
     cover = float(ci.coverage(np.concatenate([v.pixels() for v in used]), *size).mean())
     if len(used) < MIN_GOOD_VIEWS:
         _warn(f"only {len(used)} views used: {MIN_GOOD_VIEWS} or more make a steadier calibration")
+    fx = cal.camera.K[0, 0]
+    if cal.std[0] > MAX_FOCAL_STD * fx or cal.std[2] > MAX_CENTRE_STD * size[0]:
+        _warn(
+            f"the views leave the camera uncertain: fx ±{cal.std[0]:.1f} px, "
+            f"cx ±{cal.std[2]:.1f} px (1σ); add views at other angles and distances"
+        )
     if cover < MIN_COVERAGE:
         _warn(
             f"the corners reach {cover:.0%} of the image: distortion is measured only where "
@@ -493,7 +515,10 @@ def _run_stereo(args: argparse.Namespace) -> int:
     px0 = [views0[k0[s]].pixels() for s in both]
     px1 = [views1[k1[s]].pixels() for s in both]
     keep = args.intrinsics0 is not None or args.intrinsics1 is not None
-    res = cs.calibrate(obj, px0, px1, cam0, cam1, keep, ratio=args.outlier_ratio)
+    try:
+        res = cs.calibrate(obj, px0, px1, cam0, cam1, keep, ratio=args.outlier_ratio)
+    except (ValueError, cv2.error) as e:
+        raise calibration_failed(f"{dir0} + {dir1}", e) from None
     print("\n".join(_stereo_table(both, res)))
     T = res.T_cam0_cam1
     print(f"T_cam0_cam1 translation [m]: {' '.join(f'{v:+.5f}' for v in T[:3, 3])}")

@@ -266,6 +266,30 @@ def test_too_few_boards_are_refused(photos, tmp_path, out, run_cli):
     refused(r, tmp_path, "a board in only 2 of 3 images", "v00.png", "need 3")
 
 
+def test_views_that_do_not_pin_the_camera_down_warn(photos, tmp_path, run_cli):
+    d, _ = photos
+    r = run_cli("calibrate", "intrinsics", *[d / "v00.png"] * 3, *ARGS,
+                "--out", tmp_path / "c.yaml", "--no-report")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"warning: the views leave the camera uncertain: fx ±\d+\.\d px", r.stderr)
+
+
+def test_a_calibration_opencv_gives_up_on_is_one_line(photos, tmp_path, out, monkeypatch, capsys):
+    from tracker.app import cli
+
+    def fail(*args, **kwargs):
+        raise cv2.error("OpenCV(5.1.0) calibration.cpp: error: (-3:Internal error) no convergence")
+
+    d, _ = photos
+    monkeypatch.setattr(ci.cv2, "calibrateCameraExtended", fail)
+    code = cli.main(["calibrate", "intrinsics", str(d / "v00.png"), str(d / "v03.png"),
+                     str(d / "v06.png"), *ARGS, "--out", str(out)])  # fmt: skip
+    assert code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("tracker: c: the calibration failed (") and "no convergence" in last
+    assert list((tmp_path / "out").iterdir()) == []
+
+
 @pytest.mark.parametrize(
     "args, fragment",
     [(("MISSING", "--board", "9x6", "--square", "0.025"), "MISSING: no such file or directory"),
