@@ -180,7 +180,10 @@ def _warnings(views: list[_View], result: ex.Combined) -> None:
                 "the labelling rule needs under 45° (check P0…P3 in the overlay)"
             )
         if f.others:
-            _warn(f"{v.path}: {f.others + 1} rectangles of that colour; took the strongest")
+            _warn(
+                f"{v.path}: {f.others + 1} rectangles of that colour; took the one nearest "
+                "the rectangle's shape (check the overlay)"
+            )
         dt, dr = v.pose.disagreement
         if dt > DISAGREE_WARN[0] or dr > DISAGREE_WARN[1]:
             _warn(

@@ -82,7 +82,8 @@ class Rectangle:
     x_angle_deg: the rectangle's +x axis (P0→P1) in the image, degrees from image right,
         counter-clockwise as seen (y up); the labelling rule holds for |angle| < 45.
     shape_error: how far the corners are from a view of the rectangle (:func:`shape_error`).
-    others: how many other blobs also passed as rectangles (the strongest was taken).
+    others: how many other blobs also passed (the one nearest the rectangle's shape, by
+        :func:`shape_error`, was taken).
     """
 
     corners: F64
@@ -128,7 +129,7 @@ def _intersect(l1: F64, l2: F64) -> F64 | None:
     return h[:2] / h[2]
 
 
-def _corners_of(lines: F64) -> F64 | None:
+def corners_of(lines: F64) -> F64 | None:
     """Corners (4, 2): side i meets side i + 1 at corner i + 1 (corner 0 = sides 3, 0)."""
     out = []
     for i in range(4):
@@ -186,17 +187,32 @@ def _chroma_score(image: NDArray[np.uint8], color_bgr) -> tuple[NDArray[np.float
 
 
 def _quadrilateral(hull: NDArray[np.int32]) -> F64 | None:
-    """The hull's four corners (4, 2), or None if it is no quadrilateral: the finest
-    polygon approximation with four vertices (a coarse one cuts the corners of a thin,
-    steeply seen rectangle)."""
-    perimeter = cv2.arcLength(hull, True)
-    for frac in (0.01, 0.015, 0.02, 0.03, 0.04, 0.06, 0.08):
-        quad = cv2.approxPolyDP(hull, frac * perimeter, True)
-        if len(quad) == 4:
-            return quad.reshape(4, 2).astype(np.float64)
-        if len(quad) < 4:
-            return None
-    return None
+    """The largest quadrilateral (4, 2) with corners on the hull, cyclic order, or None if
+    the hull is no quadrilateral (the quadrilateral misses a fifth of its area, as for a
+    disc or an ellipse; or it has a corner flatter than 160°).
+
+    Largest: for a pair of corners i, j the other two are the hull points farthest from
+    line ij on either side, so all pairs at once is one (n, n, n) array of cross
+    products. (A polygon approximation cuts the corners of a thin, steeply seen
+    rectangle whose outline JPEG has rounded.)"""
+    P = cv2.approxPolyDP(hull, 0.5, True).reshape(-1, 2).astype(np.float64)
+    if len(P) < 4:
+        return None
+    d = P[None, :, :] - P[:, None, :]  # d[i, j] = P_j − P_i
+    cross = d[:, :, None, 0] * d[:, None, :, 1] - d[:, :, None, 1] * d[:, None, :, 0]
+    hi, lo = cross.max(axis=2), cross.min(axis=2)
+    i, j = np.unravel_index(np.argmax(hi - lo), hi.shape)
+    a, b = int(np.argmax(cross[i, j])), int(np.argmin(cross[i, j]))
+    quad = P[[i, a, j, b]]
+    if abs(_signed_area(quad)) < 0.8 * cv2.contourArea(hull.astype(np.float32)):
+        return None
+    e = np.roll(quad, -1, axis=0) - quad
+    cos = -(e * np.roll(e, 1, axis=0)).sum(axis=1) / (
+        np.linalg.norm(e, axis=1) * np.linalg.norm(np.roll(e, 1, axis=0), axis=1) + 1e-12
+    )
+    if np.any(cos < math.cos(math.radians(160))):
+        return None
+    return quad
 
 
 def _candidates(image: NDArray[np.uint8], color_bgr) -> list[_Candidate]:
@@ -220,7 +236,7 @@ def _candidates(image: NDArray[np.uint8], color_bgr) -> list[_Candidate]:
         sides = np.linalg.norm(np.roll(quad, -1, axis=0) - quad, axis=1)
         if sides.min() < MIN_SIDE_PX or not _is_convex(quad):
             continue
-        out.append(_Candidate(quad, c, area))
+        out.append(_refined(_Candidate(quad, c, area), sides.min()))
     out.sort(key=lambda k: -k.area)
     return out[:MAX_CANDIDATES]
 
@@ -247,21 +263,38 @@ def _contrast(grey: NDArray[np.float32], quad: F64, width: int) -> float:
     return float(np.median(grey[outer > 0]) - np.median(grey[inner > 0]))
 
 
-def _hough_lines(grey: NDArray[np.float32], cand: _Candidate) -> F64 | None:
-    """The seed's lines (4, 3) for the candidate's sides: Canny edges in a band around its
-    outline, ``cv2.HoughLines``, the strongest line along each side; None if a side has
-    none."""
-    quad = cand.quad
-    sides = np.linalg.norm(np.roll(quad, -1, axis=0) - quad, axis=1)
-    width = int(max(3, round(0.12 * sides.min())))
-    pad = 2 * width + 2
+def _roi(grey: NDArray[np.float32], quad: F64, pad: int) -> tuple[NDArray[np.float32], F64, F64]:
+    """The image around the quadrilateral, ``pad`` px wider; the quadrilateral in it, and
+    the ROI's origin (x0, y0) in the image."""
     x0, y0 = np.maximum(np.floor(quad.min(axis=0)).astype(int) - pad, 0)
     x1, y1 = np.ceil(quad.max(axis=0)).astype(int) + pad
-    roi = grey[y0 : y1 + 1, x0 : x1 + 1]
-    local = quad - [x0, y0]
-    contrast = abs(_contrast(roi, local, width))
-    if contrast < MIN_CONTRAST:
-        return None
+    origin = np.array([x0, y0], dtype=np.float64)
+    return grey[y0 : y1 + 1, x0 : x1 + 1], quad - origin, origin
+
+
+def _band_width(quad: F64) -> int:
+    sides = np.linalg.norm(np.roll(quad, -1, axis=0) - quad, axis=1)
+    return int(max(3, round(0.12 * sides.min())))
+
+
+def plate_contrast(grey: NDArray[np.float32], quad: F64) -> float:
+    """Grey level (H, W) just outside a quadrilateral (4, 2), px, minus just inside: ink
+    on paper is darker than the paper, so the printed rectangle scores > 0 on its plate
+    (a light patch of the same hue in the clutter, < 0)."""
+    width = _band_width(quad)
+    roi, local, _ = _roi(grey, quad, 2 * width + 2)
+    return _contrast(roi, local, width)
+
+
+def _hough_lines(grey: NDArray[np.float32], cand: _Candidate, contrast: float) -> F64 | None:
+    """The seed's lines (4, 3) for the candidate's sides: Canny edges in a band around its
+    outline, ``cv2.HoughLines``, the strongest line along each side; None if a side has
+    none. ``contrast``: the plate's over the rectangle (grey levels), for Canny's
+    thresholds."""
+    quad = cand.quad
+    sides = np.linalg.norm(np.roll(quad, -1, axis=0) - quad, axis=1)
+    width = _band_width(quad)
+    roi, local, (x0, y0) = _roi(grey, quad, 2 * width + 2)
     hi = max(10.0, 0.5 * contrast)
     smooth = cv2.GaussianBlur(np.clip(roi, 0, 255).astype(np.uint8), (0, 0), 1.0)
     edges = cv2.Canny(smooth, 0.5 * hi, hi, L2gradient=True)
@@ -287,6 +320,16 @@ def _hough_lines(grey: NDArray[np.float32], cand: _Candidate) -> F64 | None:
         n = normals[k]
         out.append(np.array([n[0], n[1], -(rho[k] + n @ [x0, y0])]))
     return np.array(out)
+
+
+def _refined(cand: _Candidate, shortest: float) -> _Candidate:
+    """The candidate with its corners where lines through its outline meet: the hull's
+    own points are inside the true corners, by pixels where JPEG rounded them."""
+    lines = _contour_lines(cand)
+    quad = None if lines is None else corners_of(lines)
+    if quad is None or not _is_convex(quad) or np.abs(quad - cand.quad).max() > 0.5 * shortest:
+        return cand
+    return _Candidate(quad, cand.contour, cand.area)
 
 
 def _contour_lines(cand: _Candidate) -> F64 | None:
@@ -325,8 +368,10 @@ def _crossings(
 
     path: (M, 2) the side's predicted course (x, y), ~1 px steps; inside_low: the inside
     is at lower x. half: the profile's half-length along x (px). inward: (3, 3) the other
-    sides' lines, positive inside: a profile must start inside all three and end inside
-    the two adjacent ones (rows 0 and 2), so it crosses this side only.
+    sides' lines, positive inside: a profile's inner end must be inside all three and its
+    middle inside the two adjacent ones (rows 0 and 2), each by :data:`CLEARANCE_PX`, so
+    it crosses this side only (its outer half is outside this side, so outside the
+    rectangle: only plate).
 
     The position on a row is ``∫ (v − outside) / (inside − outside) dx`` over the row's
     pixels, the length of the inside part: each pixel is the area average over its
@@ -353,11 +398,10 @@ def _crossings(
         length = ((v - outside[:, None]) / (inside - outside)[:, None]).sum(axis=1)
     x = cols[:, 0] - 0.5 + length if inside_low else cols[:, -1] + 0.5 - length
     start = np.where(inside_low, cols[:, 0] - 0.5, cols[:, -1] + 0.5)
-    end = np.where(inside_low, cols[:, -1] + 0.5, cols[:, 0] - 0.5)
     y = rows.astype(np.float64)
     d_start = inward[:, 0, None] * start + inward[:, 1, None] * y + inward[:, 2, None]
-    d_end = inward[[0, 2], 0, None] * end + inward[[0, 2], 1, None] * y + inward[[0, 2], 2, None]
-    clear = np.all(d_start >= CLEARANCE_PX, axis=0) & np.all(d_end >= CLEARANCE_PX, axis=0)
+    d_mid = inward[[0, 2], 0, None] * xc[ok] + inward[[0, 2], 1, None] * y + inward[[0, 2], 2, None]
+    clear = np.all(d_start >= CLEARANCE_PX, axis=0) & np.all(d_mid >= CLEARANCE_PX, axis=0)
     return np.stack([x, y], axis=1)[clear], (outside - inside)[clear]
 
 
@@ -384,7 +428,7 @@ def _measure_side(
     med = np.median(contrast)
     ok = (
         np.all(np.isfinite(pts), axis=1)
-        & (np.abs(contrast) >= MIN_CONTRAST)
+        & (contrast >= MIN_CONTRAST)
         & (np.abs(contrast - med) < 0.5 * abs(med))
         & (np.abs(pts @ lines[k, :2] + lines[k, 2]) < r - 1.0)
     )
@@ -419,7 +463,7 @@ def _subpixel(
     """Ideal-pixel lines (4, 3), the edge points (image px) of each side and the fit's
     RMS (ideal px), from the coarse lines (4, 3) in image pixels; None if a side fails.
     Two passes: along the coarse lines, then along the fitted ones through the lens."""
-    quad = _corners_of(coarse)
+    quad = corners_of(coarse)
     if quad is None or not _is_convex(quad):
         return None
     img_quad, ideal = quad, False
@@ -439,7 +483,7 @@ def _subpixel(
             new_lines.append(line)
             points.append(px[keep])
         lines = np.array(new_lines)
-        quad = _corners_of(lines)
+        quad = corners_of(lines)
         if quad is None or not _is_convex(quad):
             return None
         img_quad, ideal = to_image(camera, quad), True
@@ -495,7 +539,8 @@ def find(
     rect: (4, 3) its corners P0…P3 in the base frame (metres; only their signs and order
     matter here). color_bgr: the printed rectangle's colour (any brightness of it).
     method: "hough" (the seed's) or "contour" (lines through the colour blob's outline).
-    Of several blobs that pass, the one with the most edge points is taken.
+    Of several blobs that pass, the one nearest the rectangle's shape is taken (a larger
+    quadrilateral of that colour in the clutter would win on edge strength).
     """
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(
@@ -508,9 +553,13 @@ def find(
         return NotFound("no quadrilateral blob of the rectangle's colour")
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
     found: list[Rectangle] = []
-    misshapen = 0
+    on_plate = misshapen = 0
     for cand in cands:
-        coarse = _hough_lines(grey, cand) if method == "hough" else _contour_lines(cand)
+        contrast = plate_contrast(grey, cand.quad)
+        if contrast < MIN_CONTRAST:
+            continue
+        on_plate += 1
+        coarse = _hough_lines(grey, cand, contrast) if method == "hough" else _contour_lines(cand)
         sub = None if coarse is None else _subpixel(grey, camera, coarse)
         if sub is None or sub[2] > MAX_FIT_RMS_PX:
             continue
@@ -520,16 +569,22 @@ def find(
             continue
         found.append(r)
     if not found:
-        what = "Hough lines" if method == "hough" else "contour lines"
-        if misshapen:
-            w, h = 2 * np.abs(rect[:, :2]).max(axis=0)
-            return NotFound(
-                f"a quadrilateral with four {what}, but not the shape of a {w:g} × {h:g} m "
-                "rectangle seen by this camera (check --rect and the intrinsics)"
-            )
-        return NotFound(f"blobs of the rectangle's colour, none with four {what} along its sides")
-    found.sort(key=lambda r: -sum(len(p) for p in r.edge_points))
+        return NotFound(_why(method, rect, on_plate, misshapen))
+    found.sort(key=lambda r: r.shape_error)
     return replace(found[0], others=len(found) - 1)
+
+
+def _why(method: str, rect: F64, on_plate: int, misshapen: int) -> str:
+    what = "Hough lines" if method == "hough" else "contour lines"
+    if misshapen:
+        w, h = 2 * np.abs(rect[:, :2]).max(axis=0)
+        return (
+            f"a quadrilateral with four {what}, but not the shape of a {w:g} × {h:g} m "
+            "rectangle seen by this camera (check --rect and the intrinsics)"
+        )
+    if on_plate:
+        return f"blobs of the rectangle's colour, none with four {what} along its sides"
+    return "blobs of the rectangle's colour, none darker than a plate around it"
 
 
 def shape_error(ideal: F64, rect: F64, camera: CameraModel) -> float:
@@ -558,7 +613,7 @@ def _labelled(
     camera: CameraModel, rect: F64, coarse: F64, lines: F64, points: tuple[F64, ...], rms: float
 ) -> Rectangle:
     """The found sides (in the quadrilateral's cyclic order) with the seed's labels."""
-    ideal = _corners_of(lines)
+    ideal = corners_of(lines)
     assert ideal is not None  # _subpixel checked
     idx, angle = label(ideal, rect)
 

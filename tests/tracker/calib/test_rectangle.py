@@ -149,14 +149,33 @@ def test_another_colour_is_found_when_given(background):
     assert np.linalg.norm(r.corners - _truth(POSES[1]), axis=1).max() < 0.15
 
 
-def test_of_two_rectangles_the_stronger_is_taken_and_the_other_counted(background):
-    big = rd.render(
-        rd.Scene(CAM, T_cam_base=_pose(0.6, 10, 0, 0, (0.1, 0.0)), background=background)
+def test_of_two_quadrilaterals_the_rectangles_shape_is_taken(background):
+    # A larger square of the same ink on its own plate: more edge, but the wrong shape.
+    square = np.array([[-1, -1, 0], [1, -1, 0], [-1, 1, 0], [1, 1, 0]]) * 0.035
+    T_square = _pose(0.7, 15, 0, 5, (0.1, 0.0))
+    decoy = rd.render(
+        rd.Scene(CAM, T_cam_base=T_square, base=rd.BaseMark(corners=square), background=background)
     )
-    both = rd.render(rd.Scene(CAM, T_cam_base=_pose(1.2, 10, 0, 0, (-0.15, 0.0)), background=big))
+    T = _pose(1.0, 30, 1.0, -10, (-0.12, 0.0))
+    both = rd.render(
+        rd.Scene(CAM, T_cam_base=T, background=decoy, effects=rd.Effects(noise_sigma=2))
+    )
     r = rc.find(both, CAM)
+    assert isinstance(r, rc.Rectangle)
+    assert np.linalg.norm(r.corners - _truth(T), axis=1).max() < 0.15
+    # Told it is the square, it takes the square.
+    r = rc.find(both, CAM, rect=square)
+    assert isinstance(r, rc.Rectangle)
+    assert np.linalg.norm(r.corners - _truth(T_square, square), axis=1).max() < 0.15
+
+
+def test_a_second_rectangle_is_counted(background):
+    Ts = [_pose(0.6, 10, 0, 0, (0.1, 0.0)), _pose(1.2, 10, 0, 0, (-0.15, 0.0))]
+    img = rd.render(rd.Scene(CAM, T_cam_base=Ts[0], background=background))
+    img = rd.render(rd.Scene(CAM, T_cam_base=Ts[1], background=img))
+    r = rc.find(img, CAM)
     assert isinstance(r, rc.Rectangle) and r.others == 1
-    assert np.linalg.norm(r.corners - _truth(_pose(0.6, 10, 0, 0, (0.1, 0.0))), axis=1).max() < 0.1
+    assert min(np.linalg.norm(r.corners - _truth(T), axis=1).max() for T in Ts) < 0.1
 
 
 def test_fit_line_drops_outliers():
