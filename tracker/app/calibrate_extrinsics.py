@@ -38,6 +38,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 LABEL_WARN_DEG = 35.0
 #: A view whose P4P and IPPE differ by more than this is poorly conditioned (m, rad).
 DISAGREE_WARN = (1e-3, math.radians(0.1))
+#: Below this viewing angle (degrees) the rectangle's tilt is poorly determined: at 1 m
+#: the seed's rectangle gives 0.6° face-on, 0.05° at 20° (median of 8 views, bench).
+FACE_ON_WARN_DEG = 20.0
 TILE = (360, 270)  # one image's tile in the overlay, px
 CAPTION_PX = 34  # its caption's height
 
@@ -164,6 +167,12 @@ def _warn(msg: str) -> None:
 
 
 def _warnings(views: list[_View], result: ex.Combined) -> None:
+    angle = math.degrees(ex.viewing_angle(result.T_cam_base))
+    if angle < FACE_ON_WARN_DEG:
+        _warn(
+            f"the camera sees the rectangle nearly face-on ({angle:.0f}° from its normal): its "
+            "tilt is poorly determined (tenths of a degree); view it at 30–60°"
+        )
     missing = [v for v in views if v.pose is None]
     if missing:
         _warn(f"no base rectangle in {len(missing)} image(s), skipped: {_names(missing)}")
@@ -231,7 +240,8 @@ def fragment(
         f"{deg(s['dis_r']):.4f}°, max {s['dis_t_max'] * 1e3:.3f} mm / {deg(s['dis_r_max']):.4f}°;\n"
         f"# their closed forms before refinement: median {s['cf_t'] * 1e3:.2f} mm / "
         f"{deg(s['cf_r']):.3f}°.\n"
-        f"# Images about the result: median {s['dev_t'] * 1e3:.3f} mm / {deg(s['dev_r']):.4f}°.\n"
+        f"# Images about the result: median {s['dev_t'] * 1e3:.3f} mm / {deg(s['dev_r']):.4f}°;"
+        f" seen {deg(ex.viewing_angle(result.T_cam_base)):.0f}° from the rectangle's normal.\n"
         "# Merge into the daemon's config (T_tcp_tool: tracker calibrate tool).\n"
         "[extrinsics]\n"
         'source = "inline"\n'
@@ -392,6 +402,7 @@ def run(args: argparse.Namespace) -> int:
     print(_table(views, result))
     s = _stats(views, result)
     print(f"RMS {s['rms']:.3f} px")
+    print(f"viewing angle {math.degrees(ex.viewing_angle(result.T_cam_base)):.0f}°")
     print(
         f"P4P vs IPPE: {s['dis_t'] * 1e3:.3f} mm / {math.degrees(s['dis_r']):.4f}° "
         "(median over the images)"

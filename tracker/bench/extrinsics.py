@@ -13,6 +13,7 @@ Tables:
   of the detector's own lines (their intersections) and after the sub-pixel pass.
 * *pose*: per distance and condition, the error of T_cam_base from one view and from
   eight combined, and the seed's P4P (refined) against IPPE.
+* *tilt*: at 1 m, the error against the viewing angle (face-on is ill-conditioned).
 * *size*: at 1 m, what a larger rectangle or more pixels buy.
 """
 
@@ -43,12 +44,16 @@ CONDITIONS = {
 MUST_SHOW = "σ 2 + JPEG 90"
 
 
-def random_pose(rng: np.random.Generator, distance: float) -> np.ndarray:
-    """T_cam_base (4, 4): the rectangle ``distance`` m away, tilted 0–55° in any direction,
-    turned ±35° in the image (the labelling rule needs < 45°), off-centre."""
+def random_pose(
+    rng: np.random.Generator, distance: float, tilt_deg: float | None = None
+) -> np.ndarray:
+    """T_cam_base (4, 4): the rectangle ``distance`` m away, tilted ``tilt_deg`` (default
+    0–55° at random) in any direction, turned ±35° in the image (the labelling rule needs
+    < 45°), off-centre."""
+    tilt = rng.uniform(0, 55) if tilt_deg is None else tilt_deg
     return tj.facing_pose(
         np.array([[*rng.uniform(-0.12, 0.12, 2) * distance, distance]]),
-        np.radians([rng.uniform(0, 55)]), np.array([rng.uniform(0, 2 * np.pi)]),
+        np.radians([tilt]), np.array([rng.uniform(0, 2 * np.pi)]),
         np.radians([rng.uniform(-35, 35)]), np.zeros(3),
     )[0]  # fmt: skip
 
@@ -154,13 +159,13 @@ class PoseStats:
 
 def pose_stats(
     camera: CameraModel, rect: np.ndarray, distance: float, effects: dict, poses: int,
-    views: int, seed: int,
+    views: int, seed: int, tilt_deg: float | None = None,
 ) -> PoseStats:  # fmt: skip
     """Errors over ``poses`` random poses at ``distance``, ``views`` images each."""
     rng = np.random.default_rng(seed)
     s = PoseStats([], [], [], [], [], [], [], [])
     for i in range(poses):
-        T = random_pose(rng, distance)
+        T = random_pose(rng, distance, tilt_deg)
         geometry = _geometry(camera, T, rect, seed * 1000 + i)
         vs, cs = [], []
         for k in range(views):
@@ -197,7 +202,9 @@ def _md(v: list[float], f: str = "{:.3f}") -> str:
     return f"{f.format(np.median(v))}/{f.format(max(v))}"
 
 
-def pose_table(poses: int = 6, views: int = 8) -> str:
+def pose_table(
+    poses: int = 6, views: int = 8, distances=(0.65, 1.0, 1.3), conditions=tuple(CONDITIONS)
+) -> str:
     """T_cam_base's error per distance and condition (demo camera, the seed's rectangle)."""
     cam = scenes.demo_camera()
     out = [
@@ -207,9 +214,9 @@ def pose_table(poses: int = 6, views: int = 8) -> str:
         f"{f'{views} views mm':>13} {f'{views} views °':>13} "
         f"{'P4P−IPPE mm':>13} {'P4P−IPPE °':>15} {'closed forms °':>15}",
     ]
-    for distance in (0.65, 1.0, 1.3):
-        for name, fx in CONDITIONS.items():
-            s = pose_stats(cam, BASE_RECTANGLE, distance, fx, poses, views, seed=7)
+    for distance in distances:
+        for name in conditions:
+            s = pose_stats(cam, BASE_RECTANGLE, distance, CONDITIONS[name], poses, views, seed=7)
             out.append(
                 f"{distance:7.2f}m {name:<20} {100 * s.found / s.total:5.0f}% "
                 f"{_md(s.single_mm, '{:.2f}'):>13} {_md(s.single_deg, '{:.3f}'):>13} "
@@ -241,6 +248,25 @@ def size_table(poses: int = 6, views: int = 8) -> str:
     return "\n".join(out)
 
 
+def tilt_table(poses: int = 6, views: int = 8, tilts=(0, 10, 20, 35, 50)) -> str:
+    """At 1 m, σ 2 + JPEG 90, the seed's rectangle: the error against the viewing angle.
+    Face-on, a small target's tilt shows only as a hair of foreshortening."""
+    cam = scenes.demo_camera()
+    out = [
+        f"tilt: at 1 m, {MUST_SHOW}, the seed's rectangle, 640×480; {poses} poses × {views} "
+        "views per row (tilt direction and turn at random); median/max over the poses",
+        f"{'tilt':>5} {'one view mm':>13} {'one view °':>13} {f'{views} views mm':>13} "
+        f"{f'{views} views °':>13}",
+    ]
+    for tilt in tilts:
+        s = pose_stats(cam, BASE_RECTANGLE, 1.0, CONDITIONS[MUST_SHOW], poses, views, 11, tilt)
+        out.append(
+            f"{tilt:4.0f}° {_md(s.single_mm, '{:.2f}'):>13} {_md(s.single_deg, '{:.3f}'):>13} "
+            f"{_md(s.combined_mm, '{:.2f}'):>13} {_md(s.combined_deg, '{:.3f}'):>13}"
+        )
+    return "\n".join(out)
+
+
 def _rect(w: float, h: float) -> np.ndarray:
     return np.array(
         [[-w / 2, -h / 2, 0.0], [w / 2, -h / 2, 0.0], [-w / 2, h / 2, 0.0], [w / 2, h / 2, 0.0]]
@@ -248,10 +274,13 @@ def _rect(w: float, h: float) -> np.ndarray:
 
 
 def main(poses: int = 6, views: int = 8, detector_views: int = 40) -> str:
-    """All three tables."""
+    """All four tables."""
     return "\n\n".join(
-        [detectors(detector_views), pose_table(poses, views), size_table(poses, views)]
-    )
+        [
+            detectors(detector_views), pose_table(poses, views), tilt_table(poses, views),
+            size_table(poses, views),
+        ]
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

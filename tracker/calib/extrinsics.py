@@ -83,6 +83,14 @@ class Combined:
         return float(np.sqrt(np.mean(r**2)))
 
 
+def viewing_angle(T_cam_base: F64) -> float:
+    """The angle (rad) between the rectangle's normal (its frame's z) and the line of
+    sight to its centre: 0 face-on. Face-on, the tilt of a small target shows only as a
+    hair of foreshortening, so its rotation is poorly determined there."""
+    n, t = T_cam_base[:3, 2], T_cam_base[:3, 3]
+    return math.acos(min(1.0, abs(float(n @ t)) / float(np.linalg.norm(t))))
+
+
 def _rt(T: F64) -> tuple[F64, F64]:
     return cv2.Rodrigues(T[:3, :3])[0], T[:3, 3].reshape(3, 1).copy()
 

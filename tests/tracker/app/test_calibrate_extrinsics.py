@@ -31,9 +31,11 @@ def _T_cam_base(distance, tilt_deg, tilt_dir, spin_deg, lateral=(0.03, -0.02)):
     )[0]  # fmt: skip
 
 
-#: The camera 1 m from the rectangle: looking down steeply, and nearly face-on.
+#: The camera 1 m from the rectangle: looking down steeply, and flatter (30°: the bench
+#: shows the rotation's error grows fast below 20°).
 STEEP = _T_cam_base(1.0, 50, 0.4, 10)
-FLAT = _T_cam_base(1.0, 20, 2.0, -15)
+FLAT = _T_cam_base(1.0, 30, 2.0, -15)
+FACE_ON = _T_cam_base(1.0, 5, 1.0, 0)
 
 
 @functools.cache
@@ -68,6 +70,8 @@ def cell(tmp_path_factory):
     for name, T in (("steep", STEEP), ("flat", FLAT)):
         (d / name).mkdir()
         _views(d / name, T, 8)
+    (d / "face-on").mkdir()
+    _views(d / "face-on", FACE_ON, 2)
     (d / "moved").mkdir()
     _views(d / "moved", STEEP, 5)
     # The camera knocked 1 cm sideways for one shot.
@@ -109,6 +113,12 @@ def test_T_base_cam_within_1_mm_and_a_tenth_of_a_degree_at_1_m(cell, which, run_
     overlay = cv2.imread(str(tmp_path / "cell-overlay.png"))
     assert overlay.shape == (3 * 270, 3 * 360, 3)  # eight tiles, three to a row
     assert "warning" not in r.stderr
+    angle = float(
+        next(ln for ln in r.stdout.splitlines() if ln.startswith("viewing angle"))
+        .split()[2]
+        .rstrip("°")
+    )
+    assert abs(angle - {"steep": 50, "flat": 30}[which]) < 3
 
 
 def test_the_fragment_is_a_config_the_daemon_loads(cell, run_cli, tmp_path):
@@ -136,6 +146,14 @@ def test_a_view_from_a_knocked_camera_is_named_and_left_out(cell, run_cli, tmp_p
     dt, dr = pose_error(inv(T_base_cam), STEEP)
     assert dt < 1.5e-3 and dr < math.radians(0.15)  # five views left
     assert "5 of 6 image(s) used" in out.read_text()
+
+
+def test_a_face_on_view_is_warned_about(cell, run_cli, tmp_path):
+    r = run_cli("calibrate", "extrinsics", "--camera", cell / "camera.yaml", cell / "face-on",
+                "--out", tmp_path / "x.toml")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "nearly face-on" in r.stderr and "view it at 30–60°" in r.stderr
+    assert "viewing angle" in r.stdout
 
 
 def test_images_without_the_rectangle_are_named_and_skipped(cell, run_cli, tmp_path):

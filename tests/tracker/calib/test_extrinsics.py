@@ -93,6 +93,11 @@ def test_two_views_are_both_kept():
     assert result.inlier.all()  # two cannot outvote each other
 
 
+def test_viewing_angle():
+    assert math.degrees(ex.viewing_angle(_pose(1.0, 0, 0.0, 0))) < 1.5  # 2 cm off-axis
+    assert math.degrees(ex.viewing_angle(_pose(1.0, 40, 0.0, 0))) == pytest.approx(40, abs=1.5)
+
+
 def test_degenerate_corners_give_none():
     collinear = np.array([[100.0, 100.0], [200.0, 100.0], [300.0, 100.0], [400.0, 100.0]])
     assert ex.solve_view(collinear, CAM, BASE_RECTANGLE) is None
