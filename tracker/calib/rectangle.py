@@ -6,19 +6,21 @@ dominant lines, their intersections. Here:
 
 1. *Where*: pixels of the mark's colour (their projection on its chroma direction, so
    the light's gain does not matter) form blobs; a blob whose hull is a convex
-   quadrilateral is a candidate. This only says where to look — a cluttered image has
-   longer lines than a 6 cm rectangle at 1 m, so "the four dominant lines" of the whole
-   image would be the clutter's.
+   quadrilateral, darker than the plate around it (ink on paper), is a candidate. This
+   only says where to look — a cluttered image has longer lines than a 6 cm rectangle at
+   1 m, so "the four dominant lines" of the whole image would be the clutter's.
 2. *The seed's lines*: Canny edges of the grey image in a band around the candidate's
    outline, ``cv2.HoughLines``, and for each side of the quadrilateral the strongest
    line along it. (``method="contour"``: least-squares lines through the colour blob's
    outline instead, for comparison — ``tracker.bench.extrinsics`` measures both.)
 3. *Sub-pixel sides*: Hough's lines are quantised (0.5 px, 0.5°), so each side is
-   measured again along profiles across it: the edge's position on a profile is the
-   length of its inside part, ``∫ (v − outside) / (inside − outside) dt`` — exact for an
-   area-sampled or symmetrically blurred step, with no interpolation bias. The edge
-   points are undistorted and a line is fitted to them where lines are straight (ideal
-   pixels); a second pass samples along that line mapped back through the lens.
+   measured again, one profile per image row (or column, for a side nearer horizontal)
+   across it: the edge's position on a row is the length of its inside part,
+   ``Σ (v − outside) / (inside − outside)`` over the row's pixels — exact for
+   area-sampled pixels and a straight edge, kept by a symmetric blur, and free of the
+   pixel-phase bias of profiles interpolated along the normal (0.03 px, measured). The
+   edge points are undistorted and a line is fitted to them where lines are straight
+   (ideal pixels); a second pass follows that line back through the lens.
 4. *Labels*: the intersections, in the winding a camera on the rectangle's front (+z)
    sees, labelled by the seed's rule: the rectangle's +x points right in the image and
    its +y up ("the upper point corresponds to P2 or P3, the rightest to P1 or P3"), so
@@ -63,7 +65,8 @@ CLEARANCE_PX = 2.0
 #: rectangle reaches 0.03 at 0.6 m and 0.09 at 1.5–2 m (640×480, f = 800 px), a 5 cm
 #: square taken for it 0.3 or more at 0.6 m.
 MAX_SHAPE_ERROR = 0.25
-#: A profile needs this contrast (grey levels) between the rectangle and its plate.
+#: The plate must be this much lighter than the rectangle (grey levels), around a
+#: candidate and on every profile.
 MIN_CONTRAST = 12.0
 
 
@@ -536,8 +539,9 @@ def find(
 ) -> Rectangle | NotFound:
     """The base rectangle in a BGR image (H, W, 3) uint8 taken by ``camera``.
 
-    rect: (4, 3) its corners P0…P3 in the base frame (metres; only their signs and order
-    matter here). color_bgr: the printed rectangle's colour (any brightness of it).
+    rect: (4, 3) its corners P0…P3 in the base frame (metres): their signs label the
+    corners, their size is checked (:func:`shape_error`). color_bgr: the printed
+    rectangle's colour (any brightness of it).
     method: "hough" (the seed's) or "contour" (lines through the colour blob's outline).
     Of several blobs that pass, the one nearest the rectangle's shape is taken (a larger
     quadrilateral of that colour in the clutter would win on edge strength).
