@@ -61,6 +61,22 @@ def test_finds_and_labels_the_rectangle_in_clutter_noise_and_jpeg(background, me
         assert all(len(p) >= 8 for p in r.edge_points)
 
 
+@pytest.mark.parametrize(
+    "effects",
+    [
+        {"gain": 0.5, "gradient": 0.8, "gradient_angle": 0.7, "noise_sigma": 2.0},  # dim, uneven
+        {"defocus_sigma": 1.5, "noise_sigma": 2.0, "jpeg_quality": 85},
+        {"noise_sigma": 3.0, "jpeg_quality": 70},
+    ],
+    ids=["dim-uneven", "defocus-jpeg85", "jpeg70"],
+)
+def test_dim_light_blur_and_strong_jpeg(background, effects):
+    for i, T in enumerate(POSES[1:4]):
+        r = rc.find(_render(T, background, seed=i, **effects), CAM)
+        assert isinstance(r, rc.Rectangle), (i, r)
+        assert np.linalg.norm(r.corners - _truth(T), axis=1).max() < 0.3
+
+
 def test_sides_are_unbiased_on_a_clean_render(background):
     # No noise: what is left is the method's own error and the renderer's sampling noise
     # (≈ 0.004 px per edge pixel). The fitted sides pass within hundredths of a pixel of
