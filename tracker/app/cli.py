@@ -30,6 +30,13 @@ def _bench(args: argparse.Namespace) -> int:
         if args.what == "detect":
             print(bench_detect.main(n=args.n or 200) + "\n")
         print(bench_robust.main(n=args.n or 120))
+    elif args.what == "extrinsics":
+        import cv2
+
+        from tracker.bench import extrinsics as bench_extrinsics
+
+        cv2.setNumThreads(1)
+        print(bench_extrinsics.main())
     elif args.what == "soak":
         from tracker.bench import soak as bench_soak
 
@@ -189,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print a table")
     bench.add_argument(
         "what",
-        choices=["p3p", "detect", "robust", "pipeline", "soak"],
+        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics"],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
     bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
