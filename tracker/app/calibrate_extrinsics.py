@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import textwrap
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import numpy as np
 
 from tracker import camera_info
 from tracker._types import F64
+from tracker.app.files import write_all
 from tracker.app.progress import Progress
 from tracker.calib import extrinsics as ex
 from tracker.calib import rectangle as rc
@@ -359,22 +359,6 @@ def overlay(views: list[_View], camera: CameraModel, result: ex.Combined) -> np.
 # ------------------------------------------------------------------------ command
 
 
-def _write_all(files: dict[Path, bytes]) -> None:
-    """Every file or none: each written beside its name first, then all renamed."""
-    tmps = {p: p.with_name(f".{p.name}.tmp-{os.getpid()}") for p in files}
-    try:
-        for p, data in files.items():
-            tmps[p].write_bytes(data)
-        for p in files:
-            os.replace(tmps[p], p)
-    except OSError as e:
-        for t in tmps.values():
-            t.unlink(missing_ok=True)
-        raise InputError(
-            f"{e.filename or next(iter(files))}: cannot write ({e.strerror})"
-        ) from None
-
-
 def run(args: argparse.Namespace) -> int:
     """The command: measure every image, combine, write the fragment and the overlay."""
     _check_args(args)
@@ -397,7 +381,7 @@ def run(args: argparse.Namespace) -> int:
     if not ok:
         raise InputError(f"{overlay_path}: OpenCV could not encode the overlay")
     text = fragment(T_base_cam, views, result, args)
-    _write_all({args.out: text.encode(), overlay_path: png.tobytes()})
+    write_all({args.out: text.encode(), overlay_path: png.tobytes()})
     _warnings(views, result)
     print(_table(views, result))
     s = _stats(views, result)

@@ -10,10 +10,10 @@ leaves neither.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from xml.sax.saxutils import escape
 
+from tracker.app.files import write_all
 from tracker.errors import InputError
 from tracker.mark_sheet import Path as SheetPath
 from tracker.mark_sheet import Sheet, sheet
@@ -159,22 +159,6 @@ def write_mark(out: str, config: str | None = None, with_pdf: bool = False) -> s
             files[out_path.with_suffix(".pdf")] = pdf(s)
         except ValueError as e:
             raise InputError(f"{out}: --pdf: {e}") from None
-    _write_all(files)
+    write_all(files)
     names = " and ".join(str(p) for p in files)
     return f"wrote {names}: the sheet is {s.width:g} × {s.height:g} mm; print at 100 %"
-
-
-def _write_all(files: dict[Path, bytes]) -> None:
-    """Every file or none: each written beside its name first, then all renamed."""
-    tmps = {p: p.with_name(f".{p.name}.tmp-{os.getpid()}") for p in files}
-    try:
-        for p, data in files.items():
-            tmps[p].write_bytes(data)
-        for p in files:
-            os.replace(tmps[p], p)
-    except OSError as e:
-        for t in tmps.values():
-            t.unlink(missing_ok=True)
-        raise InputError(
-            f"{e.filename or next(iter(files))}: cannot write ({e.strerror})"
-        ) from None
