@@ -25,7 +25,7 @@ import numpy as np
 
 from drivers.ur_sim import rtde_wire as w
 from drivers.ur_sim.controller import Controller, encode_pose, flatten
-from tracker.sim.ur_model import SAFETY_PROTECTIVE_STOP, URModel
+from tracker.sim.ur_model import SAFETY_PROTECTIVE_STOP, Motion, URModel
 from tracker.transforms import T_from_rotvec, interpolate, rotvec_from_R
 
 log = logging.getLogger("drivers.ur_sim")
@@ -357,7 +357,7 @@ class URSimServer:
         )
         return encode_pose(np.concatenate([T[:3, 3], rotvec_from_R(T[:3, :3])]))
 
-    def _sim_command(self, cmd: str) -> str:
+    def _sim_command(self, cmd: str) -> str:  # noqa: C901 (a command table)
         m = self.ctl.model
         parts = cmd.split()
         op, args = (parts[0].lower(), parts[1:]) if parts else ("", [])
@@ -385,6 +385,8 @@ class URSimServer:
             _event("stream frozen", seconds=nums[0])
         elif op == "offset" and len(nums) in (6, 12):
             m.set_offset(nums[:6], nums[6:] or None)
+        elif op == "teleport" and len(nums) == 6:
+            return self._teleport(nums)
         elif op == "true_pose":
             return encode_pose(m.true_pose())
         elif op == "true_pose_at" and len(nums) == 1:
@@ -400,6 +402,16 @@ class URSimServer:
             })  # fmt: skip
         else:
             return f"error: unknown sim command: '{cmd}'"
+        return "ok"
+
+    def _teleport(self, pose: list[float]) -> str:
+        # Put the TCP somewhere at once (a test's or the closed-loop demo's start pose):
+        # only at rest, so no motion law ever sees the jump.
+        m = self.ctl.model
+        if m.motion != Motion.IDLE or np.any(m.twist):
+            return "error: teleport only at rest"
+        m.T_base_tcp = T_from_rotvec(pose[3:], pose[:3])
+        _event("teleported", pose=pose)
         return "ok"
 
     def _fault_stop(self, action, what: str) -> None:

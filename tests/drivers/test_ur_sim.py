@@ -181,6 +181,23 @@ def test_reported_pose_is_the_true_pose_plus_the_offset(sim):
 
 
 @pytest.mark.timeout(20, method="thread")
+def test_teleport_puts_the_true_tcp_anywhere_at_rest_and_is_refused_in_motion(sim5):
+    sim = sim5
+    assert sim.cmd("sim teleport 0.25 -0.1 0.35 0 3.0 0.1") == "ok"
+    np.testing.assert_allclose(sim.true_pose(), [0.25, -0.1, 0.35, 0, 3.0, 0.1], atol=1e-9)
+    c = _control(sim)
+    try:
+        assert c.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)
+        time.sleep(0.1)
+        assert sim.cmd("sim teleport 0.3 -0.2 0.4 0 3.14 0") == "error: teleport only at rest"
+        assert sim.true_pose()[0] > 0.25  # it went on moving from where it was
+        c.speedStop(2.0)
+    finally:
+        c.stopScript()
+        c.disconnect()
+
+
+@pytest.mark.timeout(20, method="thread")
 def test_a_dropped_connection_and_a_frozen_stream_are_seen_by_the_client(sim):
     r = rtde_receive.RTDEReceiveInterface(sim.host)
     try:

@@ -64,7 +64,34 @@ def wander(host: str, stop: threading.Event, speed: float = 0.05, turn_s: float 
         ctl.disconnect()
 
 
-def main(config: str | None, host: str, port: int, seconds: float | None) -> int:
+def start_simulator(host: str) -> subprocess.Popen:
+    """`tracker sim-robot` on ``host`` in its own process, reporting its TCP with the
+    demo's kinematic error (:data:`ERROR_M`, :data:`ERROR_RAD`) once it answers."""
+    sim = subprocess.Popen([sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host])
+    try:
+        sock, rfile = _dashboard(host, 10.0, sim)
+        with sock, rfile:
+            d, e = ERROR_M / math.sqrt(3), ERROR_RAD / math.sqrt(3)
+            sock.sendall(f"sim offset {d} {d} {d} {e} {e} {e}\n".encode())
+            rfile.readline()
+    except BaseException:
+        stop_simulator(sim)
+        raise
+    return sim
+
+
+def stop_simulator(sim: subprocess.Popen) -> None:
+    sim.terminate()
+    try:
+        sim.wait(5.0)
+    except subprocess.TimeoutExpired:
+        sim.kill()
+        sim.wait(5.0)
+
+
+def demo_config(config: str | None, host: str, port: int) -> cfgmod.Config:
+    """The demo's config (``config/sim-cell.toml`` by default) pointed at ``host`` and
+    Zenoh on ``127.0.0.1:port``, the live view on."""
     try:
         ipaddress.IPv4Address(host)
     except ValueError:
@@ -74,7 +101,7 @@ def main(config: str | None, host: str, port: int, seconds: float | None) -> int
     cfg = cfgmod.load(config or DEFAULT_CONFIG)
     if cfg.camera.sim is None or cfg.robot is None:
         raise InputError(f'{cfg.path}: demo needs camera.driver = "sim" and a [robot]')
-    cfg = replace(
+    return replace(
         cfg,
         camera=replace(cfg.camera, sim=replace(cfg.camera.sim, robot_host=host)),
         robot=replace(cfg.robot, host=host),
@@ -82,16 +109,15 @@ def main(config: str | None, host: str, port: int, seconds: float | None) -> int
         # The demo is for looking at: the live view is on, wherever the config has it.
         view=replace(cfg.view, enabled=True),
     )
+
+
+def main(config: str | None, host: str, port: int, seconds: float | None) -> int:
+    cfg = demo_config(config, host, port)
     logs.configure(cfg.log_level)
-    sim = subprocess.Popen([sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host])
+    sim = start_simulator(host)
     stop = threading.Event()
     mover = None
     try:
-        sock, rfile = _dashboard(host, 10.0, sim)
-        with sock, rfile:
-            d, e = ERROR_M / math.sqrt(3), ERROR_RAD / math.sqrt(3)
-            sock.sendall(f"sim offset {d} {d} {d} {e} {e} {e}\n".encode())
-            rfile.readline()
         mover = threading.Thread(target=wander, args=(host, stop), name="wander", daemon=True)
         mover.start()
         daemon = Daemon(cfg)
@@ -106,9 +132,4 @@ def main(config: str | None, host: str, port: int, seconds: float | None) -> int
         stop.set()
         if mover is not None:
             mover.join(timeout=5.0)
-        sim.terminate()
-        try:
-            sim.wait(5.0)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait(5.0)
+        stop_simulator(sim)
