@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tracker._types import F64
-from tracker.transforms import R_from_rotvec, rotvec_from_R
+from tracker.transforms import R_from_rotvec
 
 #: The acceleration passed to speedL is never below this fraction of the limits (UR
 #: refuses 0, and a tiny value would make the controller lag the next command).
@@ -94,13 +94,49 @@ def finite(name: str, value: ArrayLike, shape: tuple[int, ...]) -> F64:
     return a
 
 
+def _norm(v: F64) -> float:
+    """|v| of a 3-vector (np.linalg.norm costs 4× more, and the law runs at 500 Hz)."""
+    return math.sqrt(float(v @ v))
+
+
+def _cross(a: F64, b: F64) -> F64:
+    """a × b of two 3-vectors (np.cross's generality costs ~20 µs a call)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _rotvec(R: F64) -> F64:
+    """θu (3,) of one rotation (3, 3), |θ| ≤ π: Shepperd's quaternion (branch on the
+    largest of w², x², y², z², so no division by a small number), in plain floats."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    tr = m00 + m11 + m22
+    k = max(range(4), key=(tr, m00, m11, m22).__getitem__)
+    if k == 0:
+        r = math.sqrt(1.0 + tr) * 2.0
+        q = ((m21 - m12) / r, (m02 - m20) / r, (m10 - m01) / r, 0.25 * r)
+    elif k == 1:
+        r = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        q = (0.25 * r, (m01 + m10) / r, (m02 + m20) / r, (m21 - m12) / r)
+    elif k == 2:
+        r = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        q = ((m01 + m10) / r, 0.25 * r, (m12 + m21) / r, (m02 - m20) / r)
+    else:
+        r = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        q = ((m02 + m20) / r, (m12 + m21) / r, 0.25 * r, (m10 - m01) / r)
+    x, y, z, w = q if q[3] >= 0 else (-q[0], -q[1], -q[2], -q[3])
+    sn = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 if sn < 1e-12 else 2.0 * math.atan2(sn, w) / sn
+    return np.array([x * scale, y * scale, z * scale])
+
+
 def pose_error(T_base_tool: ArrayLike, T_base_tool_target: ArrayLike) -> tuple[F64, F64]:
     """The correction from the tool pose to its target, both (4, 4) in the base frame:
     (3,) translation p* − p (m) and (3,) θu of R* Rᵀ (rad, |θu| ≤ π), about base axes.
     Moving the tool by these (rotating about its own origin) puts it on the target."""
     T = finite("T_base_tool", T_base_tool, (4, 4))
     Ts = finite("T_base_tool_target", T_base_tool_target, (4, 4))
-    return Ts[:3, 3] - T[:3, 3], rotvec_from_R(Ts[:3, :3] @ T[:3, :3].T)
+    return Ts[:3, 3] - T[:3, 3], _rotvec(Ts[:3, :3] @ T[:3, :3].T)
 
 
 def scheduled_gain(error: float, near: float, far: float, scale: float) -> float:
@@ -111,7 +147,7 @@ def scheduled_gain(error: float, near: float, far: float, scale: float) -> float
 
 def saturate(v: F64, limit: float) -> F64:
     """``v`` (3,) scaled as a whole so that |v| ≤ limit (its direction kept)."""
-    n = float(np.linalg.norm(v))
+    n = _norm(v)
     return v * (limit / n) if n > limit else v
 
 
@@ -120,12 +156,12 @@ def tool_to_tcp(twist_tool: F64, lever: F64) -> F64:
     base frame; ``lever`` (3,) = p_tool − p_tcp (m, base frame). Same ω;
     v_tcp = v_tool − ω × lever (the velocity field of a rigid body)."""
     w = twist_tool[3:]
-    return np.concatenate([twist_tool[:3] - np.cross(w, lever), w])
+    return np.concatenate([twist_tool[:3] - _cross(w, lever), w])
 
 
 def _desired_part(e: F64, near: float, far: float, scale: float, a: float, vmax: float) -> F64:
     """One part's desired velocity (3,): scheduled gain, braking cap, saturation."""
-    n = float(np.linalg.norm(e))
+    n = _norm(e)
     if n == 0.0:
         return np.zeros(3)
     speed = min(scheduled_gain(n, near, far, scale) * n, math.sqrt(2.0 * a * n), vmax)
@@ -135,7 +171,7 @@ def _desired_part(e: F64, near: float, far: float, scale: float, a: float, vmax:
 def limit_tcp_twist(twist_tcp: F64, v_max: float, w_max: float) -> F64:
     """``twist_tcp`` (6,) scaled as a whole (its screw kept) so that |v| ≤ v_max and
     |ω| ≤ w_max."""
-    nv, nw = float(np.linalg.norm(twist_tcp[:3])), float(np.linalg.norm(twist_tcp[3:]))
+    nv, nw = _norm(twist_tcp[:3]), _norm(twist_tcp[3:])
     s = min(1.0, v_max / nv if nv > 0 else 1.0, w_max / nw if nw > 0 else 1.0)
     return twist_tcp * s
 
@@ -163,16 +199,16 @@ class _Part:
         """Invariant I for the state after acceleration ``a``: the speed and the speed
         the ramp would end at if it braked ``a`` to zero now are both ≤ V."""
         u = self.u + a * self.dt
-        brake = u + a * (float(np.linalg.norm(a)) / (2.0 * self.J))
+        brake = u + a * (_norm(a) / (2.0 * self.J))
         # The tolerance only absorbs rounding: without it a state on the ball's surface
         # could be refused every candidate, full braking included, and stay there.
         V = self.V * (1.0 + 1e-12)
-        return bool(np.linalg.norm(u) <= V and np.linalg.norm(brake) <= V)
+        return bool(_norm(u) <= V and _norm(brake) <= V)
 
     def step(self, target: F64) -> F64:
         J, A, dt = self.J, self.A, self.dt
         d = saturate(target, self.V) - self.u
-        nd = float(np.linalg.norm(d))
+        nd = _norm(d)
         # The acceleration α from which braking at the jerk limit after this step lands
         # on the target: α·dt + α²/(2J) = |d| (the braking curve; α ≈ |d|/dt when close,
         # so the last step lands exactly). The root written without the cancellation of
@@ -180,7 +216,7 @@ class _Part:
         alpha = 2.0 * nd / (math.sqrt(dt * dt + 2.0 * nd / J) + dt)
         a_des = d * (min(alpha, A) / nd) if nd > 0 else np.zeros(3)
         a_land = d / dt
-        if nd <= J * dt * dt and np.linalg.norm(a_land - self.a) <= J * dt:
+        if nd <= J * dt * dt and _norm(a_land - self.a) <= J * dt:
             # Land on the target exactly: this step's and the next one's (back to zero)
             # jerk are both within the limit; otherwise the root above converges
             # super-linearly but leaves rounding dust that never settles to 0.
@@ -188,7 +224,7 @@ class _Part:
             self.a = a_land
             return self.u
         step = a_des - self.a
-        ns = float(np.linalg.norm(step))
+        ns = _norm(step)
         a_new = self.a + (step * (J * dt / ns) if ns > J * dt else step)
         if not self._safe(a_new):
             a_new = self._fallback(a_new)
@@ -199,7 +235,7 @@ class _Part:
     def _fallback(self, a_wanted: F64) -> F64:
         """The largest tested point toward ``a_wanted`` on the segment from the full-
         braking acceleration (which keeps invariant I: proved in :class:`Ramp`)."""
-        na = float(np.linalg.norm(self.a))
+        na = _norm(self.a)
         keep = max(0.0, 1.0 - self.J * self.dt / na) if na > 0 else 0.0
         a_brake = self.a * keep
         lo, hi = 0.0, 1.0
@@ -265,7 +301,7 @@ class Ramp:
         """The speedL acceleration that lets the controller reach the last output within
         one period: max(|a_lin| m/s², |a_ang| rad/s²) (URScript takes one number for
         both), at least 1 % of the smaller limit, at most the larger limit."""
-        a = max(float(np.linalg.norm(self._lin.a)), float(np.linalg.norm(self._ang.a)))
+        a = max(_norm(self._lin.a), _norm(self._ang.a))
         return min(max(a, self._floor), self._cap)
 
 
@@ -302,7 +338,7 @@ class PBVSLaw:
         the deadband's state updated: steps 1–5 of the module docstring."""
         c = self.cfg
         e_t, e_r = pose_error(T_base_tool, T_base_tool_target)
-        nt, nr = float(np.linalg.norm(e_t)), float(np.linalg.norm(e_r))
+        nt, nr = _norm(e_t), _norm(e_r)
         if self.in_deadband:
             self.in_deadband = nt <= 2.0 * c.deadband_m and nr <= 2.0 * c.deadband_rad
         else:

@@ -369,3 +369,20 @@ def _rotvec(T):
     from tracker.transforms import rotvec_from_R
 
     return rotvec_from_R(T[:3, :3])
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.floats(0.0, math.pi))
+@settings(max_examples=60, deadline=None)
+def test_the_error_rotation_matches_the_library_near_zero_and_near_pi(axis, angle):
+    from tracker.servo.law import _rotvec
+    from tracker.transforms import rotvec_from_R
+
+    a = np.array(axis)
+    if np.linalg.norm(a) < 1e-3:
+        a = np.array([0.0, 0.0, 1.0])
+    R = R_from_rotvec(a / np.linalg.norm(a) * angle)
+    got, want = _rotvec(R), rotvec_from_R(R)
+    if angle > math.pi - 1e-6:  # θu and −θu are the same rotation at π
+        assert np.allclose(np.abs(got), np.abs(want), atol=1e-6)
+    else:
+        assert np.allclose(got, want, atol=1e-12)
