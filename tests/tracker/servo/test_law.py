@@ -386,3 +386,22 @@ def test_the_error_rotation_matches_the_library_near_zero_and_near_pi(axis, angl
         assert np.allclose(np.abs(got), np.abs(want), atol=1e-6)
     else:
         assert np.allclose(got, want, atol=1e-12)
+
+
+def test_the_speed_limit_holds_when_the_ramp_must_fall_back_to_braking(monkeypatch):
+    """Accelerating along +x, then a desired twist back and sideways at full speed: the
+    plain step would carry the speed past v_max (its braking end is outside the ball),
+    so the ramp pulls back toward full braking; limits hold all along."""
+    from tracker.servo import law as law_module
+
+    calls = []
+    original = law_module._Part._fallback
+    monkeypatch.setattr(
+        law_module._Part, "_fallback", lambda self, a: calls.append(1) or original(self, a)
+    )
+    ramp = Ramp(CFG, DT)
+    out = [ramp.step(np.array([0.3, 0, 0, 0, 0, 0])) for _ in range(100)]
+    out += [ramp.step(np.array([-0.3, 0.3, 0, 0, 0, 0])) for _ in range(400)]
+    assert calls
+    _limits_hold(out)
+    assert np.allclose(out[-1][:3], [-CFG.v_max / math.sqrt(2), CFG.v_max / math.sqrt(2), 0])
