@@ -31,7 +31,7 @@ import numpy as np
 
 from tracker.checks import brief, numbers_problem, rigid_problem
 from tracker.errors import InputError
-from tracker.servo.targets import BASE, Target, TargetSpec, frame_problem, other_camera
+from tracker.servo.targets import BASE, RECT, Target, TargetSpec, frame_problem, other_camera
 from tracker.transforms import R_from_rotvec, pose_error
 
 SOURCES = ("fixed", "stream")
@@ -131,7 +131,7 @@ class _Table:
 
 
 def _kind(tp: type | tuple[type, ...]) -> str:
-    return {str: "a string", int: "an integer"}.get(tp, "a number")  # type: ignore[arg-type]
+    return {str: "a string", int: "an integer"}.get(tp, "a finite number")  # type: ignore[arg-type]
 
 
 def _read_file(path: Path, src: str) -> dict:
@@ -206,14 +206,20 @@ def parse_servo_target(table: dict, where: str, base_dir: Path) -> TargetSpec:
         return TargetSpec("stream", None, T_base_rect, key, float(max_age_s))
     if key is not None:
         raise t.err("key", "only with source = stream")
+    path = None
     if "file" in table:
         target, path = _fixed_from_file(t, base_dir)
-        return TargetSpec("fixed", target, T_base_rect, None, float(max_age_s), path)
-    frame = t.frame()
-    T = t.pose()
-    if T is None:
-        raise t.err("pose", "missing (a fixed target needs pose, matrix or file)")
-    t.taught()
-    if other_camera(frame) is None and "max_age_s" in table:
-        raise t.err("max_age_s", f"only for a target relative to another mark (frame {frame})")
-    return TargetSpec("fixed", Target(T, frame, "config"), T_base_rect, None, float(max_age_s))
+    else:
+        frame = t.frame()
+        T = t.pose()
+        if T is None:
+            raise t.err("pose", "missing (a fixed target needs pose, matrix or file)")
+        t.taught()
+        target = Target(T, frame, "config")
+    if other_camera(target.frame) is None and "max_age_s" in table:
+        raise t.err(
+            "max_age_s", f"only for a target relative to another mark (frame {target.frame})"
+        )
+    if target.frame != RECT and "T_base_rect" in table:
+        raise t.err("T_base_rect", f"only for a target in the rect frame (frame {target.frame})")
+    return TargetSpec("fixed", target, T_base_rect, None, float(max_age_s), path)
