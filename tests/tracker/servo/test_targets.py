@@ -194,3 +194,15 @@ def test_one_pose_is_its_own_mean_and_no_pose_has_none():
     half_turn = T_from_rotvec([0.0, 0.0, math.pi], [0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="too far apart"):
         pose_mean([np.eye(4), half_turn])
+
+
+def test_the_documented_target_message_is_a_valid_target():
+    from helpers import REPO
+
+    doc = (REPO / "docs" / "servo.md").read_text()
+    block = doc.split("## `tracker.target/1`")[1].split("```json")[1].split("```")[0]
+    t = target_from_message(_wire(json.loads(block)))
+    assert (t.frame, t.seq) == ("base", 12)
+    # Six decimals of a unit quaternion: the same rotation as the config example's pose.
+    dt, dr = pose_error(t.T_frame_tool, T_from_rotvec([0.1, -0.4, 2.0], [0.35, -0.12, 0.21]))
+    assert dt < 1e-12 and dr < 1e-5
