@@ -51,7 +51,7 @@ def still_recording(tmp_path_factory):
     return out, rig.T_base_cam @ T
 
 
-def _config(tmp_path: Path, recording: Path, port: int) -> Path:
+def _config(tmp_path: Path, recording: Path, port: int, extra: str = "") -> Path:
     p = tmp_path / "tracker.toml"
     p.write_text(
         f'[camera]\nname = "teachcam"\ndriver = "replay"\n'
@@ -59,7 +59,7 @@ def _config(tmp_path: Path, recording: Path, port: int) -> Path:
         "[marker]\npoints = [[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]]\n"
         "color_bgr = [20, 110, 240]\n"
         f'[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
-        "[daemon]\nstatus_interval_s = 0.5\n"
+        "[daemon]\nstatus_interval_s = 0.5\n" + extra
     )
     return p
 
@@ -67,9 +67,9 @@ def _config(tmp_path: Path, recording: Path, port: int) -> Path:
 class Running:
     """The daemon in a thread; stopped on exit."""
 
-    def __init__(self, tmp_path: Path, recording: Path) -> None:
+    def __init__(self, tmp_path: Path, recording: Path, extra: str = "") -> None:
         self.port = free_port()
-        self.daemon = Daemon(config.load(_config(tmp_path, recording, self.port)))
+        self.daemon = Daemon(config.load(_config(tmp_path, recording, self.port, extra)))
         self.seen = 0
         self.daemon.observers.append(lambda r: setattr(self, "seen", self.seen + 1))
         self.thread = threading.Thread(target=self.daemon.run, daemon=True)
@@ -132,6 +132,21 @@ def test_a_moving_tool_is_refused_and_nothing_written(tmp_path, small_recording)
             run(_args(r.port, out, frames=20, timeout=10))
         assert out.read_text() == "# the old target\n"
         assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    finally:
+        r.close()
+
+
+def test_poses_without_a_choice_are_not_taught_and_the_line_says_what_came(
+    tmp_path, still_recording
+):
+    # No prior and no extrinsics: every frame honestly ambiguous, none in the base frame.
+    r = Running(tmp_path, still_recording[0], '[prior]\nsource = "none"\n'
+                '[extrinsics]\nsource = "none"\n')  # fmt: skip
+    try:
+        out = tmp_path / "target.toml"
+        with pytest.raises(InputError, match=r"0 ok pose\(s\) .* \(also: \d+ ambiguous\)"):
+            run(_args(r.port, out, frames=5, timeout=0.5))
+        assert not out.exists()
     finally:
         r.close()
 
