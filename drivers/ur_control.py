@@ -359,7 +359,7 @@ class _Streamer:
         """One controller step and its command to the arm."""
         try:
             cmd = self.ctl.step(sample, now_ns)
-        except Exception as e:  # noqa: BLE001 (a broken controller stops the arm)
+        except Exception as e:  # a broken controller stops the arm
             self.stats.last_error = f"controller step failed: {e!r}"
             self.latched = "controller error: rearm needed"
             self.event("controller error", message=str(e))
@@ -425,10 +425,8 @@ class _Streamer:
             ok = c.servoL(pose_vector(cmd.T_base_tcp), 0.0, 0.0, self.period_ns / 1e9,
                           float(cmd.lookahead_s), float(cmd.gain))  # fmt: skip
         elif kind == CommandKind.STOP:
-            if self.last_motion == CommandKind.SERVO:
-                ok = c.servoStop(dec)
-            else:
-                ok = c.speedStop(dec)
+            servo = self.last_motion == CommandKind.SERVO
+            ok = c.servoStop(dec) if servo else c.speedStop(dec)
             self.stats.stop_call_ns.append(time.monotonic_ns() - t)
             self.stats.stops_sent += 1
         elif self._sample is not None and not self._sample.program_running:
@@ -559,7 +557,7 @@ class _Streamer:
         }  # fmt: skip
         try:
             ctl = self.ctl.report()
-        except Exception as e:  # noqa: BLE001 (a report is not worth a stop)
+        except Exception as e:  # a report is not worth a stop
             ctl = {"error": repr(e)}
         return {
             "t_ns": now, "host": self.host, "frequency_hz": self.frequency_hz,
@@ -610,7 +608,7 @@ def _child(host: str, factory: ControllerFactory, cfg: StreamConfig, conn: Conne
     try:
         controller = factory()
         c, r, f, version = _connect(host, cfg)
-    except Exception as e:  # noqa: BLE001 (every failure is one line to the parent)
+    except Exception as e:  # every failure is one line to the parent
         conn.send(("fatal", str(e) if isinstance(e, RobotError) else f"{host}: {e!r}"))
         os._exit(2)
     s = _Streamer(host, controller, cfg, conn, c, r, f)
@@ -622,7 +620,7 @@ def _child(host: str, factory: ControllerFactory, cfg: StreamConfig, conn: Conne
         s.send(("events", s.events))
         s.send(("report", s.report(time.monotonic_ns())))
         os._exit(3)  # the library's threads are wedged in their reconnect loop: no join
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         with contextlib.suppress(OSError):
             conn.send(("fatal", f"{host}: streaming failed: {e!r}"))
         os._exit(4)
