@@ -429,8 +429,6 @@ class _Streamer:
             ok = c.servoStop(dec) if servo else c.speedStop(dec)
             self.stats.stop_call_ns.append(time.monotonic_ns() - t)
             self.stats.stops_sent += 1
-        elif self._sample is not None and not self._sample.program_running:
-            ok = None  # no script to kick: the library would only refuse
         else:
             ok = c.kickWatchdog()
         done = time.monotonic_ns()
@@ -496,11 +494,10 @@ class _Streamer:
             t0, grid = grid, grid + period
             start = time.monotonic_ns()
             self._count_cycle(start)
-            sample = self.read(start)
-            self.drain()
+            self.drain()  # first: a re-arm changes what the state must show
             if self.closing:
                 break
-            self.step(sample, start)
+            self.step(self.read(start), start)
             self._forward(start)
             self._wait(t0, start + self.period_ns)
         self._close()
@@ -528,7 +525,7 @@ class _Streamer:
     def _wait(self, t0: Any, deadline_ns: int) -> None:
         if self.cfg.early_step:
             fd = self.conn.fileno()
-            slack_ns = 300_000  # waitPeriod's own busy-wait covers the last 0.3 ms
+            slack_ns = 500_000  # the last 0.5 ms: waitPeriod (it sleeps, then spins)
             while not self.closing:
                 remaining = deadline_ns - slack_ns - time.monotonic_ns()
                 if remaining <= 0 or not select.select([fd], [], [], remaining / 1e9)[0]:

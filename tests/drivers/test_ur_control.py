@@ -56,7 +56,9 @@ def _state(sim: URSim) -> dict:
 
 
 def _servo(sim: URSim, request, factory, **kw) -> URServo:
-    s = URServo(sim.host, factory, **kw)
+    # A 5 Hz watchdog but where the watchdog is the test: a loaded 2-core machine can
+    # hold a process off its core for 100 ms, and the arm would stop, rightly.
+    s = URServo(sim.host, factory, **{"watchdog_hz": 5.0, **kw})
     request.addfinalizer(s.close)
     s.start()
     return s
@@ -169,7 +171,12 @@ def test_a_lost_connection_is_reported_and_nothing_moves_until_rearmed(sim5, req
     assert sim5.cmd("sim drop_connection").startswith("ok dropped")
     ev = _Events(s)
     assert ev.wait("link up", 15.0)
-    assert {"link lost", "streaming process ended"} <= set(ev.names())
+    names = ev.names()
+    ended = [e for e in ev.all if e["event"] == "streaming process ended"]
+    # The child says "link lost" and exits (3); ur-rtde's own reconnect thread may crash
+    # it first (a signal): the parent reports the end either way.
+    assert ended and ("link lost" in names or ended[0]["exitcode"] != 0), ev.all
+    print("lost link:", [(e["event"], e.get("exitcode")) for e in ev.all])
     assert s.pid != pid
     t_up = ev.all[-1]["t_ns"]
     r = _wait_report(s, lambda r: r.get("cycles", 0) > 100 and r["t_ns"] > t_up)
@@ -222,11 +229,12 @@ def test_servo_l_follows_and_a_bad_command_is_refused_not_sent(sim5, request):
     cmds.append(Command(CommandKind.SERVO, T_base_tcp=nan))
     z0 = sim5.true_pose()[2]
     s = _servo(sim5, request, functools.partial(Scripted, cmds), frequency_hz=1 / period)
-    assert _Events(s).wait("command refused", 5.0)
+    ev = _Events(s)
+    assert ev.wait("command refused", 5.0), json.dumps([ev.all, s.report()], default=str)
     assert wait_until(lambda: not any(_state(sim5)["twist"]), 2.0)
     assert sim5.true_pose()[2] - z0 == pytest.approx(0.01, abs=1e-3)
-    r = s.report()
-    assert r["commands"]["servo"] == 500 and r["refused_commands"] == 1, r
+    r = _wait_report(s, lambda r: r.get("refused_commands") == 1)
+    assert r["commands"]["servo"] == 500, r
     assert r["stops_sent"] >= 1 and r["latched"] is not None
     assert _state(sim5)["program_running"]  # refused here, not a fault on the controller
     assert not any("fault" in str(e.get("reason")) for e in sim5.events())
