@@ -206,9 +206,12 @@ class SafetyGate:
         # A STOP is owed on the next cycle (a transition away from ARMED); True at start
         # in case the arm moves when the gate comes up.
         self._stop_due = True
-        self._robot: RobotSample | None = None  # the last sample that passed its checks
+        # The last robot sample given to filter (while ARMED, this cycle's, and it passed).
+        self._robot: RobotSample | None = None
+        self._seen_robot = False
         self._prev_speed: tuple[int, float, float] | None = None  # t_ns, |v|, |w| reported
-        self._newest_status: str | None = None  # of the newest measurement
+        self._newest_status: str | None = None  # of the newest measurement (see measure)
+        self._newest_ns: int | None = None  # the newest capture time seen, any status
         self._fresh_ns: int | None = None  # capture time of the newest in-order ok pose
         self._ref: tuple[int, F64] | None = None  # the ok pose a jump is measured from
         self._disagree: str | None = None  # the newest ok pose vs the robot's report
@@ -231,12 +234,19 @@ class SafetyGate:
             self._newest_status = "invalid"
             self._latch(now_ns, problem)
             return
-        self._newest_status = str(m.status)
+        t = int(m.t_capture_ns)
+        newest = self._newest_ns is None or t > self._newest_ns
+        if newest:
+            self._newest_ns = t
         if not m.ok:
+            # Late or not, a pose that is not ok holds: the next fresh ok one resumes.
+            self._newest_status = str(m.status)[:40]
             return
+        if newest:
+            # An ok pose older than the newest one seen says nothing about now.
+            self._newest_status = "ok"
         assert m.T_base_tool is not None  # m.ok
         T = np.asarray(m.T_base_tool, dtype=np.float64)
-        t = int(m.t_capture_ns)
         problem = self._jump_problem(t, T)
         in_order = self._fresh_ns is None or t > self._fresh_ns
         if in_order:
@@ -255,10 +265,9 @@ class SafetyGate:
         transition (and again while the arm's reported speed is not coming down), else
         IDLE; a proposed STOP always goes out as a STOP (deceleration min(its own,
         a_max), never 0) and a proposed IDLE as IDLE (a STOP right after a motion)."""
+        self._robot, self._seen_robot = robot, True
         problem = self._robot_problem(now_ns, robot)
-        if problem is None:
-            self._robot = robot
-        else:
+        if problem is not None:
             self._latch(now_ns, problem)
         problem = _command_numbers_problem(proposed)
         if problem is not None:
@@ -287,9 +296,9 @@ class SafetyGate:
             self.refusal = None
             return True
         why = (
-            "no robot sample yet"
-            if self._robot is None
-            else self._robot_problem(now_ns, self._robot) or self._disagree
+            self._robot_problem(now_ns, self._robot) or self._disagree
+            if self._seen_robot
+            else "no robot sample yet"
         )
         self.refusal = why
         if why is not None:
@@ -342,7 +351,7 @@ class SafetyGate:
         if self._fresh_ns is None:
             return "no pose yet"
         if self._newest_status != "ok":
-            return f"pose not ok: {checks.brief(self._newest_status)}"
+            return f"pose not ok: {self._newest_status}"
         age_ns = now_ns - self._fresh_ns
         if age_ns > self.limits.pose_max_age_s * 1e9:
             return f"pose stale: {_ms(age_ns)} > {_ms(self.limits.pose_max_age_s * 1e9)}"
@@ -461,7 +470,7 @@ class SafetyGate:
         allowed_m = lim.v_max * dt + lim.jump_m
         allowed_rad = lim.w_max * dt + lim.jump_rad
         if d > allowed_m:
-            return f"pose jump: {d * 1e3:.0f} mm in {dt * 1e3:.0f} ms > {allowed_m * 1e3:.0f} mm"
+            return f"pose jump: {d * 1e3:.1f} mm in {dt * 1e3:.0f} ms > {allowed_m * 1e3:.1f} mm"
         if a > allowed_rad:
             return f"pose jump: {float(a):.3f} rad in {dt * 1e3:.0f} ms > {allowed_rad:.3f} rad"
         return None
