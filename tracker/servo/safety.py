@@ -119,6 +119,11 @@ class SafetyLimits:
             problem = checks.numbers_problem(getattr(self, name), (3,))
             if problem is not None:
                 raise InputError(f"safety limit {name}: {problem}")
+        if self.stop_deceleration > self.a_max:
+            raise InputError(
+                f"safety limit stop_deceleration {self.stop_deceleration:g} m/s² must be "
+                f"≤ a_max {self.a_max:g} m/s² (it is a command's acceleration)"
+            )
         for i, (lo, hi) in enumerate(zip(self.box_min, self.box_max, strict=True)):
             if not lo < hi:
                 raise InputError(
@@ -274,11 +279,10 @@ class SafetyGate:
             self._latch(now_ns, problem)
         if self.state != GateState.STOPPED:
             self._update_hold(now_ns)
-        if self.state == GateState.ARMED and proposed.kind in (
-            CommandKind.SPEED,
-            CommandKind.SERVO,
-        ):
-            problem = self._limits_problem(now_ns, proposed)
+        if self.state == GateState.ARMED:
+            problem = self._arm_stopping_problem()
+            if problem is None and proposed.kind in (CommandKind.SPEED, CommandKind.SERVO):
+                problem = self._limits_problem(now_ns, proposed)
             if problem is not None:
                 self._latch(now_ns, problem)
         out = self._output(robot, proposed)
@@ -378,8 +382,11 @@ class SafetyGate:
         if self._stop_due or self._not_coming_down(robot):
             self._stop_due = False
             return Command(CommandKind.STOP, acceleration=lim.stop_deceleration, reason=self.fault)
-        if proposed.kind == CommandKind.STOP and math.isfinite(proposed.acceleration):
-            return _stop_of(proposed, lim.a_max, lim.stop_deceleration)
+        if proposed.kind == CommandKind.STOP:
+            # Never softer than the gate's own stop, which already went out.
+            stop = _stop_of(proposed, lim.a_max, lim.stop_deceleration)
+            dec = max(stop.acceleration, lim.stop_deceleration)
+            return Command(CommandKind.STOP, acceleration=dec, reason=stop.reason)
         return Command(CommandKind.IDLE, reason=self.fault)
 
     def _not_coming_down(self, robot: RobotSample | None) -> bool:
@@ -508,8 +515,17 @@ class SafetyGate:
             problem
             or self._speed_problem(what, twist)
             or self._change_problem(what, twist, dt, cmd.kind == CommandKind.SERVO)
-            or self._stopping_problem(p, twist[:3])
+            or self._stopping_problem("stopping point", p, twist[:3])
         )
+
+    def _arm_stopping_problem(self) -> str | None:
+        """The arm's own motion (reported twist) must stop inside the box too: it may lag
+        the command (a slow acceleration, a slow proposed STOP), and the box is checked
+        every cycle, so the arm is stopped while the margin of a horizon still holds."""
+        assert self._robot is not None  # ARMED: this cycle's sample passed
+        p = np.asarray(self._robot.T_base_tcp, dtype=np.float64)[:3, 3]
+        v = np.asarray(self._robot.twist, dtype=np.float64)[:3]
+        return self._stopping_problem("arm's stopping point", p, v)
 
     def _acceleration_field_problem(self, acc: float) -> str | None:
         a_lim = min(self.limits.a_max, self.limits.alpha_max)
@@ -562,10 +578,10 @@ class SafetyGate:
             return f"{what} change {alpha:.3f} rad/s² > {lim.alpha_max:.3f} rad/s²"
         return None
 
-    def _stopping_problem(self, p: F64, v: F64) -> str | None:
+    def _stopping_problem(self, what: str, p: F64, v: F64) -> str | None:
         """Where the TCP would come to rest if this were the last command: carried on for
         the RTDE watchdog's horizon and a period, then braked at stop_deceleration."""
         lim = self.limits
         speed = _norm(v)
         stop = p + v * (lim.horizon_s + self.period_s) + v * speed / (2 * lim.stop_deceleration)
-        return self._box_problem("stopping point", stop)
+        return self._box_problem(what, stop)

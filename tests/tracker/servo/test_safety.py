@@ -363,23 +363,23 @@ def test_vision_and_robot_rotation_must_agree():
 # ------------------------------------------------------------ SPEED limits
 
 
+FAST = SafetyLimits(a_max=1e3, alpha_max=1e3)  # any change in a period, to isolate a limit
+
+
 @pytest.mark.parametrize(
-    ("cmd", "reason"),
+    ("limits", "cmd", "reason"),
     [
-        (speed(0.31, acc=1.0), "speed 0.310 m/s > 0.250 m/s"),
-        (speed(w=(0.0, 0.0, 0.7), acc=1.0), "speed 0.700 rad/s > 0.600 rad/s"),
-        (speed(0.001, acc=1.5), "acceleration 1.500 m/s² not in (0, 1.000] m/s²"),
-        (speed(0.001, acc=0.0), "acceleration 0.000 m/s² not in (0, 1.000] m/s²"),
-        (speed(0.001, acc=-1.0), "acceleration -1.000 m/s² not in (0, 1.000] m/s²"),
-        (speed(0.003), "speed change 1.500 m/s² > 1.000 m/s²"),
-        (speed(w=(0.0, 0.005, 0.0)), "speed change 2.500 rad/s² > 2.000 rad/s²"),
+        (FAST, speed(0.31, acc=1.0), "speed 0.310 m/s > 0.250 m/s"),
+        (FAST, speed(w=(0.0, 0.0, 0.7), acc=1.0), "speed 0.700 rad/s > 0.600 rad/s"),
+        (LIM, speed(0.001, acc=1.5), "acceleration 1.500 m/s² not in (0, 1.000] m/s²"),
+        (LIM, speed(0.001, acc=0.0), "acceleration 0.000 m/s² not in (0, 1.000] m/s²"),
+        (LIM, speed(0.001, acc=-1.0), "acceleration -1.000 m/s² not in (0, 1.000] m/s²"),
+        (LIM, speed(0.003), "speed change 1.500 m/s² > 1.000 m/s²"),
+        (LIM, speed(w=(0.0, 0.005, 0.0)), "speed change 2.500 rad/s² > 2.000 rad/s²"),
     ],
 )
-def test_a_speed_over_a_limit_latches(cmd, reason):
-    big = SafetyLimits(a_max=1.0, alpha_max=2.0)
-    c = Cell(big)
-    if "speed change" not in reason:
-        c.gate._out_twist = cmd.twist.copy()  # as if ramped there: only this limit fails
+def test_a_speed_over_a_limit_latches(limits, cmd, reason):
+    c = Cell(limits)
     out = c.cycle(cmd)
     assert_stop(out)
     assert c.gate.fault == reason
@@ -472,8 +472,21 @@ def test_a_proposed_stop_passes_at_min_of_its_deceleration_and_a_max_never_zero(
     assert_stop(c.cycle(Command(CommandKind.STOP, acceleration=9.0)), LIM.a_max)
     assert_stop(c.cycle(Command(CommandKind.STOP, acceleration=0.0)), LIM.stop_deceleration)
     assert c.gate.state == GateState.ARMED
-    c.cycle(robot=None)  # STOPPED: a proposed stop still passes
-    assert_stop(c.cycle(Command(CommandKind.STOP, acceleration=0.3)), 0.3)
+    c.cycle(robot=None)  # STOPPED: a proposed stop still passes, never softer than the gate's
+    assert_stop(c.cycle(Command(CommandKind.STOP, acceleration=0.3)), LIM.stop_deceleration)
+
+
+def test_the_arms_own_motion_must_stop_inside_the_box():
+    # Moving at 0.2 m/s toward x = 1 (a slow proposed STOP, say): it stops at
+    # x + 0.2 · 0.102 + 0.2² / 2 = x + 0.0404 m.
+    c = Cell(T=at(x=0.9595))
+    c.twist = np.array([0.2, 0, 0, 0, 0, 0])
+    assert c.cycle(IDLE) is IDLE
+    c.T = at(x=0.9597)
+    assert_stop(c.cycle(IDLE))
+    assert (
+        c.gate.fault == "arm's stopping point outside the box: x 1.000 m not in [-1.000, 1.000] m"
+    )
 
 
 def test_a_proposed_idle_passes_but_after_a_motion_goes_out_as_a_stop():
@@ -511,6 +524,11 @@ def test_the_stop_is_repeated_while_the_reported_speed_does_not_come_down():
         ({"hold_max_s": True}, "safety limit hold_max_s must be a finite number > 0, got True"),
         ({"box_min": (0.0, 0.0)}, "safety limit box_min: expected 3, got 2"),
         ({"box_max": (1.0, 1.0, 0.0)}, "safety limit box: z min 0 m must be < max 0 m"),
+        (
+            {"stop_deceleration": 2.0},
+            "safety limit stop_deceleration 2 m/s² must be ≤ a_max 1 m/s² (it is a command's "
+            "acceleration)",
+        ),
     ],
 )
 def test_bad_limits_are_refused_naming_the_field(kw, message):
