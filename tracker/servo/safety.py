@@ -12,7 +12,8 @@ command; what ``filter`` returns goes out. The gate has three states:
 - STOPPED (latched, until :meth:`SafetyGate.rearm`): the RTDE link lost, the robot not
   normal, a non-finite number anywhere, a pose jump larger than the motion allows,
   vision and the robot's report disagreeing, the reported TCP outside the workspace box,
-  a proposed command over a limit or whose stopping point leaves the box.
+  a proposed command over a limit or whose stopping point leaves the box, the arm's own
+  reported motion whose stopping point leaves the box (it may lag the command).
 
 Whatever the input, a SPEED or SERVO goes out only while ARMED and inside the limits;
 every STOP has a deceleration in (0, a_max]. Units SI, times int ns of
@@ -269,7 +270,9 @@ class SafetyGate:
         proposed one while ARMED and inside the limits, else a STOP on the cycle of the
         transition (and again while the arm's reported speed is not coming down), else
         IDLE; a proposed STOP always goes out as a STOP (deceleration min(its own,
-        a_max), never 0) and a proposed IDLE as IDLE (a STOP right after a motion)."""
+        a_max), never 0, and once not ARMED never below stop_deceleration) and a
+        proposed IDLE as IDLE (as a STOP right after a SPEED or SERVO: IDLE only kicks
+        the watchdog, the last speedL would go on)."""
         self._robot, self._seen_robot = robot, True
         problem = self._robot_problem(now_ns, robot)
         if problem is not None:
