@@ -296,6 +296,9 @@ class _Streamer:
             self.ctl.on_target(msg[1])
         elif kind == "rearm":
             self.rearm(time.monotonic_ns())
+        elif kind == "stop":
+            self.latched = "stopped on request: rearm needed"
+            self.event("stop requested", message="no motion until re-armed")
         elif kind == "close":
             self.closing = True
         return False
@@ -700,6 +703,10 @@ class URServo:
     def rearm(self) -> None:
         """Ask the child to leave a latched stop (the result comes as an event)."""
         self._send(("rearm",))
+
+    def stop(self) -> None:
+        """Ask the child to stop the arm and stay stopped until :meth:`rearm`."""
+        self._send(("stop",))
 
     def report(self) -> dict[str, Any]:
         """The newest report from the child, with the parent's own fields."""

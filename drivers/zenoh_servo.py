@@ -13,15 +13,16 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
+from drivers.zenoh_io import session_config
 from tracker.checks import Refusals
-from tracker.schema import MAX_MESSAGE_BYTES, decode, encode
-from tracker.servo.targets import BASE, Target, target_from_message, target_message
+from tracker.schema import MAX_MESSAGE_BYTES, decode, encode, pose_from_payload
+from tracker.servo.targets import BASE, MarkPose, Target, target_from_message, target_message
 
 log = logging.getLogger("drivers.zenoh_servo")
 
@@ -152,3 +153,90 @@ def publish_target(
     msg = target_message(T_frame_tool, frame, seq, time.monotonic_ns() if t_ns is None else t_ns)
     session.put(key, encode(msg), encoding=zenoh.Encoding.APPLICATION_JSON)
     return msg
+
+
+class MarkSubscriber:
+    """The newest ``ok`` base-frame pose of another tracked mark (its ``tracker.pose/1``
+    on ``key``), for targets relative to it (``frame = "tool:<camera>"``).
+
+    Invalid messages are refused and counted (``refused``); poses that are not ``ok``
+    or not in the base frame are skipped (the mark's daemon needs the extrinsics).
+    ``latest()`` is a :class:`tracker.servo.targets.MarkPose` or None. Its capture time
+    is the other daemon's monotonic clock: the same host's, or hosts kept in step
+    (PTP/chrony) — the age check in ``resolve`` relies on it.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.key = key
+        self.refused = 0
+        self._lock = threading.Lock()
+        self._latest: MarkPose | None = None
+        self._sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        pose, problem = pose_from_payload(sample.payload.to_bytes())
+        if pose is None:
+            with self._lock:
+                self.refused += 1
+            log.debug("mark pose refused", extra={"fields": {"key": self.key, "error": problem}})
+            return
+        T = pose.T_base_tool
+        if str(pose.status) != "ok" or T is None:
+            return
+        with self._lock:
+            self._latest = MarkPose(np.array(T, dtype=np.float64), pose.t_capture_ns, pose.seq)
+
+    def latest(self) -> MarkPose | None:
+        with self._lock:
+            return self._latest
+
+    def close(self) -> None:
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+
+#: The words the servo's control key takes.
+CONTROL_WORDS = ("arm", "stop")
+
+
+class ServoControl:
+    """A queryable on ``key`` (``<p>/<cell>/servo/control``): a query whose payload is
+    ``arm`` or ``stop`` calls ``handle(word)`` and gets its answer (one line) back;
+    anything else is answered with an error and never reaches ``handle``."""
+
+    def __init__(self, session: zenoh.Session, key: str, handle: Callable[[str], str]) -> None:
+        self.key = key
+        self._handle = handle
+        self._q = session.declare_queryable(key, self._on_query)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        raw = query.payload.to_bytes() if query.payload is not None else b""
+        word = raw.decode("utf-8", "replace").strip().lower()[:16]
+        if word not in CONTROL_WORDS:
+            query.reply_err(f"unknown command {word!r}: {' or '.join(CONTROL_WORDS)}".encode())
+            return
+        try:
+            answer = self._handle(word)
+        except Exception as e:  # the loop's trouble is the answer, not a crash here
+            query.reply_err(f"{word}: {e!r}".encode())
+            return
+        query.reply(self.key, answer.encode())
+
+    def close(self) -> None:
+        q, self._q = self._q, None
+        if q is not None:
+            with contextlib.suppress(zenoh.ZError):
+                q.undeclare()
+
+
+def ask_servo(connect: Sequence[str], key: str, word: str, timeout_s: float) -> str | None:
+    """Send ``word`` to a servo's control key from a session connected to ``connect``;
+    its answer, an ``error: …`` line, or None when no servo answered within ``timeout_s``."""
+    with zenoh.open(session_config("peer", (), tuple(connect), False)) as session:
+        for reply in session.get(key, payload=word.encode(), timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes().decode("utf-8", "replace")
+            return "error: " + reply.err.payload.to_bytes().decode("utf-8", "replace")
+    return None

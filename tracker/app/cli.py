@@ -41,6 +41,10 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import soak as bench_soak
 
         print(bench_soak.main(fps=args.fps, seconds=args.seconds, interval=args.interval))
+    elif args.what == "servo":
+        from tracker.bench import servo as bench_servo
+
+        print(bench_servo.main(runs=args.n or 3))
     elif args.what == "pipeline":
         from tracker.bench import pipeline as bench_pipeline
 
@@ -103,9 +107,25 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if args.closed_loop:
+        from tracker.app import closed_loop
+
+        return closed_loop.main(args)
     from tracker.app import demo
 
     return demo.main(args.config, args.host, args.port, args.seconds)
+
+
+def _servo(args: argparse.Namespace) -> int:
+    if args.servo_command == "teach":
+        from tracker.app import servo_teach
+
+        return servo_teach.run(args)
+    from tracker.app import servo
+
+    if args.servo_command in ("arm", "stop"):
+        return servo.remote(args)
+    return servo.main(args)
 
 
 def _subscribe(args: argparse.Namespace) -> int:
@@ -190,13 +210,40 @@ def _sim_robot(args: argparse.Namespace) -> int:
     return sim_robot.main(args.host, args.version, args.rate, error=(args.error_mm, args.error_deg))
 
 
+def _servo_parser(sub) -> None:
+    from tracker.app import servo_teach
+
+    sp = sub.add_parser("servo", help="the daemon + corrections streamed to the arm")
+    sp.add_argument("--config", help="TOML config with [robot] and [servo]")
+    sp.add_argument(
+        "--target", nargs=6, metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
+        help="the tool's target in the base frame: m, then a rotation vector in rad",
+    )  # fmt: skip
+    sp.add_argument("--target-file", help="a target as `tracker servo teach` writes it")
+    sp.add_argument("--seconds", type=float, default=None, help="stop after S s")
+    sp.add_argument("--trajectory", help="write the run's samples (JSON lines) at the end")
+    sp.add_argument("--plot", help="write the PNG of error and commanded speed vs time")
+    ssub = sp.add_subparsers(dest="servo_command")
+    teach = ssub.add_parser("teach", help="store the tool pose the daemon measures as a target")
+    servo_teach.add_arguments(teach)
+    remote = (("arm", "re-arm a running servo after a stop"),
+              ("stop", "stop a running servo: it stays stopped until armed"))  # fmt: skip
+    for name, what in remote:
+        p = ssub.add_parser(name, help=what)
+        p.add_argument("--connect", action="append", default=None, help="Zenoh endpoint")
+        p.add_argument("--camera", required=True, help="the servo's camera name")
+        p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix")
+        p.add_argument("--timeout", type=float, default=2.0, help="s to wait for its answer")
+    sp.set_defaults(func=_servo, servo_command=None)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks that print a table")
     bench.add_argument(
         "what",
-        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics"],
+        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics", "servo"],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
     bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
@@ -297,7 +344,16 @@ def build_parser() -> argparse.ArgumentParser:
     dem.add_argument("--host", default="127.0.0.1", help="the simulator's IPv4 address")
     dem.add_argument("--port", type=int, default=7447, help="the daemon's Zenoh port")
     dem.add_argument("--seconds", type=float, default=None, help="stop after S s")
+    dem.add_argument(
+        "--closed-loop", action="store_true",
+        help="teach a target by vision, start 5 cm / 10° away, servo back to it, print the result",
+    )  # fmt: skip
+    dem.add_argument("--trajectory", help="closed loop: write its samples (JSON lines)")
+    dem.add_argument("--plot", help="closed loop: write the PNG of error and speed vs time")
+    dem.add_argument("--json", help="closed loop: write the result (JSON)")
     dem.set_defaults(func=_demo)
+
+    _servo_parser(sub)
     return parser
 
 

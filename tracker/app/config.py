@@ -45,6 +45,9 @@ from tracker.marks import (
     points_problem,
 )
 from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX
+from tracker.servo.law import LawConfig
+from tracker.servo.loop import Mode as ServoMode
+from tracker.servo.safety import SafetyLimits
 from tracker.transforms import rigid_problem
 
 Problem = Callable[[Any], str | None]
@@ -599,6 +602,39 @@ class ViewConfig:
         return host, int(port)
 
 
+@dataclass(frozen=True)
+class ServoConfig:
+    """``[servo]``: streaming corrections to the arm (`tracker servo`). ``law`` and
+    ``limits`` are the core's own records (:class:`tracker.servo.law.LawConfig`,
+    :class:`tracker.servo.safety.SafetyLimits`), read key by key; ``[servo.target]`` is
+    read by :mod:`tracker.app.servo_config`."""
+
+    mode: ServoMode = field(
+        default=ServoMode.SPEED, metadata=_meta("speed (speedL, a twist) or servo (servoL)")
+    )
+    frequency_hz: float | None = field(
+        default=None,
+        metadata=_meta("the command rate (default the controller's)", lo=10, hi=1000, unit="Hz"),
+    )
+    watchdog_hz: float = field(
+        default=10.0,
+        metadata=_meta(
+            "the RTDE watchdog (the arm stops by itself 1/this after the servo dies)",
+            lo=1,
+            hi=500,
+            unit="Hz",
+        ),
+    )
+    lookahead_s: float = field(
+        default=0.1, metadata=_meta("servoL's lookahead", lo=0.03, hi=0.2, unit="s")
+    )
+    gain: float = field(default=300.0, metadata=_meta("servoL's gain", lo=100, hi=2000))
+    law: LawConfig = field(default=LawConfig(), metadata=_meta("the servo law's gains and limits"))
+    limits: SafetyLimits = field(
+        default=SafetyLimits(), metadata=_meta("the safety gate's limits and workspace box")
+    )
+
+
 @dataclass(frozen=True, kw_only=True)
 class ConfigFile:
     """The file's tables as read, before the defaults that depend on the driver."""
@@ -613,6 +649,7 @@ class ConfigFile:
     zenoh: ZenohConfig = field(default=ZenohConfig(), metadata=_meta("the Zenoh session"))
     daemon: DaemonConfig = field(default=DaemonConfig(), metadata=_meta("the daemon"))
     view: ViewConfig = field(default=ViewConfig(), metadata=_meta("the live view page"))
+    servo: ServoConfig | None = field(default=None, metadata=_meta("streaming to the arm"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -635,6 +672,9 @@ class Config:
     robot: RobotConfig | None
     view: ViewConfig = ViewConfig()
     stall_s: float = 0.3
+    servo: ServoConfig | None = None
+    #: ``[servo.target]`` as read (tracker.app.servo_config), or None.
+    servo_target: Any = None
 
 
 #: Keys that were renamed: the unknown-key error names the new one.
@@ -695,13 +735,17 @@ class _Reader:
         kw = {}
         for f in known.values():
             path = f"{where}.{f.name}" if where else f.name
+            # The core's records (the servo law's, the gate's) carry a doc and a range
+            # only: their own checks are the rest.
+            meta = {**_meta(f.name), **f.metadata}
             if f.name in table:
-                kw[f.name] = self.key(_hints(cls)[f.name], f.metadata, table[f.name], path)
-            elif f.default is MISSING:
-                raise self.err(
-                    path, "missing section" if not where else f"missing ({f.metadata['doc']})"
-                )
-        return cls(**kw)
+                kw[f.name] = self.key(_hints(cls)[f.name], meta, table[f.name], path)
+            elif f.default is MISSING and f.default_factory is MISSING:
+                raise self.err(path, "missing section" if not where else f"missing ({meta['doc']})")
+        try:
+            return cls(**kw)
+        except ValueError as e:  # a record's own rule between its values (min < max)
+            raise self.err(where or "config", str(e)) from None
 
     def key(self, tp: Any, meta: Any, raw: Any, path: str) -> Any:
         """The value of one key: its type, then its range and checks from ``meta``."""
@@ -779,6 +823,7 @@ def _check(cfg: Config) -> None:
         cfg.marker.detector_config()  # the rules between the detector's keys (min < max)
     except ValueError as e:
         raise _bad(cfg, "marker.detector", str(e).removeprefix("detector ")) from None
+    _check_servo(cfg)
     if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
         raise _bad(cfg, "zenoh.connect", "missing (client mode needs a router to connect to)")
 
@@ -802,6 +847,42 @@ def _check_camera_and_marker(cfg: Config) -> None:
         ) from None
     if m.mode == MarkerMode.COLOR and (p := bgr_problem(m.color_bgr, chromatic=True)):
         raise _bad(cfg, "marker.color_bgr", f'{p}: use mode = "grey"')
+
+
+def _check_servo(cfg: Config) -> None:
+    if cfg.servo is None:
+        if cfg.servo_target is not None:
+            raise _bad(cfg, "servo.target", "given without the rest of [servo]")
+        return
+    if cfg.robot is None:
+        raise _bad(cfg, "robot", "missing section ([servo] streams to the arm it names)")
+    if cfg.camera.driver == CameraDriver.REPLAY:
+        raise _bad(cfg, "servo", "needs a live camera: a replay cannot see the arm move")
+    if cfg.extrinsics_source != ExtrinsicsSource.INLINE or cfg.T_tcp_tool is None:
+        raise _bad(
+            cfg, "servo", 'needs extrinsics.source = "inline" with T_base_cam and T_tcp_tool '
+            "(vision in the base frame, and the mark on the TCP)"
+        )  # fmt: skip
+    _check_servo_limits(cfg)
+
+
+def _check_servo_limits(cfg: Config) -> None:
+    """The law works inside the gate's limits (else the gate would stop every motion)."""
+    law, lim = cfg.servo.law, cfg.servo.limits
+    for key, unit in (("v_max", "m/s"), ("w_max", "rad/s"), ("a_max", "m/s²"),
+                      ("alpha_max", "rad/s²")):  # fmt: skip
+        if getattr(law, key) > getattr(lim, key):
+            raise _bad(cfg, f"servo.law.{key}", f"{getattr(law, key):g} {unit} is over "
+                       f"servo.limits.{key} {getattr(lim, key):g} {unit}")  # fmt: skip
+    acc, bound = max(law.a_max, law.alpha_max), min(lim.a_max, lim.alpha_max)
+    if acc > bound:
+        raise _bad(cfg, "servo.law", f"speedL's one acceleration (the larger of a_max and "
+                   f"alpha_max, {acc:g}) is over the gate's (the smaller of servo.limits' "
+                   f"a_max and alpha_max, {bound:g})")  # fmt: skip
+    if lim.horizon_s < 1.0 / cfg.servo.watchdog_hz:
+        raise _bad(cfg, "servo.limits.horizon_s", f"{lim.horizon_s:g} s is shorter than the "
+                   f"RTDE watchdog's 1/{cfg.servo.watchdog_hz:g} Hz: the box check would "
+                   "not cover the time the arm goes on alone")  # fmt: skip
 
 
 def _check_sim_camera(cfg: Config) -> None:
@@ -867,7 +948,15 @@ def load(path: str | Path) -> Config:
         raise InputError(f"{path}: not valid TOML ({e})") from None
     except RecursionError:  # tomllib recurses into nested arrays and tables
         raise InputError(f"{path}: not valid TOML (nested too deep)") from None
+    # [servo.target] has its own reader (its shape depends on where the target comes from).
+    servo_doc = doc.get("servo")
+    target_doc = servo_doc.pop("target", None) if isinstance(servo_doc, dict) else None
     f: ConfigFile = _Reader(str(path), path.resolve().parent).table(ConfigFile, doc, "")
+    servo_target = None
+    if target_doc is not None:
+        from tracker.app.servo_config import parse_servo_target
+
+        servo_target = parse_servo_target(target_doc, str(path), path.resolve().parent)
     cam = f.camera
     replay = cam.driver == CameraDriver.REPLAY
     # A camera driver without its table runs on that table's defaults.
@@ -897,6 +986,8 @@ def load(path: str | Path) -> Config:
         stall_s=f.daemon.stall_s,
         robot=f.robot,
         view=f.view,
+        servo=f.servo,
+        servo_target=servo_target,
     )
     _check(cfg)
     return cfg

@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tracker._types import F64
+from tracker.servo.settings import setting
 from tracker.transforms import R_from_rotvec
 
 #: The acceleration passed to speedL is never below this fraction of the limits (UR
@@ -58,18 +59,18 @@ class LawConfig:
     acceleration (m/s², rad/s²) and jerk (m/s³, rad/s³) limits. All finite and > 0;
     ``gain_far ≥ gain_near`` (a schedule that is high far away)."""
 
-    gain_far: float = 3.0
-    gain_near: float = 1.0
-    gain_scale_m: float = 0.01
-    gain_scale_rad: float = 0.05
-    deadband_m: float = 0.0001
-    deadband_rad: float = 0.0003
-    v_max: float = 0.1
-    w_max: float = 0.3
-    a_max: float = 0.5
-    alpha_max: float = 1.0
-    j_max: float = 5.0
-    jerk_ang_max: float = 10.0
+    gain_far: float = setting(3.0, "gain far from the target", 0.01, 100, "1/s")
+    gain_near: float = setting(1.0, "gain near the target", 0.01, 100, "1/s")
+    gain_scale_m: float = setting(0.01, "error where the gain is half-way", 1e-4, 1, "m")
+    gain_scale_rad: float = setting(0.05, "… in rotation", 1e-4, 3.2, "rad")
+    deadband_m: float = setting(0.0001, "no motion inside this error", 1e-6, 0.01, "m")
+    deadband_rad: float = setting(0.0003, "… and this rotation", 1e-6, 0.1, "rad")
+    v_max: float = setting(0.1, "the law's TCP speed", 1e-3, 3, "m/s")
+    w_max: float = setting(0.3, "the law's angular speed", 1e-3, 6.3, "rad/s")
+    a_max: float = setting(0.5, "the law's acceleration", 0.01, 20, "m/s²")
+    alpha_max: float = setting(1.0, "the law's angular acceleration", 0.01, 40, "rad/s²")
+    j_max: float = setting(5.0, "the law's jerk", 0.1, 1000, "m/s³")
+    jerk_ang_max: float = setting(10.0, "the law's angular jerk", 0.1, 2000, "rad/s³")
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -17,8 +17,9 @@ The report (every key required; SI units; the loop produces exactly these)::
      "command": Command,        # tracker.servo.command.Command of the last cycle
      "cycles": int, "late_cycles": int, "stops": int,
      "commands": {kind: int},   # cycles by CommandKind value (idle, speed, servo, stop)
-     "latencies_ns": [int, ...]}  # capture → command sent, of the commands since the
-                                  # previous report (may be empty)
+     "latency_ms": {"n": int, "p50": float, "p99": float}}  # capture → command sent,
+                                  # over the streaming process's window (its last 1000
+                                  # commands); p50/p99 absent or None when n is 0
 
 :func:`servo_message` turns it into the message (lengths in mm, angles in degrees,
 latency percentiles in ms; ``docs/servo.md`` has the table) and refuses a report that
@@ -49,7 +50,7 @@ MAX_TEXT = 256
 REPORT_KEYS = (
     "camera", "run_id", "t_ns", "time_unix_ns", "state", "fault", "reason", "target",
     "T_base_target", "error_m", "error_rad", "command", "cycles", "late_cycles", "stops",
-    "commands", "latencies_ns",
+    "commands", "latency_ms",
 )  # fmt: skip
 _COUNTERS = ("cycles", "late_cycles", "stops")
 
@@ -61,15 +62,23 @@ def servo_keys(prefix: str, camera: str) -> dict[str, str]:
     return {"target": f"{prefix}/{camera}/target", "servo": f"{prefix}/{camera}/servo"}
 
 
-def _ms_percentiles(latencies_ns: Any) -> dict:
-    """p50, p99 (ms) and n of the latencies (ns); the percentiles null when n is 0."""
-    lat = np.asarray(latencies_ns, dtype=np.float64).ravel()
-    if lat.size == 0:
+def _latency_part(latency: Any) -> dict:
+    """p50, p99 (ms) and n of the streaming process's window; the percentiles null when
+    n is 0. ValueError for a negative or non-finite number."""
+    if not isinstance(latency, dict):
+        raise ValueError(f"latency_ms: expected a dict with n, p50, p99, got {brief(latency)}")
+    n = latency.get("n", 0)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+        raise ValueError(f"latency_ms.n: expected an integer ≥ 0, got {brief(n)}")
+    if n == 0:
         return {"p50": None, "p99": None, "n": 0}
-    if not np.all(np.isfinite(lat)) or lat.min() < 0:
-        raise ValueError("latencies_ns: expected finite numbers ≥ 0")
-    p50, p99 = np.percentile(lat, [50.0, 99.0]) / 1e6
-    return {"p50": float(p50), "p99": float(p99), "n": int(lat.size)}
+    out = {}
+    for k in ("p50", "p99"):
+        v = latency.get(k)
+        if (p := number_problem(v)) is not None or v < 0:
+            raise ValueError(f"latency_ms.{k}: {p or f'{v} < 0'}")
+        out[k] = float(v)
+    return {**out, "n": n}
 
 
 def _target_part(target: Target | None, T_base_target: Any) -> dict | None:
@@ -133,7 +142,7 @@ def servo_message(report: dict) -> dict:
             **{k: report[k] for k in _COUNTERS},
             "commands": {k: commands.get(k, 0) for k in KINDS},  # StrEnum keys match too
         },
-        "latency_ms": _ms_percentiles(report["latencies_ns"]),
+        "latency_ms": _latency_part(report["latency_ms"]),
     }
     problems = validate_servo(msg)
     if problems:

@@ -32,6 +32,7 @@ from tracker import checks
 from tracker._types import F64
 from tracker.errors import InputError
 from tracker.servo.command import Command, CommandKind, Measurement, RobotSample
+from tracker.servo.settings import setting
 from tracker.transforms import pose_error, rotvec_from_R
 
 #: Relative slack on a speed or acceleration limit: a law that saturates at exactly the
@@ -93,21 +94,21 @@ class SafetyLimits:
     lost. horizon_s: the RTDE watchdog (how long the arm keeps a command if we die).
     """
 
-    v_max: float = 0.25
-    w_max: float = 0.6
-    a_max: float = 1.0
-    alpha_max: float = 2.0
-    stop_deceleration: float = 1.0
-    box_min: tuple[float, float, float] = (-1.0, -1.0, 0.0)
-    box_max: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    pose_max_age_s: float = 0.05
-    hold_max_s: float = 1.0
-    jump_m: float = 0.01
-    jump_rad: float = 0.05
-    disagree_m: float = 0.05
-    disagree_rad: float = 0.2
-    link_timeout_s: float = 0.1
-    horizon_s: float = 0.1
+    v_max: float = setting(0.25, "TCP speed", 1e-3, 3, "m/s")
+    w_max: float = setting(0.6, "TCP angular speed", 1e-3, 6.3, "rad/s")
+    a_max: float = setting(1.0, "TCP acceleration", 0.01, 20, "m/s²")
+    alpha_max: float = setting(2.0, "TCP angular acceleration", 0.01, 40, "rad/s²")
+    stop_deceleration: float = setting(1.0, "the gate's stops", 0.01, 20, "m/s²")
+    box_min: tuple[float, float, float] = setting((-1.0, -1.0, 0.0), "workspace box, low corner")
+    box_max: tuple[float, float, float] = setting((1.0, 1.0, 1.0), "workspace box, high corner")
+    pose_max_age_s: float = setting(0.05, "the pose watchdog", 0.001, 1, "s")
+    hold_max_s: float = setting(1.0, "holding this long stops", 0.01, 60, "s")
+    jump_m: float = setting(0.01, "pose jump slack", 1e-4, 1, "m")
+    jump_rad: float = setting(0.05, "pose jump slack, rotation", 1e-4, 3.2, "rad")
+    disagree_m: float = setting(0.05, "vision vs the robot's report", 1e-4, 1, "m")
+    disagree_rad: float = setting(0.2, "… in rotation", 1e-4, 3.2, "rad")
+    link_timeout_s: float = setting(0.1, "robot state this old: link lost", 0.002, 1, "s")
+    horizon_s: float = setting(0.1, "how long the arm may keep a command", 0.002, 1, "s")
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -42,7 +42,7 @@ def report(**change) -> dict:
         "late_cycles": 3,
         "stops": 1,
         "commands": {CommandKind.SPEED: 990, "stop": 10},
-        "latencies_ns": list(range(1_000_000, 2_000_001, 10_000)),
+        "latency_ms": {"n": 101, "p50": 1.5, "p99": 1.99, "max": 2.0},
     }
     r.update(change)
     return r
@@ -84,7 +84,7 @@ def test_a_stopped_loop_without_target_or_latencies_is_a_valid_message():
                                target=None, T_base_target=None, error_m=None, error_rad=None,
                                command=Command(CommandKind.STOP, acceleration=1.0,
                                                reason="protective_stop"),
-                               latencies_ns=[]))  # fmt: skip
+                               latency_ms={"n": 0}))  # fmt: skip
     assert validate_servo(json.loads(json.dumps(msg))) == []
     assert msg["target"] is None and msg["error"] is None
     assert msg["latency_ms"] == {"p50": None, "p99": None, "n": 0}
@@ -120,7 +120,9 @@ def test_a_report_without_a_key_is_refused(key):
         ({"commands": {"speed": -1}}, "counters.commands.speed"),
         ({"error_m": float("nan")}, "error_m: not finite"),
         ({"error_rad": None}, "error_rad: expected a number"),
-        ({"latencies_ns": [1, float("inf")]}, "latencies_ns"),
+        ({"latency_ms": {"n": 3, "p50": 1.0, "p99": float("inf")}}, "latency_ms.p99"),
+        ({"latency_ms": {"n": 3, "p50": -1.0, "p99": 1.0}}, "latency_ms.p50"),
+        ({"latency_ms": [1.0]}, "latency_ms: expected a dict"),
         ({"T_base_target": np.full((4, 4), np.nan)}, "T_base_target: contains NaN"),
         ({"command": "speed"}, "command: expected a Command"),
         ({"command": Command(CommandKind.SPEED, twist=np.full(6, np.nan))}, "command.twist"),

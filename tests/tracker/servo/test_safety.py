@@ -555,6 +555,7 @@ def test_the_gate_imports_only_the_command_records_checks_and_transforms():
             imported.add(node.module if node.module != "tracker" else "tracker.checks")
     allowed = {"__future__", "math", "dataclasses", "enum", "numpy", "tracker._types"}
     allowed |= {"tracker.checks", "tracker.errors", "tracker.servo.command", "tracker.transforms"}
+    allowed |= {"tracker.servo.settings"}  # a field's doc and range, nothing else
     assert imported <= allowed, imported - allowed
 
 
@@ -566,6 +567,9 @@ def test_an_import_contract_forbids_the_law_ibvs_loop_and_targets():
         if c["source_modules"] == ["tracker.servo.safety"]
     ]
     assert c["type"] == "forbidden"
-    # "tracker.servo.*" covers every sibling, present or future; only command is let in.
+    # "tracker.servo.*" covers every sibling, present or future; only the records are let in.
     assert c["forbidden_modules"] == ["tracker.servo.*"]
-    assert c["ignore_imports"] == ["tracker.servo.safety -> tracker.servo.command"]
+    assert c["ignore_imports"] == [
+        "tracker.servo.safety -> tracker.servo.command",
+        "tracker.servo.safety -> tracker.servo.settings",
+    ]

@@ -1,0 +1,453 @@
+"""`tracker servo`: the daemon, plus corrections streamed to the arm.
+
+Wiring only. The daemon (:class:`tracker.app.service.Daemon`) measures the tool; an
+observer hands each frame's pose to the streaming process (:class:`drivers.ur_control.
+URServo`), which runs :class:`tracker.servo.loop.ServoLoop` — prediction, law, safety
+gate — at the controller's rate on its own, never waiting for a frame. Targets come
+from the config, the command line or a Zenoh stream; the loop's reports go to
+``tracker/<camera>/servo``, its events to the log, its trace to a JSON-lines file and a
+PNG plot at the end.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tracker._types import F64
+from tracker.app.config import Config
+from tracker.app.logs import event
+from tracker.app.servo_config import parse_servo_target
+from tracker.errors import InputError
+from tracker.schema import keys, new_run_id
+from tracker.servo.command import IDLE, Measurement
+from tracker.servo.loop import LoopConfig, ServoLoop
+from tracker.servo.messages import servo_keys, servo_message
+from tracker.servo.targets import Target, TargetSpec, other_camera, resolve
+
+log = logging.getLogger("tracker.servo")
+
+#: The streaming driver's events that are no trouble (the rest are logged as warnings).
+GOOD_NEWS = ("rearmed", "script restarted", "link up")
+#: How often the status goes out and the trace is sampled, s.
+REPORT_EVERY_S = 0.1
+
+
+def loop_config(cfg: Config, frequency_hz: float) -> LoopConfig:
+    """The loop's settings from the config's ``[servo]`` at the command rate."""
+    s = cfg.servo
+    assert s is not None and cfg.T_tcp_tool is not None
+    return LoopConfig(
+        period_s=1.0 / frequency_hz,
+        T_tcp_tool=np.asarray(cfg.T_tcp_tool, dtype=np.float64),
+        mode=s.mode,
+        law=s.law,
+        limits=s.limits,
+        lookahead_s=s.lookahead_s,
+        servo_gain=s.gain,
+    )
+
+
+def make_loop(loop_cfg: LoopConfig) -> ServoLoop:
+    """The streaming process's controller (a top-level function: it is pickled)."""
+    return ServoLoop(loop_cfg)
+
+
+def measurement(frame, result) -> Measurement:
+    """A daemon frame's pose as the servo takes it (capture time, status, T_base_tool)."""
+    return Measurement(
+        t_capture_ns=int(frame.t_ns),
+        status=str(result.status),
+        T_base_tool=result.T_base_tool,
+        seq=int(result.seq),
+    )
+
+
+@dataclass
+class Trace:
+    """The run's samples (for the trajectory file and the plot), one per report."""
+
+    t0_ns: int = field(default_factory=time.monotonic_ns)
+    samples: list[dict] = field(default_factory=list)
+
+    def add(self, report: dict, now_ns: int) -> dict:
+        cmd = report.get("command")
+        twist = np.zeros(6) if cmd is None else np.asarray(cmd.twist, dtype=np.float64)
+        e_m, e_rad = report.get("error_m"), report.get("error_rad")
+        s = {
+            "t_s": round((now_ns - self.t0_ns) / 1e9, 4),
+            "state": report.get("state"),
+            "error_mm": None if e_m is None else round(e_m * 1e3, 5),
+            "error_deg": None if e_rad is None else round(math.degrees(e_rad), 5),
+            "v_mm_s": round(float(np.linalg.norm(twist[:3])) * 1e3, 4),
+            "w_deg_s": round(math.degrees(float(np.linalg.norm(twist[3:]))), 4),
+            "command": None if cmd is None else str(cmd.kind),
+            "converged": report.get("converged"),
+        }
+        self.samples.append(s)
+        return s
+
+
+class Servo:
+    """The streaming process for one daemon: frames in, reports and events out.
+
+    ``urservo``: a started :class:`drivers.ur_control.URServo`. ``publish``: called with
+    each status report (dict), e.g. the Zenoh servo publisher's; ``on_sample``: with
+    each trace sample (the progress line)."""
+
+    def __init__(self, urservo, publish=None, on_sample=None) -> None:
+        self.urservo = urservo
+        self.publish = publish
+        self.on_sample = on_sample
+        self.trace = Trace()
+        #: The streaming process's newest report, and its loop's part (the state as
+        #: the driver has it: its own stop wins).
+        self.last_report: dict = {}
+        self.loop_report: dict = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._report_loop, name="servo-report",
+                                        daemon=True)  # fmt: skip
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def observe(self, report) -> None:
+        """A daemon observer: each processed frame's pose to the streaming process."""
+        self.urservo.measure(measurement(report.frame, report.result))
+
+    def set_target(self, T_base_tool: F64 | None) -> None:
+        self.urservo.set_target(None if T_base_tool is None else np.asarray(T_base_tool))
+
+    def _report_loop(self) -> None:
+        while not self._stop.wait(REPORT_EVERY_S):
+            self._report_once()
+
+    def _report_once(self) -> None:
+        for e in self.urservo.events():
+            # The loop's events say a state and why; the driver's name what happened.
+            what = e.get("reason") or e.get("event") or "event"
+            bad = e.get("state") in ("stopped", "holding") or (
+                e.get("source") == "driver" and what not in GOOD_NEWS
+            )
+            level = "info" if e.get("loop") or not bad else "warning"
+            extra = {k: v for k, v in e.items() if k not in ("reason", "event", "t_ns")}
+            event(log, level, f"servo: {what}", **extra)
+        r = self.urservo.report()
+        if not r:
+            return
+        self.last_report = r
+        self.loop_report = loop = dict(r.get("controller") or {})
+        if r.get("latched") or not r.get("alive", True):
+            loop["state"] = "stopped"  # the driver's own stop rules
+        sample = self.trace.add(loop, time.monotonic_ns())
+        if self.on_sample is not None:
+            self.on_sample(sample)
+        if self.publish is not None:
+            try:
+                self.publish(r)
+            except Exception as e:  # a status is not worth stopping the servo for
+                event(log, "warning", "servo status not sent", error=repr(e))
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self._report_once()
+        self.urservo.close()
+
+
+def write_trace(
+    samples: list[dict], path: Path | None, plot: Path | None, title: str
+) -> str | None:
+    """The trajectory (JSON lines) and the PNG plot of a run's samples (:class:`Trace`),
+    each only if asked; returns a note when the plot could not be made (no matplotlib)."""
+    from tracker.app.files import write_all
+
+    files: dict[Path, bytes] = {}
+    if path is not None:
+        files[path] = "".join(json.dumps(s) + "\n" for s in samples).encode()
+    note = None
+    if plot is not None:
+        try:
+            from tracker.app.servo_plot import plot_png
+        except ImportError:
+            note = "no plot: matplotlib is not installed (pip install '.[plots]')"
+        else:
+            files[plot] = plot_png(samples, title, bounds=(0.5, 0.2))
+    if files:
+        write_all(files)
+    return note
+
+
+def frequency_for(cfg: Config, version_major: int | None) -> float:
+    """The command rate: the config's, else the controller's (125 Hz CB3, 500 Hz e)."""
+    assert cfg.servo is not None
+    if cfg.servo.frequency_hz is not None:
+        return cfg.servo.frequency_hz
+    return 125.0 if version_major is not None and version_major <= 3 else 500.0
+
+
+def factory(loop_cfg: LoopConfig):
+    """The picklable factory the streaming process builds its controller with."""
+    return functools.partial(make_loop, loop_cfg)
+
+
+def check_target_in_box(cfg: Config, T_base_tool: F64, where: str) -> None:
+    """Refuse (InputError) a target whose TCP would be outside the workspace box."""
+    assert cfg.servo is not None and cfg.T_tcp_tool is not None
+    T_tcp = np.asarray(T_base_tool) @ np.linalg.inv(np.asarray(cfg.T_tcp_tool))
+    lim = cfg.servo.limits
+    p = T_tcp[:3, 3]
+    lo, hi = np.array(lim.box_min), np.array(lim.box_max)
+    if not (np.all(p >= lo) and np.all(p <= hi)):
+        raise InputError(
+            f"{where}: the target puts the TCP at ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m, "
+            f"outside servo.limits' box {lo.tolist()}–{hi.tolist()}"
+        )
+
+
+# ---------------------------------------------------------------------------- targets
+
+
+def target_spec(cfg: Config, args) -> TargetSpec:
+    """Where the target comes from: ``--target`` (six numbers), ``--target-file`` (a
+    taught file), else the config's ``[servo.target]``; InputError when none is given."""
+    if args.target is not None and args.target_file is not None:
+        raise InputError("servo: --target and --target-file: give one of them")
+    if args.target is not None:
+        try:
+            pose = [float(x) for x in args.target]
+        except ValueError:
+            raise InputError(f"servo: --target: expected 6 numbers, got {args.target}") from None
+        if not all(math.isfinite(x) for x in pose):
+            raise InputError(f"servo: --target: not finite: {args.target}")
+        return parse_servo_target({"pose": pose}, "--target", Path.cwd())
+    if args.target_file is not None:
+        return parse_servo_target({"file": args.target_file}, "--target-file", Path.cwd())
+    if cfg.servo_target is None:
+        raise InputError(
+            f"{cfg.path}: servo.target: missing (or give --target X Y Z RX RY RZ, or "
+            "--target-file from `tracker servo teach`)"
+        )
+    return cfg.servo_target
+
+
+class Targets:
+    """Keeps the streaming process's target where the spec says, as it moves: a fixed
+    target once, a stream's newest, a target relative to another mark each time that
+    mark's pose comes. A target that cannot be placed (the other mark not seen, or
+    stale) or whose TCP would leave the workspace box is withheld: the loop comes to
+    rest, and the reason is in the status."""
+
+    def __init__(self, cfg: Config, spec: TargetSpec, set_target, session=None) -> None:
+        from drivers import zenoh_servo as zs
+
+        self.cfg, self.spec, self._set = cfg, spec, set_target
+        self.current: Target | None = spec.target
+        self.T_base: F64 | None = None
+        self.problem: str | None = None
+        self._subs: list = []
+        self._marks: dict[str, zs.MarkSubscriber] = {}
+        self._lock = threading.Lock()
+        prefix = cfg.zenoh.key_prefix
+        if spec.source == "stream":
+            key = spec.key or servo_keys(prefix, cfg.camera.name)["target"]
+            self._subs.append(zs.TargetSubscriber(session, key, self._on_target))
+        if spec.target is not None:
+            self._watch_mark(spec.target, session)
+
+    def _watch_mark(self, target: Target, session) -> None:
+        from drivers import zenoh_servo as zs
+
+        other = other_camera(target.frame)
+        if other is not None and other not in self._marks and session is not None:
+            key = keys(self.cfg.zenoh.key_prefix, other)["pose"]
+            self._marks[other] = zs.MarkSubscriber(session, key)
+
+    def _on_target(self, target: Target) -> None:  # Zenoh's thread: keep it short
+        with self._lock:
+            self.current = target
+        self._watch_mark(target, None)
+
+    def update(self, now_ns: int) -> None:
+        """Place the current target in the base frame and hand it on (call ~10×/s, and
+        more often for a target that follows another mark)."""
+        with self._lock:
+            target = self.current
+        if target is None:
+            self._place(None, "no target yet")
+            return
+        marks = {name: m.latest() for name, m in self._marks.items()}
+        T, why = resolve(target, self.spec.T_base_rect, {k: v for k, v in marks.items() if v},
+                         now_ns, self.spec.max_age_s)  # fmt: skip
+        if T is not None:
+            try:
+                check_target_in_box(self.cfg, T, "servo target")
+            except InputError as e:
+                T, why = None, str(e).removeprefix("servo target: ")
+        self._place(T, why)
+
+    def _place(self, T: F64 | None, why: str | None) -> None:
+        changed = (T is None) != (self.T_base is None) or (
+            T is not None and not np.array_equal(T, self.T_base)
+        )
+        if why != self.problem and why is not None:
+            event(log, "warning", "servo target withheld", reason=why)
+        self.problem = why
+        if changed:
+            self.T_base = None if T is None else np.array(T)
+            self._set(self.T_base)
+
+    def close(self) -> None:
+        for s in [*self._subs, *self._marks.values()]:
+            s.close()
+
+
+# ---------------------------------------------------------------------------- command
+
+
+def status_report(cfg: Config, run_id: str, targets: Targets | None, r: dict, now_ns: int) -> dict:
+    """The ``tracker.servo.messages`` report from the streaming process's report ``r``."""
+    ctl = r.get("controller") or {}
+    target = None if targets is None else targets.current
+    state, fault, reason = ctl.get("state", "stopped"), ctl.get("fault"), ctl.get("reason")
+    if r.get("latched"):  # the driver's own stop (the arm, the link, a request) rules
+        state, fault = "stopped", r["latched"]
+    if not r.get("alive", True):
+        state, fault = "stopped", "the streaming process is not running"
+    if state == "armed" and targets is not None and targets.problem:
+        reason = targets.problem
+    return {
+        "camera": cfg.camera.name,
+        "run_id": run_id,
+        "t_ns": now_ns,
+        "time_unix_ns": time.time_ns(),
+        "state": state,
+        "fault": (fault or "stopped") if state == "stopped" else None,
+        "reason": reason if state != "stopped" else None,
+        "target": target,
+        "T_base_target": ctl.get("T_base_target"),
+        "error_m": ctl.get("error_m"),
+        "error_rad": ctl.get("error_rad"),
+        "command": ctl.get("command") or IDLE,
+        "cycles": r.get("cycles", 0),
+        "late_cycles": r.get("late_cycles", 0),
+        "stops": r.get("stops_sent", 0),
+        "commands": r.get("commands") or {},
+        "latency_ms": r.get("capture_latency_ms") or {"n": 0},
+    }
+
+
+def _progress(sample: dict, last: list[float]) -> None:
+    now = time.monotonic()
+    if last and now - last[0] < 0.5:
+        return
+    last[:] = [now]
+    e_mm, e_deg = sample.get("error_mm"), sample.get("error_deg")
+    err = "—" if e_mm is None else f"{e_mm:8.3f} mm {e_deg:7.3f}°"
+    print(f"servo {sample['t_s']:7.1f} s  {sample['state'] or '?':8} error {err}  "
+          f"v {sample['v_mm_s']:6.1f} mm/s  w {sample['w_deg_s']:5.1f}°/s",
+          file=sys.stderr, flush=True)  # fmt: skip
+
+
+def main(args) -> int:
+    """`tracker servo --config FILE [--target … | --target-file …]`."""
+    from drivers.protocols import RobotError
+    from drivers.ur_control import URServo, controller_version
+    from drivers.ur_control import frequency_for as version_rate
+    from drivers.zenoh_servo import ServoControl, ServoPublisher
+    from tracker.app import config as cfgmod
+    from tracker.app import logs
+    from tracker.app.service import Daemon, run_until_signal
+    from tracker.app.signals import StopSignals
+
+    if args.config is None:
+        raise InputError("servo: --config: missing (a TOML config with [robot] and [servo])")
+    signals = StopSignals().install()
+    cfg = cfgmod.load(args.config)
+    if cfg.servo is None:
+        raise InputError(f"{cfg.path}: servo: missing section ([servo] and its limits)")
+    spec = target_spec(cfg, args)
+    logs.configure(cfg.log_level)
+    freq = cfg.servo.frequency_hz
+    if freq is None:
+        try:
+            freq = version_rate(controller_version(cfg.robot.host))
+        except OSError as e:
+            raise InputError(
+                f"{cfg.path}: robot.host: no controller at {cfg.robot.host} ({e})"
+            ) from None
+    daemon = Daemon(cfg, signals.first_name)
+    session = daemon.sink("zenoh").session
+    skeys = servo_keys(cfg.zenoh.key_prefix, cfg.camera.name)
+    urservo = URServo(cfg.robot.host, factory(loop_config(cfg, freq)), frequency_hz=freq,
+                      watchdog_hz=cfg.servo.watchdog_hz,
+                      connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
+    try:
+        urservo.start()
+    except RobotError as e:
+        daemon._close_links()
+        raise InputError(f"{cfg.path}: robot.host: the servo cannot start: {e}") from None
+    run_id = new_run_id()
+    pub = ServoPublisher(session, skeys["servo"])
+    targets = Targets(cfg, spec, urservo.set_target, session)
+
+    def publish(r: dict) -> None:
+        targets.update(time.monotonic_ns())
+        pub.publish(servo_message(status_report(cfg, run_id, targets, r, time.monotonic_ns())))
+
+    def control(word: str) -> str:
+        if word == "arm":
+            urservo.rearm()
+            return "arm requested: the servo status says whether it armed"
+        urservo.stop()
+        return "stopped: it stays stopped until armed"
+
+    last: list[float] = []
+    servo = Servo(urservo, publish=publish, on_sample=lambda s: _progress(s, last))
+    ctl = ServoControl(session, skeys["servo"] + "/control", control)
+    daemon.observers.append(servo.observe)
+    targets.update(time.monotonic_ns())
+    urservo.rearm()
+    servo.start()
+    event(log, "info", "servo started", host=cfg.robot.host, frequency_hz=freq,
+          mode=str(cfg.servo.mode), key=skeys["servo"])  # fmt: skip
+    try:
+        rc = run_until_signal(daemon, args.seconds, signals)
+    finally:
+        ctl.close()
+        servo.close()
+        targets.close()
+        pub.close()
+    note = write_trace(servo.trace.samples, _path(args.trajectory), _path(args.plot),
+                       f"tracker servo: {cfg.path.name}, camera {cfg.camera.name}")  # fmt: skip
+    if note:
+        print(f"tracker servo: {note}", file=sys.stderr)
+    return rc
+
+
+def _path(p: str | None) -> Path | None:
+    return None if p is None else Path(p)
+
+
+def remote(args) -> int:
+    """`tracker servo arm|stop --camera NAME`: ask a running servo over Zenoh."""
+    from drivers.zenoh_servo import ask_servo
+
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise InputError(f"servo {args.servo_command}: --timeout must be > 0, got {args.timeout}")
+    key = servo_keys(args.prefix, args.camera)["servo"] + "/control"
+    answer = ask_servo(args.connect, key, args.servo_command, args.timeout)
+    if answer is None:
+        raise InputError(f"servo {args.servo_command}: no servo answers on {key}")
+    print(answer)
+    return 1 if answer.startswith("error:") else 0
