@@ -95,7 +95,7 @@ def test_the_status_message_is_published_and_received_intact(sessions):
         "state": "holding", "fault": None, "reason": "stale_pose", "target": None,
         "T_base_target": None, "error_m": None, "error_rad": None, "command": IDLE,
         "cycles": 10, "late_cycles": 0, "stops": 0, "commands": {"idle": 10},
-        "latencies_ns": [],
+        "latency_ms": {"n": 0},
     }  # fmt: skip
     msg = servo_message(report)
     assert wait_until(lambda: pub.publish(msg) and bool(received), 5.0)

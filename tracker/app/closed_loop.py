@@ -27,7 +27,7 @@ import numpy as np
 from tracker._types import F64
 from tracker.app.config import Config
 from tracker.app.service import Daemon
-from tracker.app.servo import Servo, factory, frequency_for, loop_config
+from tracker.app.servo import Servo, frequency_for, streaming
 from tracker.errors import InputError
 from tracker.servo.targets import pose_mean
 from tracker.sim.ur_model import T_from_pose, pose_from_T
@@ -110,8 +110,6 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
     """The closed loop against the simulator at ``cfg.robot.host`` (running, its
     kinematic error set); returns the result (errors in mm and degrees, times in s, the
     servo's last report, the trace)."""
-    from drivers.ur_control import URServo
-
     if cfg.servo is None or cfg.T_tcp_tool is None or cfg.robot is None:
         raise InputError(f"{cfg.path}: the closed loop needs [servo], [robot] and T_tcp_tool")
     T_tcp_tool = np.asarray(cfg.T_tcp_tool)
@@ -140,11 +138,7 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
             raise RuntimeError(f"closed loop: the simulator refused the start pose: {reply}")
         n0 = seen.frames
         _wait(lambda: seen.frames >= n0 + 3, 5.0, "no frame after the start pose")
-        version = None
-        freq = frequency_for(cfg, version)
-        urservo = URServo(cfg.robot.host, factory(loop_config(cfg, freq)), frequency_hz=freq,
-                          watchdog_hz=cfg.servo.watchdog_hz,
-                          connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
+        urservo = streaming(cfg, frequency_for(cfg, None))
         urservo.start()
 
         def with_truth(sample: dict) -> None:

@@ -201,6 +201,18 @@ def factory(loop_cfg: LoopConfig):
     return functools.partial(make_loop, loop_cfg)
 
 
+def streaming(cfg: Config, frequency_hz: float):
+    """The streaming process for ``cfg`` (a :class:`drivers.ur_control.URServo`, not
+    started) running the servo loop at ``frequency_hz``."""
+    from drivers.ur_control import URServo
+
+    assert cfg.servo is not None and cfg.robot is not None
+    s = cfg.servo
+    return URServo(cfg.robot.host, factory(loop_config(cfg, frequency_hz)),
+                   frequency_hz=frequency_hz, watchdog_hz=s.watchdog_hz,
+                   connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
+
+
 def check_target_in_box(cfg: Config, T_base_tool: F64, where: str) -> None:
     """Refuse (InputError) a target whose TCP would be outside the workspace box."""
     assert cfg.servo is not None and cfg.T_tcp_tool is not None
@@ -362,7 +374,7 @@ def _progress(sample: dict, last: list[float]) -> None:
 def main(args) -> int:
     """`tracker servo --config FILE [--target … | --target-file …]`."""
     from drivers.protocols import RobotError
-    from drivers.ur_control import URServo, controller_version
+    from drivers.ur_control import controller_version
     from drivers.ur_control import frequency_for as version_rate
     from drivers.zenoh_servo import ServoControl, ServoPublisher
     from tracker.app import config as cfgmod
@@ -389,9 +401,7 @@ def main(args) -> int:
     daemon = Daemon(cfg, signals.first_name)
     session = daemon.sink("zenoh").session
     skeys = servo_keys(cfg.zenoh.key_prefix, cfg.camera.name)
-    urservo = URServo(cfg.robot.host, factory(loop_config(cfg, freq)), frequency_hz=freq,
-                      watchdog_hz=cfg.servo.watchdog_hz,
-                      connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
+    urservo = streaming(cfg, freq)
     try:
         urservo.start()
     except RobotError as e:
