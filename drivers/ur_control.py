@@ -258,6 +258,7 @@ class _Streamer:
         self._sample: RobotSample | None = None
         self._next_report_ns = 0
         self._late_window: tuple[int, int] = (0, 0)  # (window start ns, late cycles in it)
+        self._rearm_pending = False
 
     # ------------------------------------------------------------ pipe
 
@@ -368,6 +369,9 @@ class _Streamer:
             self.event("controller error", message=str(e))
             cmd = Command(CommandKind.STOP, reason="controller error")
         self.execute(cmd, sample, now_ns)
+        if self._rearm_pending and sample is not None:
+            self._rearm_pending = False  # the controller has seen a state now
+            self.rearm(now_ns)
 
     def execute(self, cmd: Command, sample: RobotSample | None, now_ns: int) -> None:
         reason = self.gate(sample, now_ns)
@@ -451,6 +455,10 @@ class _Streamer:
 
     def rearm(self, now_ns: int) -> None:
         s = self._sample
+        if s is None and self.stats.cycles <= 1:
+            # Asked before the first state came (right after start): judge it on that.
+            self._rearm_pending = True
+            return
         if s is None or s.safety_mode != SAFETY_NORMAL or s.robot_mode != ROBOT_RUNNING:
             why = "no robot state" if s is None else self.gate(s, now_ns)
             self.event("rearm refused", message=f"robot not normal: {why}")

@@ -3,8 +3,12 @@
 The UR controller simulator reports its TCP with a kinematic error; a camera renders
 the mark where the TCP truly is; the daemon measures it. The run:
 
-1. *teach*: with the arm at rest, the mean of ``teach_frames`` ok vision poses is the
-   target — a pose vision measured, as `tracker servo teach` would store it;
+1. *teach*: the arm is turned ``roll_deg`` about the mark's normal and left at rest;
+   the mean of ``teach_frames`` ok vision poses there is the target — a pose vision
+   measured, as `tracker servo teach` would store it. (Why the roll: with the
+   simulator's home pose one side of the triangle lies along the image rows, where the
+   detector's vertices are biased by ~0.1 px, a 0.77 mm depth bias at 0.5 m — a
+   measured limit of the detector, not of the servo; 20° off it the bias is 0.06 mm.);
 2. the arm is put ``start_m`` / ``start_deg`` away from it (the simulator's
    ``teleport``);
 3. the servo streams corrections until the loop reports ``converged`` for ``hold_s``
@@ -64,13 +68,15 @@ class Dashboard:
 @dataclass(frozen=True)
 class Plan:
     """start_m, start_deg: how far from the target the arm starts (translation along
-    ``(1, -1, 1)/√3``, rotation about ``(1, 1, 0)/√2`` at the tool). teach_frames: ok
-    poses averaged for the target. hold_s: converged this long ends the run."""
+    ``(1, -1, 1)/√3``, rotation about ``(1, 1, 0)/√2`` at the tool). roll_deg: the turn
+    about the mark's normal where the target is taught. teach_frames: ok poses averaged
+    for the target. hold_s: converged this long ends the run."""
 
     start_m: float = 0.05
     start_deg: float = 10.0
+    roll_deg: float = 20.0
     teach_frames: int = 30
-    hold_s: float = 0.5
+    hold_s: float = 1.0
     timeout_s: float = 30.0
 
 
@@ -98,6 +104,12 @@ class _Collector:
             self.poses.append(r.T_base_tool)
 
 
+def _teleport(dash: Dashboard, T_base_tcp: F64) -> None:
+    reply = dash.ask("sim teleport " + " ".join(f"{x:.9f}" for x in pose_from_T(T_base_tcp)))
+    if reply != "ok":
+        raise RuntimeError(f"closed loop: the simulator refused the pose: {reply}")
+
+
 def _wait(pred, timeout_s: float, what: str, alive=lambda: True) -> None:
     deadline = time.monotonic() + timeout_s
     while not pred():
@@ -121,6 +133,11 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
     t_daemon.start()
     servo = None
     try:
+        T_home_tcp = dash.pose("true_pose")
+        roll = T_from_pose([0, 0, 0, 0, 0, math.radians(plan.roll_deg)])
+        _teleport(dash, T_home_tcp @ T_tcp_tool @ roll @ inv(T_tcp_tool))
+        n0 = seen.frames
+        _wait(lambda: seen.frames >= n0 + 3, 5.0, "no frame after the teach pose")
         seen.on = True
         _wait(lambda: len(seen.poses) >= plan.teach_frames, 20.0, "no target taught",
               t_daemon.is_alive)  # fmt: skip
@@ -132,10 +149,7 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
         T_home_true = dash.pose("true_pose") @ T_tcp_tool
         T_start_tool = start_pose(T_target, plan.start_m, plan.start_deg)
         # The teleport moves the TRUE TCP: the tool where vision would put it.
-        T_start_tcp = T_start_tool @ inv(T_tcp_tool)
-        reply = dash.ask("sim teleport " + " ".join(f"{x:.9f}" for x in pose_from_T(T_start_tcp)))
-        if reply != "ok":
-            raise RuntimeError(f"closed loop: the simulator refused the start pose: {reply}")
+        _teleport(dash, T_start_tool @ inv(T_tcp_tool))
         n0 = seen.frames
         _wait(lambda: seen.frames >= n0 + 3, 5.0, "no frame after the start pose")
         urservo = streaming(cfg, frequency_for(cfg, None))

@@ -40,7 +40,70 @@ def one_run(host: str = "127.0.0.1") -> dict:
         stop_simulator(sim)
 
 
-def _row(i: int, r: dict) -> list[str]:
+def stream_only(host: str = "127.0.0.1", fps: float = 30.0, timeout_s: float = 20.0) -> dict:
+    """The streaming process alone: the same loop against the simulator, fed the
+    simulator's true tool pose ``fps`` times a second (no renderer, no daemon) — what
+    the command path costs when it has the machine to itself. The same result keys as
+    :func:`tracker.app.closed_loop.run` where they apply."""
+    import threading
+    import time
+
+    from tracker.app.servo import streaming
+    from tracker.servo.command import Measurement
+
+    cfg = demo_config(None, host, _free_port())
+    T_tcp_tool = np.asarray(cfg.T_tcp_tool)
+    sim = start_simulator(host)
+    stop = threading.Event()
+    try:
+        dash = closed_loop.Dashboard(host)
+        T0 = dash.pose("true_pose") @ T_tcp_tool
+        target = closed_loop.start_pose(T0, 0.05, 10.0)
+        urservo = streaming(cfg, 500.0)
+        urservo.start()
+
+        def feed() -> None:
+            k = 0
+            while not stop.wait(1.0 / fps):
+                t = time.monotonic_ns()
+                reply = dash.ask(f"sim true_pose_at {t}")
+                if reply.startswith("["):
+                    T = closed_loop.T_from_pose([float(x) for x in reply.strip("[]").split(",")])
+                    urservo.measure(Measurement(t, "ok", T @ T_tcp_tool, seq=k))
+                    k += 1
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        time.sleep(0.3)
+        urservo.set_target(target)
+        urservo.rearm()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            ctl = urservo.report().get("controller") or {}
+            stopped = ctl.get("state") == "stopped" and time.monotonic() - t0 > 1.0
+            if ctl.get("converged") or stopped:
+                break
+            time.sleep(0.05)
+        settle = time.monotonic() - t0
+        time.sleep(0.5)
+        report = closed_loop.jsonable(urservo.report())
+        stop.set()
+        feeder.join(timeout=2.0)
+        urservo.close()
+        T_true = dash.pose("true_pose") @ T_tcp_tool
+        dash.close()
+    finally:
+        stop.set()
+        stop_simulator(sim)
+    from tracker.transforms import pose_error
+
+    e_t, e_r = pose_error(T_true, target)
+    end = {"mm": round(float(e_t) * 1e3, 4), "deg": round(float(np.degrees(e_r)), 4)}
+    return {"report": report, "settling_s": round(settle, 3), "final_true_vs_target": end,
+            "final_reported_vs_target": {"mm": float("nan")}}  # fmt: skip
+
+
+def _row(i: int | str, r: dict) -> list[str]:
     rep = r["report"]
     cap, lat = rep.get("capture_latency_ms", {}), rep.get("latency_ms", {})
     f = r["final_true_vs_target"]
@@ -65,8 +128,12 @@ HEAD = ["run", "loop Hz", "late %", "cap→cmd p50", "p99", "pose→cmd p50", "p
 
 
 def main(runs: int = 3) -> str:
-    """Run the closed loop ``runs`` times and return the table."""
-    results = [one_run() for _ in range(max(1, runs))]
+    """Run the closed loop ``runs`` times, each followed by the streaming process alone
+    (interleaved: this machine's speed drifts), and return the table."""
+    results, alone = [], []
+    for _ in range(max(1, runs)):
+        results.append(one_run())
+        alone.append(stream_only())
     rows = [_row(i + 1, r) for i, r in enumerate(results)]
     cols = list(zip(*rows, strict=True))
     med = ["median"]
@@ -74,6 +141,7 @@ def main(runs: int = 3) -> str:
         nums = [float(x) for x in c if x not in ("—", "never")]
         med.append(f"{np.median(nums):.3f}" if nums else "—")
     rows.append(med)
+    rows += [_row(f"alone {i + 1}", r) for i, r in enumerate(alone)]
     w = [max(len(h), *(len(r[j]) for r in rows)) for j, h in enumerate(HEAD)]
     out = [
         "tracker bench servo: closed loop in simulation (500 Hz simulator, 5 mm / 1° kinematic "
@@ -85,6 +153,8 @@ def main(runs: int = 3) -> str:
         "latency in ms: cap→cmd from the frame's capture time (sim camera: 5 ms lag + ≈ 20 ms "
         "render before the tracker sees it), pose→cmd from the pose reaching the servo; "
         "true err: the simulator's true tool vs the target at the end; reported: the arm's "
-        "own reported tool vs the target (the miss of an open-loop move)"
+        "own reported tool vs the target (the miss of an open-loop move); 'alone': the "
+        "streaming process fed the simulator's true pose at 30 Hz, no camera or daemon "
+        "(settle: until the loop says converged)"
     )
     return "\n".join(out)
