@@ -851,8 +851,6 @@ def _check_camera_and_marker(cfg: Config) -> None:
 
 def _check_servo(cfg: Config) -> None:
     if cfg.servo is None:
-        if cfg.servo_target is not None:
-            raise _bad(cfg, "servo.target", "given without the rest of [servo]")
         return
     if cfg.robot is None:
         raise _bad(cfg, "robot", "missing section ([servo] streams to the arm it names)")

@@ -65,7 +65,7 @@ def stream_only(host: str = "127.0.0.1", fps: float = 30.0, timeout_s: float = 2
         def feed() -> None:
             k = 0
             while not stop.wait(1.0 / fps):
-                t = time.monotonic_ns()
+                t = time.monotonic_ns() - 5_000_000  # the simulator must have stepped past it
                 reply = dash.ask(f"sim true_pose_at {t}")
                 if reply.startswith("["):
                     T = closed_loop.T_from_pose([float(x) for x in reply.strip("[]").split(",")])
