@@ -462,6 +462,12 @@ class _Streamer:
                 self.event("rearm refused", message="control script did not restart")
                 return
             self.event("script restarted")
+            # The controller judges a re-arm by the last state it was stepped with, which
+            # still says "program stopped" (a safety gate refuses on it): one cycle with
+            # the state read now, still latched here (a stop or an idle goes out).
+            self._last_ts = None
+            now_ns = time.monotonic_ns()
+            self.step(self.read(now_ns), now_ns)
         if not self.ctl.rearm(now_ns):
             self.event("rearm refused", message="the controller refused")
             return

@@ -163,6 +163,39 @@ def test_a_protective_stop_stops_streaming_and_is_reported(sim5, request):
     assert {"script restarted", "rearmed"} <= set(ev.names())
 
 
+@pytest.mark.timeout(40, method="thread")
+def test_after_a_protective_stop_one_rearm_arms_the_real_servo_loop(sim5, request):
+    # The servo loop's safety gate judges a re-arm by the last robot state it saw: the
+    # driver must show it one with the restarted script, or the first re-arm is refused.
+    from tracker.servo.loop import LoopConfig, ServoLoop
+
+    cfg = LoopConfig(period_s=0.002, T_tcp_tool=np.eye(4))
+    s = _servo(sim5, request, functools.partial(ServoLoop, cfg))
+    seen: list[dict] = []
+
+    def driver_saw(name: str, timeout: float = 3.0) -> bool:
+        def look() -> bool:
+            seen.extend(e for e in s.events() if e.get("source") == "driver")
+            return name in _names(seen)
+
+        return wait_until(look, timeout)
+
+    s.rearm()
+    assert driver_saw("rearmed"), seen
+    assert sim5.cmd("sim protective_stop") == "ok"
+    assert driver_saw("protective stop"), seen
+    assert wait_until(lambda: not _state(sim5)["program_running"], 2.0)
+    assert sim5.cmd("sim estop_release") == "ok"
+    t = time.monotonic_ns()  # a report made after the release shows it normal
+    _wait_report(s, lambda r: r.get("t_ns", 0) > t and r["robot"]["safety_mode"] == 1)
+    seen.clear()
+    s.rearm()
+    assert driver_saw("rearmed", 5.0), [(e["event"], e.get("message")) for e in seen]
+    assert "rearm refused" not in _names(seen) and "script restarted" in _names(seen)
+    r = _wait_report(s, lambda r: r.get("controller", {}).get("state") == "holding")
+    assert r["latched"] is None  # armed (holding: no pose yet), not stopped
+
+
 @pytest.mark.timeout(60, method="thread")
 def test_a_lost_connection_is_reported_and_nothing_moves_until_rearmed(sim5, request):
     s = _servo(sim5, request, functools.partial(ConstantSpeed, SLOW_X))
