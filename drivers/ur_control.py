@@ -75,6 +75,7 @@ class CycleController(Protocol):
     on_measurement/on_target: inputs, as they arrive. rearm(now_ns): leave a latched
     stop; False when it may not. step(robot, now_ns): this cycle's command (robot None:
     no usable state). pop_events: new event dicts. report: a JSON-able status.
+    Optional: stop(now_ns, reason), called on a stop request (:meth:`URServo.stop`).
     """
 
     def on_measurement(self, m: Measurement) -> None: ...
@@ -299,6 +300,12 @@ class _Streamer:
         elif kind == "stop":
             self.latched = "stopped on request: rearm needed"
             self.event("stop requested", message="no motion until re-armed")
+            # The controller stops too: else its law and safety gate go on as if their
+            # commands went out, and after a re-arm the gate would take the law's fresh
+            # start from rest for a jump from the last (never sent) command.
+            stop = getattr(self.ctl, "stop", None)
+            if stop is not None:
+                stop(time.monotonic_ns(), "stopped on request")
         elif kind == "close":
             self.closing = True
         return False

@@ -144,6 +144,10 @@ class ServoLoop:
             self._servo_T = None
         return ok
 
+    def stop(self, now_ns: int, reason: str) -> None:
+        """Stop and stay stopped until :meth:`rearm` (the gate latches ``reason``)."""
+        self.gate.stop(now_ns, reason)
+
     # ------------------------------------------------------------------ cycle
 
     def step(self, robot: RobotSample | None, now_ns: int) -> Command:

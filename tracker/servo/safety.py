@@ -316,6 +316,11 @@ class SafetyGate:
         self._set(now_ns, GateState.ARMED, None, "rearmed")
         return True
 
+    def stop(self, now_ns: int, reason: str) -> None:
+        """Latch STOPPED from outside (an operator's stop): as for any fault, a STOP goes
+        out next, then IDLE, until :meth:`rearm`."""
+        self._latch(now_ns, reason)
+
     def pop_events(self) -> list[dict]:
         """The state changes since the last call, oldest first: ``{"t_ns", "state",
         "reason"}`` (reason: why STOPPED/HOLDING, or what armed it)."""

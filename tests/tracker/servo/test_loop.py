@@ -181,3 +181,28 @@ def test_a_vision_pose_far_from_the_robot_report_latches_a_stop():
     assert cell.loop.gate.state == GateState.STOPPED
     after = [c.kind for c in cell.commands[round(0.4 / PERIOD) :]]
     assert CommandKind.SPEED not in after
+
+
+def test_a_stop_request_mid_motion_stops_and_a_rearm_starts_again_from_rest():
+    """An operator's stop (the driver's stop request) latches the gate: a STOP, then no
+    motion; after a re-arm the law starts from rest and the gate takes that start (the
+    command before the stop was never followed by one the gate did not see)."""
+    cell = Cell()
+    target = _target_from(cell.true_tool())
+    cell.loop.on_target(target)
+    assert cell.arm_now()
+    cell.run(0.5)
+    assert cell.commands[-1].kind == CommandKind.SPEED and np.any(cell.commands[-1].twist)
+    n = len(cell.commands)
+    cell.loop.stop(_t_ns(cell.arm), "stopped on request")
+    cell.run(0.5)
+    after = cell.commands[n:]
+    assert after[0].kind == CommandKind.STOP
+    assert not any(c.kind in (CommandKind.SPEED, CommandKind.SERVO) for c in after)
+    report = cell.loop.report()
+    assert (report["state"], report["fault"]) == ("stopped", "stopped on request")
+    assert not np.any(cell.arm.twist)
+    assert cell.arm_now()
+    cell.run(0.5)
+    assert cell.loop.gate.state == GateState.ARMED, cell.loop.gate.fault
+    assert cell.commands[-1].kind == CommandKind.SPEED and np.any(cell.commands[-1].twist)
