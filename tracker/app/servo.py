@@ -337,7 +337,9 @@ def status_report(cfg: Config, run_id: str, targets: Targets | None, r: dict, no
     if not r.get("alive", True):
         state, fault = "stopped", "the streaming process is not running"
     if state == "armed" and targets is not None and targets.problem:
-        reason = targets.problem
+        # No target placed: the loop comes to rest, which the message calls holding (an
+        # armed status with a reason is refused: it would never be sent).
+        state, reason = "holding", targets.problem
     return {
         "camera": cfg.camera.name,
         "run_id": run_id,
