@@ -144,7 +144,9 @@ class StreamConfig:
     measurement as soon as it arrives, not at the next period. late_tolerance: a cycle
     is late when it took more than (1 + this) periods. max_state_age_s: an older robot
     state allows no motion. link_timeout_s: no new state this long → the link is lost.
-    latched: start latched (a restarted child). report_hz: reports to the parent."""
+    latched: start latched (a restarted child). report_hz: reports to the parent.
+    nice: the child's niceness (−20…19; below 0 needs root or CAP_SYS_NICE, else it is
+    kept as it was and an event says so)."""
 
     frequency_hz: float | None = None
     watchdog_hz: float = 10.0
@@ -155,6 +157,7 @@ class StreamConfig:
     link_timeout_s: float = 1.0
     latched: bool = False
     report_hz: float = 10.0
+    nice: int = -10
 
     def problem(self) -> str | None:
         """What is wrong with the numbers, or None."""
@@ -166,6 +169,12 @@ class StreamConfig:
         f = self.frequency_hz
         if f is not None and not (math.isfinite(f) and 1.0 <= f <= 1000.0):
             return f"frequency_hz must be 1–1000 Hz, got {f!r}"
+        if (
+            isinstance(self.nice, bool)
+            or not isinstance(self.nice, int)
+            or not -20 <= self.nice <= 19
+        ):
+            return f"nice must be an integer −20…19, got {self.nice!r}"
         return None
 
 
@@ -439,8 +448,11 @@ class _Streamer:
             ok = c.servoL(pose_vector(cmd.T_base_tcp), 0.0, 0.0, self.period_ns / 1e9,
                           float(cmd.lookahead_s), float(cmd.gain))  # fmt: skip
         elif kind == CommandKind.STOP:
+            # speedStop waits for the script to say done (tens of ms on a busy host:
+            # cycles without a watchdog kick); a zero speedL brakes at the same rate and
+            # returns at once. servoStop has no such twin.
             servo = self.last_motion == CommandKind.SERVO
-            ok = c.servoStop(dec) if servo else c.speedStop(dec)
+            ok = c.servoStop(dec) if servo else c.speedL([0.0] * 6, dec, 0.0)
             self.stats.stop_call_ns.append(time.monotonic_ns() - t)
             self.stats.stops_sent += 1
         else:
@@ -620,6 +632,18 @@ def _connect(host: str, cfg: StreamConfig) -> tuple[Any, Any, float, tuple]:
     return c, r, f, version
 
 
+def _renice(nice: int) -> str | None:
+    """Give this process the niceness ``nice``: on a shared host the scheduler then
+    wakes the streaming loop ahead of the CPU-bound work (the camera, the detector) when
+    its period is due. Why not, or None. (Not SCHED_FIFO: measured here, a real-time
+    loop starved ur-rtde's own receive thread into a 150 ms stall.)"""
+    try:
+        os.nice(nice - os.nice(0))
+    except OSError as e:
+        return f"nice {nice} refused ({e.strerror}): {os.nice(0)} kept"
+    return None
+
+
 def _child(host: str, factory: ControllerFactory, cfg: StreamConfig, conn: Connection) -> None:
     # ur-rtde prints from C++ straight to fd 1/2; what matters reaches the parent through
     # the pipe, so the daemon's stderr stays JSON lines.
@@ -633,6 +657,9 @@ def _child(host: str, factory: ControllerFactory, cfg: StreamConfig, conn: Conne
         conn.send(("fatal", str(e) if isinstance(e, RobotError) else f"{host}: {e!r}"))
         os._exit(2)
     s = _Streamer(host, controller, cfg, conn, c, r, f)
+    problem = _renice(cfg.nice)
+    if problem is not None:
+        s.event("priority not raised", message=problem)
     conn.send(("ready", {"frequency_hz": f, "version": ".".join(map(str, version))}))
     try:
         s.run()
@@ -659,7 +686,8 @@ class URServo:
     factory: picklable, builds the controller in the child. frequency_hz: None → from
     the controller's version. watchdog_hz: the arm stops 1/watchdog_hz s after the
     child stops writing. deceleration: m/s² of the driver's stops and of close().
-    early_step: act on a measurement at once (True) or at the next period.
+    early_step: act on a measurement at once (True) or at the next period. nice: the
+    streaming child's niceness.
     """
 
     def __init__(
@@ -671,10 +699,12 @@ class URServo:
         connect_timeout_s: float = 10.0,
         deceleration: float = 2.0,
         early_step: bool = True,
+        nice: int = -10,
     ) -> None:
         self.host, self.factory = host, factory
         self.cfg = StreamConfig(frequency_hz=frequency_hz, watchdog_hz=watchdog_hz,
-                                deceleration=deceleration, early_step=early_step)  # fmt: skip
+                                deceleration=deceleration, early_step=early_step,
+                                nice=nice)  # fmt: skip
         problem = self.cfg.problem()
         if problem is not None:
             raise RobotError(f"{host}: {problem}")

@@ -25,7 +25,7 @@ import numpy as np
 
 from drivers.ur_sim import rtde_wire as w
 from drivers.ur_sim.controller import Controller, encode_pose, flatten
-from tracker.sim.ur_model import SAFETY_PROTECTIVE_STOP, Motion, URModel
+from tracker.sim.ur_model import SAFETY_PROTECTIVE_STOP, URModel
 from tracker.transforms import T_from_rotvec, interpolate, rotvec_from_R
 
 log = logging.getLogger("drivers.ur_sim")
@@ -408,7 +408,7 @@ class URSimServer:
         # Put the TCP somewhere at once (a test's or the closed-loop demo's start pose):
         # only at rest, so no motion law ever sees the jump.
         m = self.ctl.model
-        if m.motion != Motion.IDLE or np.any(m.twist):
+        if not m.at_rest:
             return "error: teleport only at rest"
         m.T_base_tcp = T_from_rotvec(pose[3:], pose[:3])
         _event("teleported", pose=pose)

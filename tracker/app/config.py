@@ -629,6 +629,10 @@ class ServoConfig:
         default=0.1, metadata=_meta("servoL's lookahead", lo=0.03, hi=0.2, unit="s")
     )
     gain: float = field(default=300.0, metadata=_meta("servoL's gain", lo=100, hi=2000))
+    nice: int = field(
+        default=-10,
+        metadata=_meta("the streaming process's niceness (below 0 needs root)", lo=-20, hi=19),
+    )
     law: LawConfig = field(default=LawConfig(), metadata=_meta("the servo law's gains and limits"))
     limits: SafetyLimits = field(
         default=SafetyLimits(), metadata=_meta("the safety gate's limits and workspace box")

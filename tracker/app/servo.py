@@ -209,7 +209,7 @@ def streaming(cfg: Config, frequency_hz: float):
     assert cfg.servo is not None and cfg.robot is not None
     s = cfg.servo
     return URServo(cfg.robot.host, factory(loop_config(cfg, frequency_hz)),
-                   frequency_hz=frequency_hz, watchdog_hz=s.watchdog_hz,
+                   frequency_hz=frequency_hz, watchdog_hz=s.watchdog_hz, nice=s.nice,
                    connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
 
 

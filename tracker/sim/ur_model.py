@@ -163,6 +163,14 @@ class URModel:
         return self.robot_mode == ROBOT_MODE_RUNNING and self.safety_mode == SAFETY_NORMAL
 
     @property
+    def at_rest(self) -> bool:
+        """Still and staying so: no twist, and no command that would move it (idle, or a
+        speed/stop command of zero)."""
+        if np.any(self.twist) or self.motion == Motion.SERVO:
+            return False
+        return self.motion == Motion.IDLE or not np.any(self._cmd_twist)
+
+    @property
     def runtime_state(self) -> int:
         """RTDE runtime_state: 2 PLAYING while a program runs, else 1 STOPPED."""
         return RUNTIME_PLAYING if self.program_running else RUNTIME_STOPPED

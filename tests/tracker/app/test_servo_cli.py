@@ -78,14 +78,15 @@ def _config(tmp_path: Path, host: str, port: int, servo: str = "",
     """config/sim-cell.toml pointed at ``host`` and Zenoh on 127.0.0.1:``port``, with
     lines added to [servo] and [servo.limits] and tables after them.
 
-    The RTDE watchdog at 2 Hz, not the cell's 10: this 2-core machine, shared with other
+    The RTDE watchdog at 2 Hz, not the cell's 4: this 2-core machine, shared with other
     test runs (and here with the simulator, the servo's 500 Hz child and its renderer),
     can hold the streaming process off its core for 100–200 ms, and the arm would stop,
     rightly (the watchdog is tests/drivers/test_ur_control.py's subject, not this
     file's). The box check's horizon follows it."""
     text = (REPO / "config" / "sim-cell.toml").read_text()
-    assert "watchdog_hz = 10\n" in text
-    text = text.replace("watchdog_hz = 10\n", "watchdog_hz = 2\n")
+    assert "watchdog_hz = 4\n" in text and "horizon_s = 0.25\n" in text
+    text = text.replace("watchdog_hz = 4\n", "watchdog_hz = 2\n")
+    text = text.replace("horizon_s = 0.25\n", "")  # the test's own below
     text = text.replace('"camera-demo.yaml"', f'"{REPO / "config" / "camera-demo.yaml"}"')
     text = re.sub(r'(robot_host|host) = "127\.0\.0\.1"', rf'\1 = "{host}"', text)
     text = text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}")
@@ -237,7 +238,7 @@ def test_the_servo_moves_the_arm_stops_on_request_and_on_a_protective_stop(sim, 
     assert r.returncode == 0 and "stopped" in r.stdout, r
     stopped = s.wait(lambda m: m["state"] == "stopped", 3.0, n)
     assert stopped is not None and stopped["fault"], s.since(n)[-1:]
-    assert wait_until(lambda: _at_rest(sim), 3.0, 0.05)
+    assert wait_until(lambda: _at_rest(sim), 3.0, 0.05), _state(sim)
     assert sim.cmd("sim teleport " + " ".join(map(str, HOME))) == "ok"
     assert _still(sim, 0.6) < 1e-6
     assert s.since()[-1]["state"] == "stopped"

@@ -193,3 +193,18 @@ def test_limits_are_never_exceeded(commands):
             assert np.linalg.norm(m.twist[:3] - v0[:3]) <= lim.a_max * DT + eps
             assert np.linalg.norm(m.twist[3:] - v0[3:]) <= lim.alpha_max * DT + eps
             assert np.all(np.isfinite(m.T_base_tcp))
+
+
+def test_at_rest_means_still_and_no_command_that_would_move_it():
+    m = URModel()
+    m.start_program()
+    assert m.at_rest
+    m.speed_l([0.05, 0, 0, 0, 0, 0], 1.0)
+    assert not m.at_rest  # commanded, not yet moving: it will
+    m.step(0.01)
+    m.speed_l(np.zeros(6), 2.0)  # a zero speedL: the stop the streaming driver sends
+    for _ in range(100):
+        m.step(0.002)
+    assert not np.any(m.twist) and m.at_rest
+    m.servo_l(m.reported_pose(), 0.1, 300)
+    assert not m.at_rest
