@@ -60,17 +60,35 @@ def one_line(p: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
+#: The `tracker` command, then its own peak resident memory (VmHWM, kB) into the file
+#: named by TRACKER_HWM. Not wait4's ru_maxrss: a child spawned by vfork from this
+#: pytest process records pytest's own peak at its exec, so that measure grows with
+#: the test suite instead of with the command.
+_MEASURED = (
+    "import os, sys\n"
+    "from tracker.app.cli import main\n"
+    "try:\n"
+    "    rc = main(sys.argv[1:])\n"
+    "finally:\n"
+    "    with open('/proc/self/status') as f:\n"
+    "        hwm = next(line.split()[1] for line in f if line.startswith('VmHWM:'))\n"
+    "    with open(os.environ['TRACKER_HWM'], 'w') as f:\n"
+    "        f.write(hwm)\n"
+    "sys.exit(rc)\n"
+)
+
+
 def peak_rss(err_path: Path, *args: object) -> tuple[int, str, int]:
-    """(exit code, stderr, peak resident memory in bytes) of the `tracker` command: its own
-    rusage from wait4 (RUSAGE_CHILDREN would be the largest of every child so far)."""
+    """(exit code, stderr, peak resident memory in bytes) of the `tracker` command,
+    measured by the command's own process at its end (``_MEASURED``)."""
+    hwm = err_path.with_suffix(".hwm")
     with open(err_path, "w") as err:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "tracker.app.cli", *map(str, args)],
-            stdout=subprocess.DEVNULL, stderr=err,
+        proc = subprocess.run(
+            [sys.executable, "-c", _MEASURED, *map(str, args)],
+            stdout=subprocess.DEVNULL, stderr=err, env={**os.environ, "TRACKER_HWM": str(hwm)},
+            timeout=120,
         )  # fmt: skip
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, err_path.read_text(), usage.ru_maxrss * 1024  # kB on Linux
+    return proc.returncode, err_path.read_text(), int(hwm.read_text()) * 1024
 
 
 def test_a_png_bomb_is_refused_from_its_header_without_decoding(tmp_path):
