@@ -216,7 +216,7 @@ def _servo_parser(sub) -> None:
     sp = sub.add_parser("servo", help="the daemon + corrections streamed to the arm")
     sp.add_argument("--config", help="TOML config with [robot] and [servo]")
     sp.add_argument(
-        "--target", nargs=6, metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
+        "--target", nargs="+", metavar="X Y Z RX RY RZ",
         help="the tool's target in the base frame: m, then a rotation vector in rad",
     )  # fmt: skip
     sp.add_argument("--target-file", help="a target as `tracker servo teach` writes it")

@@ -239,7 +239,12 @@ def target_spec(cfg: Config, args) -> TargetSpec:
         try:
             pose = [float(x) for x in args.target]
         except ValueError:
-            raise InputError(f"servo: --target: expected 6 numbers, got {args.target}") from None
+            pose = []
+        if len(pose) != 6:
+            raise InputError(
+                f"servo: --target: expected 6 numbers X Y Z RX RY RZ (m, rad), got "
+                f"{' '.join(args.target)}"
+            )
         if not all(math.isfinite(x) for x in pose):
             raise InputError(f"servo: --target: not finite: {args.target}")
         return parse_servo_target({"pose": pose}, "--target", Path.cwd())

@@ -340,10 +340,13 @@ def test_bad_input_is_one_line_and_exit_2_with_nothing_started(sim, tmp_path):
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and what in lines[0], (argv, r.stderr)
         assert lines[0].startswith("tracker: ")
-    # Argparse's own: the usage, then the line naming it.
+    # A wrong count is one line too (not argparse's usage).
     r = run_cli("servo", "--config", good, "--target", *TARGET[:5], timeout=30)
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines()[-1].endswith("argument --target: expected 6 arguments")
+    assert r.stderr.strip().splitlines() == [
+        "tracker: servo: --target: expected 6 numbers X Y Z RX RY RZ (m, rad), got "
+        + " ".join(map(str, TARGET[:5]))
+    ]
     assert _state(sim)["programs_started"] == started
     assert _clients(sim) == clients
 
