@@ -308,14 +308,8 @@ class _Streamer:
         elif kind == "rearm":
             self.rearm(time.monotonic_ns())
         elif kind == "stop":
-            self.latched = "stopped on request: rearm needed"
+            self._latch("stopped on request")
             self.event("stop requested", message="no motion until re-armed")
-            # The controller stops too: else its law and safety gate go on as if their
-            # commands went out, and after a re-arm the gate would take the law's fresh
-            # start from rest for a jump from the last (never sent) command.
-            stop = getattr(self.ctl, "stop", None)
-            if stop is not None:
-                stop(time.monotonic_ns(), "stopped on request")
         elif kind == "close":
             self.closing = True
         return False
@@ -365,12 +359,28 @@ class _Streamer:
             return "program stopped"
         return self.latched
 
+    def _latch(self, why: str) -> None:
+        """No motion until re-armed — the controller stopped too (else its law and gate
+        go on as if their commands went out, and after a re-arm the gate would take the
+        law's fresh start from rest for a jump from the last, never sent, command); an
+        earlier arm still waiting for the first state is void."""
+        self.latched = f"{why}: rearm needed"
+        self._rearm_pending = False
+        stop = getattr(self.ctl, "stop", None)
+        if stop is not None:
+            with contextlib.suppress(Exception):  # a broken controller is latched anyway
+                stop(time.monotonic_ns(), why)
+
     def _note_gate(self, reason: str | None) -> None:
-        if reason == self.blocked_by:
+        # Compare without the numbers in brackets: a stale state's age changes every
+        # cycle, and it is one event, not one per cycle.
+        key = None if reason is None else reason.split(" (")[0]
+        if key == (None if self.blocked_by is None else self.blocked_by.split(" (")[0]):
+            self.blocked_by = reason
             return
         if reason is not None and reason != self.latched:
-            self.latched = f"{reason}: rearm needed"
-            self.event(reason.split(" (")[0], message=f"{reason}: no motion until re-armed")
+            self._latch(reason)
+            self.event(key, message=f"{reason}: no motion until re-armed")
         self.blocked_by = reason
 
     # ------------------------------------------------------------ commands
@@ -381,7 +391,7 @@ class _Streamer:
             cmd = self.ctl.step(sample, now_ns)
         except Exception as e:  # a broken controller stops the arm
             self.stats.last_error = f"controller step failed: {e!r}"
-            self.latched = "controller error: rearm needed"
+            self._latch("controller error")
             self.event("controller error", message=str(e))
             cmd = Command(CommandKind.STOP, reason="controller error")
         self.execute(cmd, sample, now_ns)
@@ -428,7 +438,7 @@ class _Streamer:
     def _refuse(self, problem: str) -> None:
         self.stats.refused += 1
         self.stats.last_error = f"command refused: {problem}"
-        self.latched = "command refused: rearm needed"
+        self._latch("command refused")
         self.event("command refused", message=problem)
 
     def _moving(self, s: RobotSample | None) -> bool:
@@ -448,11 +458,10 @@ class _Streamer:
             ok = c.servoL(pose_vector(cmd.T_base_tcp), 0.0, 0.0, self.period_ns / 1e9,
                           float(cmd.lookahead_s), float(cmd.gain))  # fmt: skip
         elif kind == CommandKind.STOP:
-            # speedStop waits for the script to say done (tens of ms on a busy host:
-            # cycles without a watchdog kick); a zero speedL brakes at the same rate and
-            # returns at once. servoStop has no such twin.
-            servo = self.last_motion == CommandKind.SERVO
-            ok = c.servoStop(dec) if servo else c.speedL([0.0] * 6, dec, 0.0)
+            # speedStop and servoStop wait for the script to say done (tens of ms on a
+            # busy host: cycles without a watchdog kick); a zero speedL brakes at the
+            # same rate and returns at once, after servoL too (the script switches).
+            ok = c.speedL([0.0] * 6, dec, 0.0)
             self.stats.stop_call_ns.append(time.monotonic_ns() - t)
             self.stats.stops_sent += 1
         else:
@@ -751,13 +760,15 @@ class URServo:
         self._target = None if T_base_tool is None else np.array(T_base_tool, dtype=float)
         self._send(("target", self._target))
 
-    def rearm(self) -> None:
-        """Ask the child to leave a latched stop (the result comes as an event)."""
-        self._send(("rearm",))
+    def rearm(self) -> bool:
+        """Ask the child to leave a latched stop (the result comes as an event); False
+        when the request could not be handed on."""
+        return self._send(("rearm",))
 
-    def stop(self) -> None:
-        """Ask the child to stop the arm and stay stopped until :meth:`rearm`."""
-        self._send(("stop",))
+    def stop(self) -> bool:
+        """Ask the child to stop the arm and stay stopped until :meth:`rearm`; False
+        when the request could not be handed on (no child ready, its pipe full)."""
+        return self._send(("stop",))
 
     def report(self) -> dict[str, Any]:
         """The newest report from the child, with the parent's own fields."""
@@ -817,24 +828,29 @@ class URServo:
                         return msg
                     continue
             except (EOFError, OSError):
-                pass
+                # The child is gone without a word (a crash in the library): say so now,
+                # rather than spin on a closed pipe until the timeout.
+                proc.join(1.0)
+                return ("fatal", f"{self.host}: streaming process ended ({proc.exitcode})")
             if not proc.is_alive() and not conn.poll(0):
                 return ("fatal", f"{self.host}: streaming process ended ({proc.exitcode})")
         return ("fatal", f"{self.host}: no control script within {self.connect_timeout_s:g} s")
 
-    def _send(self, msg: tuple) -> None:
+    def _send(self, msg: tuple) -> bool:
+        """Hand ``msg`` to the child if its pipe takes it now; False (counted) if not."""
         with self._lock:
             conn = self._conn if self._ready or msg[0] == "close" else None
             if conn is None:
                 self._dropped += 1
-                return
+                return False
             try:
                 if select.select([], [conn.fileno()], [], 0)[1]:
                     conn.send(msg)
-                    return
+                    return True
             except (OSError, ValueError):
                 pass
             self._dropped += 1
+            return False
 
     def _on_message(self, msg: tuple) -> None:
         kind, payload = msg

@@ -31,7 +31,7 @@ import numpy as np
 from tracker._types import F64
 from tracker.app.config import Config
 from tracker.app.service import Daemon
-from tracker.app.servo import Servo, frequency_for, streaming
+from tracker.app.servo import Servo, command_rate, streaming
 from tracker.errors import InputError
 from tracker.servo.targets import pose_mean
 from tracker.sim.ur_model import T_from_pose, pose_from_T
@@ -126,12 +126,16 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
         raise InputError(f"{cfg.path}: the closed loop needs [servo], [robot] and T_tcp_tool")
     T_tcp_tool = np.asarray(cfg.T_tcp_tool)
     dash = Dashboard(cfg.robot.host)
-    daemon = Daemon(cfg)
+    try:
+        daemon = Daemon(cfg)
+    except BaseException:
+        dash.close()
+        raise
     seen = _Collector()
     daemon.observers.append(seen)
     t_daemon = threading.Thread(target=daemon.run, name="daemon", daemon=True)
     t_daemon.start()
-    servo = None
+    servo = urservo = None
     try:
         T_home_tcp = dash.pose("true_pose")
         roll = T_from_pose([0, 0, 0, 0, 0, math.radians(plan.roll_deg)])
@@ -152,7 +156,7 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
         _teleport(dash, T_start_tool @ inv(T_tcp_tool))
         n0 = seen.frames
         _wait(lambda: seen.frames >= n0 + 3, 5.0, "no frame after the start pose")
-        urservo = streaming(cfg, frequency_for(cfg, None))
+        urservo = streaming(cfg, command_rate(cfg))
         urservo.start()
 
         def with_truth(sample: dict) -> None:
@@ -186,7 +190,9 @@ def run(cfg: Config, plan: Plan, on_sample=None, publish=None) -> dict:
         T_reported = dash.pose("reported_pose") @ T_tcp_tool
     finally:
         if servo is not None:
-            servo.close()
+            servo.close()  # the streaming process with it
+        elif urservo is not None:
+            urservo.close()
         daemon.stop()
         t_daemon.join(timeout=5.0)
         dash.close()

@@ -881,6 +881,10 @@ def _check_servo_limits(cfg: Config) -> None:
         raise _bad(cfg, "servo.law", f"speedL's one acceleration (the larger of a_max and "
                    f"alpha_max, {acc:g}) is over the gate's (the smaller of servo.limits' "
                    f"a_max and alpha_max, {bound:g})")  # fmt: skip
+    if lim.stop_deceleration > lim.alpha_max:
+        raise _bad(cfg, "servo.limits.stop_deceleration", f"{lim.stop_deceleration:g} is over "
+                   f"alpha_max {lim.alpha_max:g}: a stop's one deceleration brakes the "
+                   "rotation too")  # fmt: skip
     if lim.horizon_s < 1.0 / cfg.servo.watchdog_hz:
         raise _bad(cfg, "servo.limits.horizon_s", f"{lim.horizon_s:g} s is shorter than the "
                    f"RTDE watchdog's 1/{cfg.servo.watchdog_hz:g} Hz: the box check would "

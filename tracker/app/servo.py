@@ -28,9 +28,10 @@ from tracker.app.config import Config
 from tracker.app.logs import event
 from tracker.app.servo_config import parse_servo_target
 from tracker.errors import InputError
-from tracker.schema import keys, new_run_id
+from tracker.schema import Status, keys, new_run_id
 from tracker.servo.command import IDLE, Measurement
 from tracker.servo.loop import LoopConfig, ServoLoop
+from tracker.servo.loop import Mode as ServoMode
 from tracker.servo.messages import servo_keys, servo_message
 from tracker.servo.targets import Target, TargetSpec, other_camera, resolve
 
@@ -38,6 +39,8 @@ log = logging.getLogger("tracker.servo")
 
 #: The streaming driver's events that are no trouble (the rest are logged as warnings).
 GOOD_NEWS = ("rearmed", "script restarted", "link up")
+#: A streaming process silent this long is reported stopped, s.
+STALE_REPORT_S = 1.0
 #: How often the status goes out and the trace is sampled, s.
 REPORT_EVERY_S = 0.1
 
@@ -102,10 +105,11 @@ class Servo:
 
     ``urservo``: a started :class:`drivers.ur_control.URServo`. ``publish``: called with
     each status report (dict), e.g. the Zenoh servo publisher's; ``on_sample``: with
-    each trace sample (the progress line)."""
+    each trace sample (the progress line); ``on_frame``: after each frame's pose."""
 
-    def __init__(self, urservo, publish=None, on_sample=None) -> None:
+    def __init__(self, urservo, publish=None, on_sample=None, on_frame=None) -> None:
         self.urservo = urservo
+        self.on_frame = on_frame
         self.publish = publish
         self.on_sample = on_sample
         self.trace = Trace()
@@ -121,15 +125,18 @@ class Servo:
         self._thread.start()
 
     def observe(self, report) -> None:
-        """A daemon observer: each processed frame's pose to the streaming process."""
+        """A daemon observer: each processed frame's pose to the streaming process (and
+        ``on_frame``: a target that follows another mark is placed again)."""
         self.urservo.measure(measurement(report.frame, report.result))
-
-    def set_target(self, T_base_tool: F64 | None) -> None:
-        self.urservo.set_target(None if T_base_tool is None else np.asarray(T_base_tool))
+        if self.on_frame is not None:
+            self.on_frame()
 
     def _report_loop(self) -> None:
         while not self._stop.wait(REPORT_EVERY_S):
-            self._report_once()
+            try:
+                self._report_once()
+            except Exception as e:  # the status must go on: say what broke, once a cycle
+                event(log, "error", "servo report failed", error=repr(e))
 
     def _report_once(self) -> None:
         for e in self.urservo.events():
@@ -188,12 +195,20 @@ def write_trace(
     return note
 
 
-def frequency_for(cfg: Config, version_major: int | None) -> float:
-    """The command rate: the config's, else the controller's (125 Hz CB3, 500 Hz e)."""
-    assert cfg.servo is not None
+def command_rate(cfg: Config) -> float:
+    """The command rate: ``[servo] frequency_hz``, else the controller's (its version
+    over RTDE: 125 Hz CB3, 500 Hz e-Series); InputError when no controller answers."""
+    from drivers.ur_control import controller_version, frequency_for
+
+    assert cfg.servo is not None and cfg.robot is not None
     if cfg.servo.frequency_hz is not None:
         return cfg.servo.frequency_hz
-    return 125.0 if version_major is not None and version_major <= 3 else 500.0
+    try:
+        return frequency_for(controller_version(cfg.robot.host))
+    except OSError as e:
+        raise InputError(
+            f"{cfg.path}: robot.host: no controller at {cfg.robot.host} ({e})"
+        ) from None
 
 
 def factory(loop_cfg: LoopConfig):
@@ -208,8 +223,12 @@ def streaming(cfg: Config, frequency_hz: float):
 
     assert cfg.servo is not None and cfg.robot is not None
     s = cfg.servo
+    # No early step in servo mode: each servoL target is one period ahead, so a second
+    # step within a period would move it faster than the gate (one period a target) sees.
     return URServo(cfg.robot.host, factory(loop_config(cfg, frequency_hz)),
                    frequency_hz=frequency_hz, watchdog_hz=s.watchdog_hz, nice=s.nice,
+                   deceleration=s.limits.stop_deceleration,
+                   early_step=s.mode != ServoMode.SERVO,
                    connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
 
 
@@ -269,6 +288,7 @@ class Targets:
         from drivers import zenoh_servo as zs
 
         self.cfg, self.spec, self._set = cfg, spec, set_target
+        self._session = session
         self.current: Target | None = spec.target
         self.T_base: F64 | None = None
         self.problem: str | None = None
@@ -280,20 +300,19 @@ class Targets:
             key = spec.key or servo_keys(prefix, cfg.camera.name)["target"]
             self._subs.append(zs.TargetSubscriber(session, key, self._on_target))
         if spec.target is not None:
-            self._watch_mark(spec.target, session)
+            self._watch_mark(spec.target)
 
-    def _watch_mark(self, target: Target, session) -> None:
+    def _watch_mark(self, target: Target) -> None:
         from drivers import zenoh_servo as zs
 
         other = other_camera(target.frame)
-        if other is not None and other not in self._marks and session is not None:
+        if other is not None and other not in self._marks and self._session is not None:
             key = keys(self.cfg.zenoh.key_prefix, other)["pose"]
-            self._marks[other] = zs.MarkSubscriber(session, key)
+            self._marks[other] = zs.MarkSubscriber(self._session, key)
 
     def _on_target(self, target: Target) -> None:  # Zenoh's thread: keep it short
         with self._lock:
             self.current = target
-        self._watch_mark(target, None)
 
     def update(self, now_ns: int) -> None:
         """Place the current target in the base frame and hand it on (call ~10×/s, and
@@ -303,6 +322,7 @@ class Targets:
         if target is None:
             self._place(None, "no target yet")
             return
+        self._watch_mark(target)  # a streamed target relative to a mark not yet watched
         marks = {name: m.latest() for name, m in self._marks.items()}
         T, why = resolve(target, self.spec.T_base_rect, {k: v for k, v in marks.items() if v},
                          now_ns, self.spec.max_age_s)  # fmt: skip
@@ -341,6 +361,13 @@ def status_report(cfg: Config, run_id: str, targets: Targets | None, r: dict, no
         state, fault = "stopped", r["latched"]
     if not r.get("alive", True):
         state, fault = "stopped", "the streaming process is not running"
+    elif (r.get("report_age_s") or 0.0) > STALE_REPORT_S:
+        # A child that stopped reporting is not armed, whatever its last word was (the
+        # RTDE watchdog has stopped the arm by then).
+        state, fault = (
+            "stopped",
+            f"no report from the streaming process for {r['report_age_s']:.1f} s",
+        )
     if state == "armed" and targets is not None and targets.problem:
         # No target placed: the loop comes to rest, which the message calls holding (an
         # armed status with a reason is refused: it would never be sent).
@@ -381,12 +408,9 @@ def _progress(sample: dict, last: list[float]) -> None:
 def main(args) -> int:
     """`tracker servo --config FILE [--target … | --target-file …]`."""
     from drivers.protocols import RobotError
-    from drivers.ur_control import controller_version
-    from drivers.ur_control import frequency_for as version_rate
-    from drivers.zenoh_servo import ServoControl, ServoPublisher
     from tracker.app import config as cfgmod
     from tracker.app import logs
-    from tracker.app.service import Daemon, run_until_signal
+    from tracker.app.service import Daemon
     from tracker.app.signals import StopSignals
 
     if args.config is None:
@@ -396,27 +420,47 @@ def main(args) -> int:
     if cfg.servo is None:
         raise InputError(f"{cfg.path}: servo: missing section ([servo] and its limits)")
     spec = target_spec(cfg, args)
+    spec = target_spec(cfg, args)  # bad input stops here: nothing started yet
     logs.configure(cfg.log_level)
-    freq = cfg.servo.frequency_hz
-    if freq is None:
-        try:
-            freq = version_rate(controller_version(cfg.robot.host))
-        except OSError as e:
-            raise InputError(
-                f"{cfg.path}: robot.host: no controller at {cfg.robot.host} ({e})"
-            ) from None
+    freq = command_rate(cfg)
     daemon = Daemon(cfg, signals.first_name)
-    session = daemon.sink("zenoh").session
-    skeys = servo_keys(cfg.zenoh.key_prefix, cfg.camera.name)
     urservo = streaming(cfg, freq)
     try:
         urservo.start()
     except RobotError as e:
         daemon._close_links()
         raise InputError(f"{cfg.path}: robot.host: the servo cannot start: {e}") from None
+    # Undone in reverse, whatever fails on the way; the daemon's links until it runs
+    # (its run closes them itself).
+    closing: list = [daemon._close_links, urservo.close]
+    try:
+        servo, rc = _serve(cfg, args, spec, daemon, urservo, freq, signals, closing)
+    finally:
+        for close in reversed(closing):
+            try:
+                close()
+            except Exception as e:  # close the others anyway
+                event(log, "error", "servo close failed", error=repr(e))
+    note = write_trace(servo.trace.samples, _path(args.trajectory), _path(args.plot),
+                       f"tracker servo: {cfg.path.name}, camera {cfg.camera.name}")  # fmt: skip
+    if note:
+        print(f"tracker servo: {note}", file=sys.stderr)
+    return rc
+
+
+def _serve(cfg, args, spec, daemon, urservo, freq, signals, closing) -> tuple:
+    """Wire the started streaming process to the daemon and run it; every part that
+    needs closing goes on ``closing`` as soon as it exists."""
+    from drivers.zenoh_servo import ServoControl, ServoPublisher
+    from tracker.app.service import run_until_signal
+
+    session = daemon.sink("zenoh").session
+    skeys = servo_keys(cfg.zenoh.key_prefix, cfg.camera.name)
     run_id = new_run_id()
     pub = ServoPublisher(session, skeys["servo"])
+    closing.append(pub.close)
     targets = Targets(cfg, spec, urservo.set_target, session)
+    closing.append(targets.close)
 
     def publish(r: dict) -> None:
         targets.update(time.monotonic_ns())
@@ -424,32 +468,36 @@ def main(args) -> int:
 
     def control(word: str) -> str:
         if word == "arm":
-            urservo.rearm()
+            if not urservo.rearm():
+                return "error: the streaming process did not take the request (not ready)"
             return "arm requested: the servo status says whether it armed"
-        urservo.stop()
+        if not urservo.stop():
+            return "error: the streaming process did not take the stop (not ready)"
         return "stopped: it stays stopped until armed"
 
+    armed = threading.Event()
+
+    def on_frame() -> None:
+        targets.update(time.monotonic_ns())
+        # Armed once vision has a pose: a camera slow to start must not run the gate's
+        # hold time out (it would latch "no pose" before the first frame).
+        if not armed.is_set() and daemon.stats.by_status.get(Status.OK, 0):
+            armed.set()
+            urservo.rearm()
+
     last: list[float] = []
-    servo = Servo(urservo, publish=publish, on_sample=lambda s: _progress(s, last))
+    servo = Servo(urservo, publish=publish, on_sample=lambda s: _progress(s, last),
+                  on_frame=on_frame)  # fmt: skip
+    closing.append(servo.close)
     ctl = ServoControl(session, skeys["servo"] + "/control", control)
+    closing.append(ctl.close)
     daemon.observers.append(servo.observe)
     targets.update(time.monotonic_ns())
-    urservo.rearm()
     servo.start()
     event(log, "info", "servo started", host=cfg.robot.host, frequency_hz=freq,
           mode=str(cfg.servo.mode), key=skeys["servo"])  # fmt: skip
-    try:
-        rc = run_until_signal(daemon, args.seconds, signals)
-    finally:
-        ctl.close()
-        servo.close()
-        targets.close()
-        pub.close()
-    note = write_trace(servo.trace.samples, _path(args.trajectory), _path(args.plot),
-                       f"tracker servo: {cfg.path.name}, camera {cfg.camera.name}")  # fmt: skip
-    if note:
-        print(f"tracker servo: {note}", file=sys.stderr)
-    return rc
+    closing.remove(daemon._close_links)  # from here its run closes them
+    return servo, run_until_signal(daemon, args.seconds, signals)
 
 
 def _path(p: str | None) -> Path | None:

@@ -85,7 +85,8 @@ class CommandKind(StrEnum):
     SPEED = "speed"
     #: ``servoL(T_base_tcp, lookahead_s, gain)`` for one period.
     SERVO = "servo"
-    #: ``speedStop``/``servoStop(deceleration)``: come to rest.
+    #: Come to rest at the command's deceleration (the driver sends a zero ``speedL``:
+    #: ``speedStop``/``servoStop`` block until the script answers).
     STOP = "stop"
 
 

@@ -355,9 +355,11 @@ class PBVSLaw:
     ) -> F64:
         """The TCP twist (6,) for speedL this period, base frame; advances the ramp.
 
-        T_base_tool: (4, 4) the tool as vision measures it. T_base_tool_target: (4, 4).
-        T_tcp_tool: (4, 4) the mark on the TCP. T_base_tcp: (4, 4) the reported TCP,
-        checked only (the lever arm comes from vision: see the module docstring).
+        T_base_tool: (4, 4) the true tool as well as it is known (the servo loop passes
+        its prediction: vision's correction applied to the arm's newest report).
+        T_base_tool_target: (4, 4). T_tcp_tool: (4, 4) the mark on the TCP. T_base_tcp:
+        (4, 4) the TCP (the loop passes the corrected one), checked only: the lever arm
+        comes from T_base_tool and T_tcp_tool (see the module docstring).
         ValueError on a non-finite or misshapen input (the ramp is left untouched).
         """
         T = finite("T_base_tool", T_base_tool, (4, 4))

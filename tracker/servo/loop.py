@@ -155,9 +155,9 @@ class ServoLoop:
         self.cycles += 1
         if robot is not None and robot.connected:
             self._history.add(robot.t_ns, robot.T_base_tcp)
-        for m in self._pending:
+        pending, self._pending = self._pending, []  # taken even if one of them raises
+        for m in pending:
             self._take(m, now_ns)
-        self._pending.clear()
         proposed = self._propose(robot, now_ns)
         cmd = self.gate.filter(now_ns, robot, proposed)
         if self.gate.state != GateState.ARMED or cmd.kind in (CommandKind.STOP, CommandKind.IDLE):
@@ -176,7 +176,8 @@ class ServoLoop:
             if at.T is not None:
                 T_rob = at.T @ self.cfg.T_tcp_tool
         m = replace(m, T_base_tool_robot=T_rob)
-        self.gate.measure(m, now_ns)
+        if self.gate.measure(m, now_ns) is not None:
+            return  # refused (a jump, a disagreement, not rigid): it corrects nothing
         if m.ok and T_rob is not None:
             T_true = m.T_base_tool @ inv(self.cfg.T_tcp_tool)
             T_rep = T_rob @ inv(self.cfg.T_tcp_tool)

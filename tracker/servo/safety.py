@@ -232,15 +232,16 @@ class SafetyGate:
 
     # ----------------------------------------------------------------- API
 
-    def measure(self, m: Measurement, now_ns: int) -> None:
+    def measure(self, m: Measurement, now_ns: int) -> str | None:
         """Take one new vision measurement (call as it arrives, ``now_ns`` the loop's
         clock). Latches on a non-finite or non-rigid pose, a capture time after
-        ``now_ns``, a jump, a disagreement with the robot's report."""
+        ``now_ns``, a jump, a disagreement with the robot's report; returns that
+        problem (None: nothing latched), so a pose it refused is used for nothing else."""
         problem = self._measurement_problem(m, now_ns)
         if problem is not None:
             self._newest_status = "invalid"
             self._latch(now_ns, problem)
-            return
+            return problem
         t = int(m.t_capture_ns)
         newest = self._newest_ns is None or t > self._newest_ns
         if newest:
@@ -248,7 +249,7 @@ class SafetyGate:
         if not m.ok:
             # Late or not, a pose that is not ok holds: the next fresh ok one resumes.
             self._newest_status = str(m.status)[:40]
-            return
+            return None
         if newest:
             # An ok pose older than the newest one seen says nothing about now.
             self._newest_status = "ok"
@@ -265,6 +266,7 @@ class SafetyGate:
             problem = problem or self._disagree
         if problem is not None:
             self._latch(now_ns, problem)
+        return problem
 
     def filter(self, now_ns: int, robot: RobotSample | None, proposed: Command) -> Command:
         """The command that goes out this cycle (call once per control cycle): the

@@ -126,7 +126,8 @@ def resolve(
     other = marks.get(other_camera(target.frame) or "")
     if other is None:
         return None, "no_mark_pose"
-    if now_ns - other.t_capture_ns > max_age_s * 1e9:
+    # A pose from the future (the other host's clock ahead) is as unusable as an old one.
+    if abs(now_ns - other.t_capture_ns) > max_age_s * 1e9:
         return None, "mark_stale"
     return other.T_base_tool @ target.T_frame_tool, None
 
