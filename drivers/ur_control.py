@@ -243,6 +243,14 @@ class _Stats:
 # ------------------------------------------------------------------ child: the loop
 
 
+#: Reported TCP speed (m/s, rad/s) under which the arm counts as at rest after a stop.
+AT_REST = 1e-4
+
+
+def _still_moving(s: RobotSample | None) -> bool:
+    return s is not None and s.program_running and bool(np.any(np.abs(s.twist) > AT_REST))
+
+
 class _LinkLost(Exception):
     """The RTDE link is gone: this child ends, the parent starts another."""
 
@@ -269,6 +277,7 @@ class _Streamer:
         self._next_report_ns = 0
         self._late_window: tuple[int, int] = (0, 0)  # (window start ns, late cycles in it)
         self._rearm_pending = False
+        self._brake_dec: float | None = None  # a stop's deceleration while the arm brakes
 
     # ------------------------------------------------------------ pipe
 
@@ -411,11 +420,21 @@ class _Streamer:
                     self._refuse(problem)
                 self.stats.blocked += 1
                 kind = CommandKind.STOP
+        if kind == CommandKind.IDLE and self._brake_dec is not None and _still_moving(sample):
+            # A stop is one zero speedL; a later write (the next cycle's kick, an extra
+            # step) can replace it in the registers before the controller's cycle reads
+            # it. So it goes out again every cycle until the arm is seen at rest.
+            kind, dec = CommandKind.STOP, self._brake_dec
         if kind == CommandKind.STOP:
             if not (math.isfinite(dec) and dec > 0):
                 dec = self.cfg.deceleration
             if not self._moving(sample):
                 kind = CommandKind.IDLE  # nothing to stop: only the watchdog kick
+        self._brake_dec = (
+            dec
+            if kind == CommandKind.STOP
+            else (self._brake_dec if kind == CommandKind.IDLE and _still_moving(sample) else None)
+        )
         self._send(kind, cmd, dec)
 
     def _problem(self, cmd: Command) -> str | None:

@@ -295,3 +295,23 @@ def test_pose_vector_is_the_ur_pose_of_a_transform():
     rv = np.array([0.1, -0.2, 0.3])
     T = T_from_rotvec(rv, np.array([0.3, -0.2, 0.4]))
     np.testing.assert_allclose(pose_vector(T), [0.3, -0.2, 0.4, *rv], atol=1e-12)
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_one_stop_is_repeated_until_the_arm_is_at_rest(sim5, request):
+    """A controller asks for one STOP and then only IDLE: the driver sends the zero speedL
+    every cycle while the arm still moves (a single one can be overwritten in the
+    registers by the next cycle's watchdog kick before the controller reads it), then
+    only kicks once it is at rest."""
+    cmds = [Command(CommandKind.SPEED, twist=np.array([0.1, 0, 0, 0, 0, 0]), acceleration=1.0)]
+    cmds = cmds * 300 + [Command(CommandKind.STOP, acceleration=0.5)]  # 0.2 s to rest
+    s = _servo(sim5, request, functools.partial(Scripted, cmds), frequency_hz=500.0)
+    assert wait_until(lambda: s.report().get("commands", {}).get("stop", 0) > 0, 5.0)
+    assert wait_until(lambda: not any(_state(sim5)["twist"]), 2.0)
+    time.sleep(0.15)  # the child sees the arm at rest a report or two later
+    r0 = s.report()
+    time.sleep(0.3)
+    r1 = s.report()
+    # Several stops while braking (0.2 s at 500 Hz: tens), none once at rest.
+    assert 10 <= r0["stops_sent"] <= 200, r0
+    assert r1["stops_sent"] == r0["stops_sent"] and r1["commands"]["idle"] > r0["commands"]["idle"]
