@@ -2,9 +2,10 @@
 
 - :class:`Camera`: frames with capture timestamps (OpenCV/V4L2 and replay today;
   DepthAI next).
-- :class:`Robot`: the arm's state with timestamps and modes, motion commands, health
-  (no implementation yet: the ur-rtde driver, which the UR controller simulator will be
-  tested through, comes next).
+- :class:`RobotLink`: the arm's state with timestamps and modes, its TCP pose at any
+  recent time (the prior), health — :class:`drivers.ur_robot.URRobot` over ur-rtde.
+- :class:`Robot`: the arm's command side — a process that streams a control loop's
+  commands at the controller's rate (:class:`drivers.ur_control.URServo` over ur-rtde).
 - :class:`PoseSink`: where each frame's ``tracker.pose/1`` goes (Zenoh; serial next).
 
 The service builds drivers from a table (``tracker.app.service``), so a new driver is a
@@ -207,29 +208,46 @@ class RobotLink(Protocol):
 
 
 @runtime_checkable
-class Robot(RobotLink, Protocol):
-    """An arm that also takes motion commands: TCP servo and speed, stop.
+class Robot(Protocol):
+    """The arm's command side: a control loop (a ``drivers.ur_control.CycleController``,
+    :class:`tracker.servo.loop.ServoLoop` in production) run at the controller's rate
+    somewhere that never waits for the vision pipeline, fed measurements and targets.
 
-    Commands are in the base frame. A driver checks every number it is given is finite
-    and refuses (``RobotError``) rather than sending a bad one; speed and acceleration
-    limits are the caller's safety layer's job and are enforced there, not here.
+    Every call returns at once. Safety lives in the loop's gate and in the driver's own
+    check (no motion while the arm is not normal); a stop is latched until
+    :meth:`rearm`.
     """
 
-    def read_state(self, timeout: float) -> RobotState | None:
-        """The newest state report; None if none arrives within ``timeout`` seconds."""
+    def start(self) -> None:
+        """Connect and start streaming; RobotError (one line) if the arm does not answer."""
         ...
 
-    def servo_pose(self, T_base_tcp: F64, lookahead_s: float, gain: float) -> None:
-        """Track the TCP target (4, 4) from now on (UR ``servoL``): one call per cycle."""
+    def measure(self, m) -> None:
+        """A vision measurement (``tracker.servo.command.Measurement``) for the loop."""
         ...
 
-    def speed(self, twist: F64, acceleration: float) -> None:
-        """Move the TCP at ``twist`` (6,) (m/s, rad/s) reached with ``acceleration`` m/s²
-        (UR ``speedL``)."""
+    def set_target(self, T_base_tool: F64 | None) -> None:
+        """The tool's target (4, 4) in the base frame, or None (come to rest)."""
         ...
 
-    def stop(self, deceleration: float) -> None:
-        """Decelerate to rest at ``deceleration`` m/s² and leave servo/speed mode."""
+    def rearm(self) -> bool:
+        """Ask to leave a latched stop; False if the request could not be handed on."""
+        ...
+
+    def stop(self) -> bool:
+        """Stop the arm and stay stopped until :meth:`rearm`."""
+        ...
+
+    def report(self) -> dict:
+        """The newest state of the streaming side (rates, latencies, the loop's report)."""
+        ...
+
+    def events(self) -> list[dict]:
+        """What happened since the last call, oldest first."""
+        ...
+
+    def close(self) -> None:
+        """Stop the arm, end the streaming, disconnect."""
         ...
 
 

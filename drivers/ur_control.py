@@ -709,7 +709,7 @@ def _child(host: str, factory: ControllerFactory, cfg: StreamConfig, conn: Conne
 
 class URServo:
     """Streams a :class:`CycleController`'s commands to the arm at ``host`` from a child
-    process; see the module docstring.
+    process (the :class:`drivers.protocols.Robot` protocol); see the module docstring.
 
     factory: picklable, builds the controller in the child. frequency_hz: None → from
     the controller's version. watchdog_hz: the arm stops 1/watchdog_hz s after the

@@ -291,6 +291,12 @@ def test_start_without_a_controller_is_one_clear_error():
         URServo(host, functools.partial(ConstantSpeed, SLOW_X), watchdog_hz=0.0)
 
 
+def test_urservo_follows_the_robot_protocol():
+    from drivers.protocols import Robot
+
+    assert isinstance(URServo("127.0.0.1", functools.partial(ConstantSpeed, [0.0] * 6)), Robot)
+
+
 def test_pose_vector_is_the_ur_pose_of_a_transform():
     rv = np.array([0.1, -0.2, 0.3])
     T = T_from_rotvec(rv, np.array([0.3, -0.2, 0.4]))
