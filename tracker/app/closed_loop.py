@@ -278,6 +278,7 @@ def main(args) -> int:
     the table, writes the trajectory, the plot and the JSON result where asked. Exit 0
     when the tool truly ended within the bounds of the target, 1 otherwise."""
     import json
+    import signal
     import sys
     from dataclasses import replace
     from pathlib import Path
@@ -287,6 +288,12 @@ def main(args) -> int:
     from tracker.app.files import write_all
     from tracker.app.servo import _progress, write_trace
 
+    def interrupted(signum, _frame):
+        # SIGTERM as Ctrl-C: the simulator and the streaming process are stopped on the
+        # way out (the default action would leave the simulator running).
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, interrupted)
     cfg = demo_config(args.config, args.host, args.port)
     # Nothing to look at but the table and the plot: the CPU goes to the loop.
     cfg = replace(cfg, view=replace(cfg.view, enabled=False))

@@ -24,11 +24,17 @@ HOST = "127.0.0.251"  # the demo test has .250; the simulator tests count from .
 @pytest.mark.timeout(150, method="thread")
 def test_the_tool_converges_on_the_vision_target_despite_the_kinematic_error(tmp_path):
     out, plot, traj = tmp_path / "result.json", tmp_path / "loop.png", tmp_path / "loop.jsonl"
-    p = subprocess.run(
+    proc = subprocess.Popen(
         [sys.executable, "-m", "tracker.app.cli", "demo", "--closed-loop", "--host", HOST,
          "--port", str(free_port()), "--json", out, "--plot", plot, "--trajectory", traj],
-        capture_output=True, text=True, timeout=140, cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
     )  # fmt: skip
+    try:
+        stdout, stderr = proc.communicate(timeout=140)
+    except subprocess.TimeoutExpired:
+        proc.terminate()  # SIGTERM: the demo stops its simulator (a kill would leave it)
+        stdout, stderr = proc.communicate(timeout=20)
+    p = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     assert out.is_file(), p.stderr[-3000:]
     r = json.loads(out.read_text())
     start, end = r["start_vs_target"], r["final_true_vs_target"]

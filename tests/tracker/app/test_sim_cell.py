@@ -161,6 +161,10 @@ def test_the_demo_command_runs_the_cell_and_poses_come_out_ok(tmp_path):
         assert proc.wait(timeout=30) == 0
     finally:
         if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
+            proc.terminate()  # the demo stops its simulator on the way out; kill leaves it
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
         proc.stdout.close()
