@@ -1,0 +1,371 @@
+"""The maximum a posteriori pose of the three-point mark, and its covariance (issue 15,
+items 1–2): the reprojection of the three vertices, weighted by the detector's vertex
+covariance, plus an optional robot prior, minimised over SE(3) by Gauss–Newton with
+Levenberg–Marquardt damping from a P3P candidate.
+
+The 6-vector convention (the ROS ``PoseWithCovariance`` one), used for the steps, the
+prior's residual and the covariance alike: δ = (δx, δy, δz, ωx, ωy, ωz) perturbs
+T = (R, p) (``T_cam_tool``: tool → camera) as
+
+    p' = p + δp,    R' = exp([ω]×) · R,
+
+that is, a translation of the tool origin along the fixed x, y, z axes of the parent (the
+camera) frame, in metres, then a small rotation about those same fixed axes through the
+camera's origin — not through the tool origin — in radians. This is *not* the SE(3)
+exponential exp([ω, v]^) · T, which would also move p by ω × p; keeping position and
+rotation separate is what ROS means by "position then rotation about fixed axes", so the
+covariance below can be published as it is. :func:`perturb` applies a δ,
+:func:`difference` is its inverse.
+
+Without a prior, three points and six unknowns are exactly determined: the MAP is the P3P
+pose itself (cost ≈ 0) and its covariance J⁻¹ Σ J⁻ᵀ grows without bound near the danger
+cylinder (``tracker.singularity``), which is what it should say there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from tracker._types import F64
+from tracker.camera import CameraModel
+from tracker.transforms import R_from_rotvec, rotvec_from_R
+
+#: Stop when a step moves the position by less than this fraction of its distance from
+#: the camera and the rotation by less than this many radians: 1e-10 of 0.5 m is 50 pm,
+#: far below anything three pixels can say, and a step that small is already at rounding.
+STEP_TOL = 1e-10
+
+# Marquardt's damping: start almost Gauss–Newton (the start is a P3P solution, close), ×10
+# on a step that raised the cost, ÷10 on one that lowered it.
+_LAMBDA0 = 1e-6
+_LAMBDA_MIN = 1e-12
+
+
+@dataclass(frozen=True)
+class PriorModel:
+    """The robot prior's uncertainty, the same on every axis so it needs no frame: in the
+    camera frame it is used in, each position component has σ ``sigma_m`` (m) and each
+    rotation component σ ``sigma_rad`` (rad), all independent."""
+
+    sigma_m: float
+    sigma_rad: float
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_m", "sigma_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PriorModel.{name}: {v!r}, expected a finite number > 0")
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """The MAP pose and how well it is known.
+
+    T_cam_tool: (4, 4) the estimate. cov: (6, 6) its covariance in the module's
+    convention (x, y, z in m², then rotation about the camera's fixed x, y, z axes in
+    rad²; row-major it is ROS's ``PoseWithCovariance.covariance``); inf everywhere if the
+    normal matrix is singular. cost: ½ χ² at the estimate (reprojection + prior);
+    chi2_image: the reprojection part of 2·cost (whitened by the vertex covariances);
+    chi2_prior: the prior part, None without a prior. iterations: LM iterations run;
+    converged: the last step computed was below :data:`STEP_TOL` (and was not taken).
+    """
+
+    T_cam_tool: F64
+    cov: F64
+    cost: float
+    chi2_image: float
+    chi2_prior: float | None
+    iterations: int
+    converged: bool
+
+
+# ---- the convention
+
+
+def perturb(T: ArrayLike, delta: ArrayLike) -> F64:
+    """T (4, 4) moved by δ (6,) = (δp m, ω rad): p + δp, exp([ω]×) R (module docstring)."""
+    T = np.asarray(T, dtype=np.float64)
+    d = np.asarray(delta, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = R_from_rotvec(d[3:]) @ T[:3, :3]
+    out[:3, 3] = T[:3, 3] + d[:3]
+    return out
+
+
+def difference(T: ArrayLike, T_ref: ArrayLike) -> F64:
+    """δ (6,) with ``perturb(T_ref, δ) == T``: (p − p_ref, log(R R_refᵀ)), m then rad."""
+    T = np.asarray(T, dtype=np.float64)
+    T_ref = np.asarray(T_ref, dtype=np.float64)
+    out = np.empty(6)
+    out[:3] = T[:3, 3] - T_ref[:3, 3]
+    out[3:] = rotvec_from_R(T[:3, :3] @ T_ref[:3, :3].T)
+    return out
+
+
+# ---- closed-form Jacobians, in plain floats (three points: NumPy's per-call cost would
+# be most of the time)
+
+
+def image_jacobian(X: ArrayLike, T: ArrayLike, camera: CameraModel) -> tuple[F64, F64]:
+    """Pixels (3, 2) of the tool points X (3, 3) placed by T (4, 4), distortion applied
+    as :meth:`CameraModel.project` does, and their Jacobian (6, 6) in δ: rows (u0, v0, u1,
+    v1, u2, v2) px, columns (δp m, ω rad)."""
+    T = np.asarray(T, dtype=np.float64)
+    R, p = T[:3, :3].tolist(), T[:3, 3].tolist()
+    px, rows = _image_terms(camera, np.asarray(X, dtype=np.float64).tolist(), R, p)
+    return np.array(px), np.array(rows)
+
+
+def _image_terms(camera: CameraModel, X: list, R: list, p: list) -> tuple[list, list] | None:
+    """[(u, v)] of the points X placed by (R, p), and the six Jacobian rows [u0, v0, …];
+    None if a point is at or behind the camera."""
+    fx, fy, cx, cy = camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]
+    k1, k2, p1, p2, k3 = camera.D.tolist()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    px, rows = [], []
+    for X0, X1, X2 in X:
+        a = r00 * X0 + r01 * X1 + r02 * X2  # R X: what ω turns about the camera's origin
+        b = r10 * X0 + r11 * X1 + r12 * X2
+        c = r20 * X0 + r21 * X1 + r22 * X2
+        Z = c + p[2]
+        if not Z > 0.0:
+            return None
+        iz = 1.0 / Z
+        x, y = (a + p[0]) * iz, (b + p[1]) * iz
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)  # d radial / d r²
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        # D = d (xd, yd) / d (x, y), symmetric off the diagonal.
+        d00 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+        d01 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+        d11 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        px.append((fx * xd + cx, fy * yd + cy))
+        # G = diag(f) D N, N = d (x, y) / d P = [[1, 0, −x], [0, 1, −y]] / Z: the
+        # normalised-image part (the seed's interaction matrix, for the object's motion).
+        for g0, g1 in ((fx * d00 * iz, fx * d01 * iz), (fy * d01 * iz, fy * d11 * iz)):
+            g2 = -(g0 * x + g1 * y)
+            # d P / d δ = [I, −[R X]×]
+            rows.append([g0, g1, g2, g2 * b - g1 * c, g0 * c - g2 * a, g1 * a - g0 * b])
+    return px, rows
+
+
+def so3_left_jacobian_inv(phi: ArrayLike) -> F64:
+    """J_l⁻¹(φ) (3, 3): log(exp([ω]×) exp([φ]×)) ≈ φ + J_l⁻¹(φ) ω for small ω."""
+    return np.array(_jl_inv(*np.asarray(phi, dtype=np.float64).tolist()))
+
+
+def _jl_inv(x: float, y: float, z: float) -> list:
+    """:func:`so3_left_jacobian_inv` as nested lists: (1 − cθ²) I − ½[φ]× + c φφᵀ."""
+    t2 = x * x + y * y + z * z
+    theta = math.sqrt(t2)
+    if theta < 1e-5:  # the series: the closed form's 1/θ² − … cancels to nothing here
+        c = 1.0 / 12.0 + t2 / 720.0
+    else:
+        c = 1.0 / t2 - (1.0 + math.cos(theta)) / (2.0 * theta * math.sin(theta))
+    d = 1.0 - c * t2
+    return [
+        [d + c * x * x, 0.5 * z + c * x * y, -0.5 * y + c * x * z],
+        [-0.5 * z + c * x * y, d + c * y * y, 0.5 * x + c * y * z],
+        [0.5 * y + c * x * z, -0.5 * x + c * y * z, d + c * z * z],
+    ]
+
+
+def _log_so3(M: list) -> list:
+    """Rotation vector (rad) of a rotation given as nested lists."""
+    w = [M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]]
+    s = 0.5 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    theta = math.atan2(s, 0.5 * (M[0][0] + M[1][1] + M[2][2] - 1.0))
+    if theta > 3.1:  # the axis from the skew part loses its digits towards π
+        return rotvec_from_R(np.array(M)).tolist()
+    k = 0.5 + theta * theta / 12.0 if theta < 1e-5 else 0.5 * theta / s
+    return [k * w[0], k * w[1], k * w[2]]
+
+
+def _exp_so3(x: float, y: float, z: float) -> list:
+    """exp([ω]×) as nested lists (Rodrigues: I + a S + b S², S² = ωωᵀ − θ² I)."""
+    t2 = x * x + y * y + z * z
+    theta = math.sqrt(t2)
+    if theta < 1e-5:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / t2
+    d = 1.0 - b * t2
+    return [
+        [d + b * x * x, -a * z + b * x * y, a * y + b * x * z],
+        [a * z + b * x * y, d + b * y * y, -a * x + b * y * z],
+        [-a * y + b * x * z, a * x + b * y * z, d + b * z * z],
+    ]
+
+
+def _matmul(A: list, B: list) -> list:
+    """A B of 3×3 nested lists, unrolled (a generator per element costs more than the sum)."""
+    (a, b, c), (d, e, f), (g, h, i) = A
+    B0, B1, B2 = B
+    return [
+        [a * B0[j] + b * B1[j] + c * B2[j] for j in range(3)],
+        [d * B0[j] + e * B1[j] + f * B2[j] for j in range(3)],
+        [g * B0[j] + h * B1[j] + i * B2[j] for j in range(3)],
+    ]
+
+
+def _matmul_t(A: list, B: list) -> list:
+    """A Bᵀ of 3×3 nested lists."""
+    return [[r[0] * q[0] + r[1] * q[1] + r[2] * q[2] for q in B] for r in A]
+
+
+def prior_jacobian(T: ArrayLike, prior_T: ArrayLike) -> tuple[F64, F64]:
+    """The prior's residual ``difference(T, prior_T)`` (6,) and its Jacobian (6, 6) in δ
+    (unweighted: m and rad): [[I, 0], [0, J_l⁻¹(φ)]] for φ its rotation part."""
+    T = np.asarray(T, dtype=np.float64)
+    prior_T = np.asarray(prior_T, dtype=np.float64)
+    phi = _log_so3(_matmul_t(T[:3, :3].tolist(), prior_T[:3, :3].tolist()))
+    r = np.r_[T[:3, 3] - prior_T[:3, 3], phi]
+    J = np.zeros((6, 6))
+    J[:3, :3] = np.eye(3)
+    J[3:, 3:] = _jl_inv(*phi)
+    return r, J
+
+
+# ---- the estimate
+
+
+def refine(
+    X: F64,
+    m_px: F64,
+    vertex_cov_px: F64,
+    camera: CameraModel,
+    T0: F64,
+    prior_T: F64 | None = None,
+    prior: PriorModel | None = None,
+    max_iter: int = 10,
+) -> MapResult:
+    """The MAP pose T_cam_tool of the tool points X (3, 3) (m) seen at m_px (3, 2), pixels
+    of the distorted image (OpenCV's convention, as ``tracker.detect`` gives them), with
+    covariances vertex_cov_px (3, 2, 2) (px², ``Detection.vertex_cov``), starting from T0
+    (4, 4), a P3P candidate. With prior_T (4, 4, the robot's T_cam_tool) and prior its
+    uncertainty, the posterior; with neither, vision alone. ValueError on non-finite or
+    misshapen input, a vertex covariance not symmetric positive definite, T0 putting a point
+    behind the camera, or only one of prior_T / prior.
+    """
+    X, m_px, W, T0, prior_T = _checked(X, m_px, vertex_cov_px, T0, prior_T, prior)
+    Xl, ml, Wl = X.tolist(), m_px.tolist(), W.tolist()
+    if prior is not None:
+        wp, wr = 1.0 / prior.sigma_m, 1.0 / prior.sigma_rad
+        Rp, pp = prior_T[:3, :3].tolist(), prior_T[:3, 3].tolist()
+
+    def linearise(R: list, p: list) -> tuple[list, list] | None:
+        """Whitened residuals and Jacobian rows at (R, p); None behind the camera."""
+        terms = _image_terms(camera, Xl, R, p)
+        if terms is None:
+            return None
+        px, rows = terms
+        r, J = [], []
+        for i in range(3):  # Wᵢ = [[w00, 0], [w10, w11]] (the inverse Cholesky factor)
+            (w00, _), (w10, w11) = Wl[i]
+            eu, ev = px[i][0] - ml[i][0], px[i][1] - ml[i][1]
+            ju, jv = rows[2 * i], rows[2 * i + 1]
+            r += [w00 * eu, w10 * eu + w11 * ev]
+            J += [[w00 * a for a in ju], [w10 * a + w11 * b for a, b in zip(ju, jv, strict=True)]]
+        if prior is None:
+            return r, J
+        phi = _log_so3(_matmul_t(R, Rp))
+        r += [wp * (p[k] - pp[k]) for k in range(3)] + [wr * f for f in phi]
+        J += [[wp if j == k else 0.0 for j in range(6)] for k in range(3)]
+        J += [[0.0, 0.0, 0.0] + [wr * a for a in row] for row in _jl_inv(*phi)]
+        return r, J
+
+    R, p = T0[:3, :3].tolist(), T0[:3, 3].tolist()
+    lin = linearise(R, p)
+    if lin is None:
+        raise ValueError("refine: T0 puts a tool point at or behind the camera (z ≤ 0)")
+    r, J = np.array(lin[0]), np.array(lin[1])
+    cost = 0.5 * float(r @ r)
+    lam, iterations, converged = _LAMBDA0, 0, False
+    while iterations < max_iter and not converged:
+        iterations += 1
+        H = J.T @ J
+        try:
+            d = np.linalg.solve(H + lam * np.diag(np.diag(H)), -(J.T @ r)).tolist()
+        except np.linalg.LinAlgError:
+            lam *= 10.0
+            continue
+        step_p = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        step_r = math.sqrt(d[3] * d[3] + d[4] * d[4] + d[5] * d[5])
+        converged = step_p <= STEP_TOL * math.sqrt(sum(c * c for c in p)) and step_r <= STEP_TOL
+        if converged:  # a step this small changes nothing a pixel can see: stay put
+            break
+        R_new = _matmul(_exp_so3(d[3], d[4], d[5]), R)
+        p_new = [p[k] + d[k] for k in range(3)]
+        lin = linearise(R_new, p_new)
+        r_new = None if lin is None else np.array(lin[0])
+        cost_new = math.inf if r_new is None else 0.5 * float(r_new @ r_new)
+        if cost_new <= cost:
+            R, p, r, J, cost = R_new, p_new, r_new, np.array(lin[1]), cost_new
+            lam = max(lam / 10.0, _LAMBDA_MIN)
+        else:  # a step that raised the cost: damp harder (a tiny one is rounding: done)
+            lam *= 10.0
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return MapResult(
+        T_cam_tool=T,
+        cov=_covariance(J),
+        cost=cost,
+        chi2_image=float(r[:6] @ r[:6]),
+        chi2_prior=None if prior is None else float(r[6:] @ r[6:]),
+        iterations=iterations,
+        converged=converged,
+    )
+
+
+def _covariance(J: F64) -> F64:
+    """(JᵀJ)⁻¹ (6, 6) of the whitened Jacobian, symmetrised; inf if singular."""
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), np.inf)
+    if not np.all(np.isfinite(cov)):
+        return np.full((6, 6), np.inf)
+    return 0.5 * (cov + cov.T)
+
+
+def _checked(
+    X: ArrayLike,
+    m_px: ArrayLike,
+    vertex_cov_px: ArrayLike,
+    T0: ArrayLike,
+    prior_T: ArrayLike | None,
+    prior: PriorModel | None,
+) -> tuple[F64, F64, F64, F64, F64 | None]:
+    """The inputs as float arrays, and the vertex whitening W (3, 2, 2) with
+    Wᵢ Σᵢ Wᵢᵀ = I (the inverse of Σᵢ's Cholesky factor); ValueError naming what is wrong."""
+    if (prior_T is None) != (prior is None):
+        raise ValueError("refine: prior_T and prior go together (both or neither)")
+    arrays = {"X": (X, (3, 3)), "m_px": (m_px, (3, 2)), "vertex_cov_px": (vertex_cov_px, (3, 2, 2))}
+    arrays["T0"] = (T0, (4, 4))
+    if prior_T is not None:
+        arrays["prior_T"] = (prior_T, (4, 4))
+    out = {}
+    for name, (value, shape) in arrays.items():
+        a = np.asarray(value, dtype=np.float64)
+        if a.shape != shape:
+            raise ValueError(f"refine: {name} has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"refine: {name} is not finite: {a.tolist()}")
+        out[name] = a
+    C = out["vertex_cov_px"]
+    if not np.allclose(C, np.swapaxes(C, 1, 2), rtol=1e-9, atol=0.0):
+        raise ValueError(f"refine: vertex_cov_px is not symmetric: {C.tolist()}")
+    try:
+        L = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            f"refine: vertex_cov_px is not positive definite: {out['vertex_cov_px'].tolist()}"
+        ) from None
+    W = np.linalg.inv(L)
+    return out["X"], out["m_px"], W, out["T0"], out.get("prior_T")
