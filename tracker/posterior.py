@@ -17,6 +17,12 @@ rotation separate is what ROS means by "position then rotation about fixed axes"
 covariance below can be published as it is. :func:`perturb` applies a δ,
 :func:`difference` is its inverse.
 
+The prior's residual is ``difference(T, T_prior)`` = (p − p_prior, log(R R_priorᵀ)), the
+issue's log(inv(T_prior)·T) written in this convention: its rotation part is the body-
+frame one turned by R_prior, and its translation is not coupled to the rotation as the
+SE(3) logarithm's would be. With the same σ on every axis (:class:`PriorModel`) the
+turn does not change its weight, so the prior needs no frame of its own.
+
 Without a prior, three points and six unknowns are exactly determined: the MAP is the P3P
 pose itself (cost ≈ 0) and its covariance J⁻¹ Σ J⁻ᵀ grows without bound near the danger
 cylinder (``tracker.singularity``), which is what it should say there.
