@@ -419,7 +419,6 @@ def main(args) -> int:
     cfg = cfgmod.load(args.config)
     if cfg.servo is None:
         raise InputError(f"{cfg.path}: servo: missing section ([servo] and its limits)")
-    spec = target_spec(cfg, args)
     spec = target_spec(cfg, args)  # bad input stops here: nothing started yet
     logs.configure(cfg.log_level)
     freq = command_rate(cfg)
