@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import random
 import socket
 import subprocess
 import sys
@@ -99,6 +100,22 @@ class URSim:
 
     def events(self) -> list[dict]:
         return [json.loads(line) for line in self.log_path.read_text().splitlines()]
+
+
+def free_sim_host() -> str:
+    """A 127.0.0.x (100–249) with the UR controller's ports free: each simulator needs an
+    address of its own (the library's ports are fixed), one no other test run is using
+    (:func:`start_ursim` counts up from .20)."""
+    for x in random.sample(range(100, 250), 150):
+        host = f"127.0.0.{x}"
+        try:
+            for port in (30001, 30004, 29999, 30003):
+                with socket.socket() as s:
+                    s.bind((host, port))
+        except OSError:
+            continue
+        return host
+    raise RuntimeError("no free 127.0.0.x")
 
 
 def start_ursim(version: str, tmp_path, request, args: tuple[str, ...] = ()) -> URSim:

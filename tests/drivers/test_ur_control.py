@@ -8,14 +8,12 @@ from __future__ import annotations
 import functools
 import json
 import os
-import random
 import signal
-import socket
 import time
 
 import numpy as np
 import pytest
-from helpers import CB3, ESERIES, URSim, wait_until
+from helpers import CB3, ESERIES, URSim, free_sim_host, wait_until
 from servo_fakes import ConstantSpeed, Reckless, Scripted
 
 from drivers.protocols import RobotError
@@ -24,23 +22,8 @@ from tracker.servo.command import Command, CommandKind, Measurement
 from tracker.transforms import T_from_rotvec
 
 
-def _free_host() -> str:
-    # The library's ports are fixed, so each simulator needs an address of its own; other
-    # test runs may use the low ones (tests/helpers counts up from .20).
-    for x in random.sample(range(100, 250), 150):
-        host = f"127.0.0.{x}"
-        try:
-            for port in (30004, 29999, 30003):
-                with socket.socket() as s:
-                    s.bind((host, port))
-        except OSError:
-            continue
-        return host
-    raise RuntimeError("no free 127.0.0.x")
-
-
 def _sim(version: str, tmp_path, request) -> URSim:
-    host = _free_host()
+    host = free_sim_host()
     sim = URSim(host, version, tmp_path / f"sim-{host}.log")
     request.addfinalizer(sim.stop)
     return sim
@@ -281,7 +264,7 @@ def _lift(T: np.ndarray, f: float) -> np.ndarray:
 
 @pytest.mark.timeout(20, method="thread")
 def test_start_without_a_controller_is_one_clear_error():
-    host = _free_host()
+    host = free_sim_host()
     s = URServo(host, functools.partial(ConstantSpeed, SLOW_X), connect_timeout_s=5.0)
     with pytest.raises(RobotError, match=f"^{host}: no RTDE controller: ") as e:
         s.start()

@@ -8,10 +8,8 @@ the simulator's dashboard (``sim true_pose``, ``sim state``, ``sim protective_st
 from __future__ import annotations
 
 import json
-import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -21,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from helpers import ESERIES, REPO, URSim, free_port, run_cli, wait_until
+from helpers import ESERIES, REPO, URSim, free_port, free_sim_host, run_cli, wait_until
 
 from drivers.zenoh_io import session_config
 from drivers.zenoh_servo import publish_target
@@ -34,25 +32,10 @@ SERVO_KEY, TARGET_KEY = f"tracker/{CELL}/servo", f"tracker/{CELL}/target"
 HOME = [0.3, -0.2, 0.4, 0.0, 3.14, 0.0]
 
 
-def _free_host() -> str:
-    # The library's ports are fixed: each simulator needs an address of its own, one
-    # other test runs are not using (tests/helpers counts up from .20).
-    for x in random.sample(range(100, 250), 150):
-        host = f"127.0.0.{x}"
-        try:
-            for port in (30001, 30004, 29999, 30003):
-                with socket.socket() as s:
-                    s.bind((host, port))
-        except OSError:
-            continue
-        return host
-    raise RuntimeError("no free 127.0.0.x")
-
-
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     """One simulator for the module; each test teleports the arm home first."""
-    host = _free_host()
+    host = free_sim_host()
     s = URSim(host, ESERIES, tmp_path_factory.mktemp("ursim") / f"sim-{host}.log")
     yield s
     s.stop()
@@ -319,7 +302,7 @@ def test_bad_input_is_one_line_and_exit_2_with_nothing_started(sim, tmp_path):
     good = _config(tmp_path, sim.host, port)
     no_servo = tmp_path / "no-servo.toml"
     no_servo.write_text(good.read_text().split("[servo]")[0] + '[zenoh]\nmode = "peer"\n')
-    nobody = _free_host()
+    nobody = free_sim_host()
     cases = [
         (["servo", "--target", *TARGET], "--config: missing"),
         (["servo", "--config", no_servo, "--target", *TARGET], "servo: missing section"),
