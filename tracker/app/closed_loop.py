@@ -31,7 +31,7 @@ import numpy as np
 from tracker._types import F64
 from tracker.app.config import Config
 from tracker.app.service import Daemon
-from tracker.app.servo import Servo, command_rate, streaming
+from tracker.app.servo import Servo, command_rate, loop_part, streaming
 from tracker.errors import InputError
 from tracker.servo.targets import pose_mean
 from tracker.sim.ur_model import T_from_pose, pose_from_T
@@ -250,9 +250,7 @@ def settling_s(trace: list[dict], mm: float, deg: float) -> float | None:
 
 def table(result: dict) -> str:
     """The run as a table (what `tracker demo --closed-loop` prints)."""
-    r = result["report"].get("controller") or {}
-    if result["report"].get("latched"):
-        r = {**r, "state": "stopped", "fault": result["report"]["latched"]}
+    r = loop_part(result["report"])
     rows = [
         ("start, from the target", result["start_vs_target"]),
         ("target (vision, taught) vs the taught place (truth)", result["target_vs_taught_place"]),

@@ -152,9 +152,7 @@ class Servo:
         if not r:
             return
         self.last_report = r
-        self.loop_report = loop = dict(r.get("controller") or {})
-        if r.get("latched") or not r.get("alive", True):
-            loop["state"] = "stopped"  # the driver's own stop rules
+        self.loop_report = loop = loop_part(r)
         sample = self.trace.add(loop, time.monotonic_ns())
         if self.on_sample is not None:
             self.on_sample(sample)
@@ -352,22 +350,30 @@ class Targets:
 # ---------------------------------------------------------------------------- command
 
 
+def loop_part(r: dict) -> dict:
+    """The loop's report inside the streaming process's report ``r``, with the state as
+    the driver has it: the driver's own stop (the arm, the link, a request), a process
+    that is gone or has gone silent, make it ``stopped`` whatever the loop last said."""
+    loop = dict(r.get("controller") or {})
+    loop.setdefault("state", "stopped")
+    fault = None
+    if r.get("latched"):
+        fault = r["latched"]
+    if not r.get("alive", True):
+        fault = "the streaming process is not running"
+    elif (r.get("report_age_s") or 0.0) > STALE_REPORT_S:
+        # Whatever its last word was: the RTDE watchdog has stopped the arm by then.
+        fault = f"no report from the streaming process for {r['report_age_s']:.1f} s"
+    if fault is not None:
+        loop.update(state="stopped", fault=fault)
+    return loop
+
+
 def status_report(cfg: Config, run_id: str, targets: Targets | None, r: dict, now_ns: int) -> dict:
     """The ``tracker.servo.messages`` report from the streaming process's report ``r``."""
-    ctl = r.get("controller") or {}
+    ctl = loop_part(r)
     target = None if targets is None else targets.current
-    state, fault, reason = ctl.get("state", "stopped"), ctl.get("fault"), ctl.get("reason")
-    if r.get("latched"):  # the driver's own stop (the arm, the link, a request) rules
-        state, fault = "stopped", r["latched"]
-    if not r.get("alive", True):
-        state, fault = "stopped", "the streaming process is not running"
-    elif (r.get("report_age_s") or 0.0) > STALE_REPORT_S:
-        # A child that stopped reporting is not armed, whatever its last word was (the
-        # RTDE watchdog has stopped the arm by then).
-        state, fault = (
-            "stopped",
-            f"no report from the streaming process for {r['report_age_s']:.1f} s",
-        )
+    state, fault, reason = ctl["state"], ctl.get("fault"), ctl.get("reason")
     if state == "armed" and targets is not None and targets.problem:
         # No target placed: the loop comes to rest, which the message calls holding (an
         # armed status with a reason is refused: it would never be sent).
