@@ -21,7 +21,6 @@ the mark where the TCP truly is; the daemon measures it. The run:
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from dataclasses import dataclass, fields, is_dataclass
@@ -30,6 +29,7 @@ import numpy as np
 
 from tracker._types import F64
 from tracker.app.config import Config
+from tracker.app.demo import Dashboard
 from tracker.app.service import Daemon
 from tracker.app.servo import Servo, command_rate, loop_part, streaming
 from tracker.errors import InputError
@@ -39,30 +39,6 @@ from tracker.transforms import R_from_rotvec, inv, pose_error
 
 #: The convergence the issue asks for: within this of the vision-measured target.
 BOUND_MM, BOUND_DEG = 0.5, 0.2
-
-
-class Dashboard:
-    """The simulator's dashboard (port 29999): one command, one reply line."""
-
-    def __init__(self, host: str, timeout_s: float = 5.0) -> None:
-        self.sock = socket.create_connection((host, 29999), timeout=timeout_s)
-        self.rfile = self.sock.makefile("r")
-        self.rfile.readline()  # the welcome line
-        self._lock = threading.Lock()
-
-    def ask(self, cmd: str) -> str:
-        with self._lock:
-            self.sock.sendall(cmd.encode() + b"\n")
-            return self.rfile.readline().strip()
-
-    def pose(self, what: str) -> F64:
-        """``sim true_pose`` / ``sim reported_pose`` as a 4×4 TCP pose."""
-        reply = self.ask(f"sim {what}")
-        return T_from_pose([float(x) for x in reply.strip("[]").split(",")])
-
-    def close(self) -> None:
-        self.rfile.close()
-        self.sock.close()
 
 
 @dataclass(frozen=True)

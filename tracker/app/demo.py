@@ -21,28 +21,66 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from tracker._types import F64
 from tracker.app import config as cfgmod
 from tracker.app import logs
 from tracker.app.service import Daemon, run_until_signal
 from tracker.errors import InputError
+from tracker.sim.ur_model import T_from_pose
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "sim-cell.toml"
 #: The kinematic error the simulated robot reports with: translation m, rotation rad.
 ERROR_M, ERROR_RAD = 0.005, math.radians(1.0)
 
 
-def _dashboard(host: str, timeout_s: float, proc: subprocess.Popen):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            sock = socket.create_connection((host, 29999), timeout=2.0)
-            rfile = sock.makefile("r")
-            rfile.readline()
-            return sock, rfile
-        except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise InputError(f"demo: the simulator did not start on {host}") from None
-            time.sleep(0.05)
+class Dashboard:
+    """The simulator's dashboard (port 29999): one command, one reply line."""
+
+    def __init__(self, host: str, timeout_s: float = 5.0) -> None:
+        self.sock = socket.create_connection((host, 29999), timeout=timeout_s)
+        self.rfile = self.sock.makefile("r")
+        self.rfile.readline()  # the welcome line
+        self._lock = threading.Lock()
+
+    @classmethod
+    def when_up(cls, host: str, timeout_s: float, proc: subprocess.Popen) -> Dashboard:
+        """The dashboard of the simulator ``proc`` is starting on ``host``, once it
+        answers; InputError if it does not within ``timeout_s`` or ``proc`` ends."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return cls(host, 2.0)
+            except OSError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise InputError(f"demo: the simulator did not start on {host}") from None
+                time.sleep(0.05)
+
+    def ask(self, cmd: str) -> str:
+        with self._lock:
+            self.sock.sendall(cmd.encode() + b"\n")
+            return self.rfile.readline().strip()
+
+    def pose(self, what: str) -> F64:
+        """``sim true_pose`` / ``sim reported_pose`` as a 4×4 TCP pose."""
+        T = self._pose(self.ask(f"sim {what}"))
+        if T is None:
+            raise RuntimeError(f"the simulator: sim {what}: not a pose")
+        return T
+
+    def pose_at(self, t_ns: int) -> F64 | None:
+        """The true TCP pose (4×4) at host time ``t_ns``, or None outside the simulator's
+        last 2 s of cycles (or ahead of them)."""
+        return self._pose(self.ask(f"sim true_pose_at {t_ns}"))
+
+    @staticmethod
+    def _pose(reply: str) -> F64 | None:
+        if not reply.startswith("["):
+            return None
+        return T_from_pose([float(x) for x in reply.strip("[]").split(",")])
+
+    def close(self) -> None:
+        self.rfile.close()
+        self.sock.close()
 
 
 def wander(host: str, stop: threading.Event, speed: float = 0.05, turn_s: float = 0.4) -> None:
@@ -69,11 +107,10 @@ def start_simulator(host: str) -> subprocess.Popen:
     demo's kinematic error (:data:`ERROR_M`, :data:`ERROR_RAD`) once it answers."""
     sim = subprocess.Popen([sys.executable, "-m", "tracker.app.cli", "sim-robot", "--host", host])
     try:
-        sock, rfile = _dashboard(host, 10.0, sim)
-        with sock, rfile:
-            d, e = ERROR_M / math.sqrt(3), ERROR_RAD / math.sqrt(3)
-            sock.sendall(f"sim offset {d} {d} {d} {e} {e} {e}\n".encode())
-            rfile.readline()
+        dash = Dashboard.when_up(host, 10.0, sim)
+        d, e = ERROR_M / math.sqrt(3), ERROR_RAD / math.sqrt(3)
+        dash.ask(f"sim offset {d} {d} {d} {e} {e} {e}")
+        dash.close()
     except BaseException:
         stop_simulator(sim)
         raise

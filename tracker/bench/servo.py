@@ -18,7 +18,7 @@ import socket
 import numpy as np
 
 from tracker.app import closed_loop
-from tracker.app.demo import demo_config, start_simulator, stop_simulator
+from tracker.app.demo import Dashboard, demo_config, start_simulator, stop_simulator
 
 
 def _free_port() -> int:
@@ -56,7 +56,7 @@ def stream_only(host: str = "127.0.0.1", fps: float = 30.0, timeout_s: float = 2
     sim = start_simulator(host)
     stop = threading.Event()
     try:
-        dash = closed_loop.Dashboard(host)
+        dash = Dashboard(host)
         T0 = dash.pose("true_pose") @ T_tcp_tool
         target = closed_loop.start_pose(T0, 0.05, 10.0)
         urservo = streaming(cfg, 500.0)
@@ -66,9 +66,8 @@ def stream_only(host: str = "127.0.0.1", fps: float = 30.0, timeout_s: float = 2
             k = 0
             while not stop.wait(1.0 / fps):
                 t = time.monotonic_ns() - 5_000_000  # the simulator must have stepped past it
-                reply = dash.ask(f"sim true_pose_at {t}")
-                if reply.startswith("["):
-                    T = closed_loop.T_from_pose([float(x) for x in reply.strip("[]").split(",")])
+                T = dash.pose_at(t)
+                if T is not None:
                     urservo.measure(Measurement(t, "ok", T @ T_tcp_tool, seq=k))
                     k += 1
 
