@@ -60,11 +60,6 @@ def loop_config(cfg: Config, frequency_hz: float) -> LoopConfig:
     )
 
 
-def make_loop(loop_cfg: LoopConfig) -> ServoLoop:
-    """The streaming process's controller (a top-level function: it is pickled)."""
-    return ServoLoop(loop_cfg)
-
-
 def measurement(frame, result) -> Measurement:
     """A daemon frame's pose as the servo takes it (capture time, status, T_base_tool)."""
     return Measurement(
@@ -209,11 +204,6 @@ def command_rate(cfg: Config) -> float:
         ) from None
 
 
-def factory(loop_cfg: LoopConfig):
-    """The picklable factory the streaming process builds its controller with."""
-    return functools.partial(make_loop, loop_cfg)
-
-
 def streaming(cfg: Config, frequency_hz: float):
     """The streaming process for ``cfg`` (a :class:`drivers.ur_control.URServo`, not
     started) running the servo loop at ``frequency_hz``."""
@@ -223,25 +213,28 @@ def streaming(cfg: Config, frequency_hz: float):
     s = cfg.servo
     # No early step in servo mode: each servoL target is one period ahead, so a second
     # step within a period would move it faster than the gate (one period a target) sees.
-    return URServo(cfg.robot.host, factory(loop_config(cfg, frequency_hz)),
+    # ServoLoop and its config pickle: the child builds the loop itself.
+    return URServo(cfg.robot.host, functools.partial(ServoLoop, loop_config(cfg, frequency_hz)),
                    frequency_hz=frequency_hz, watchdog_hz=s.watchdog_hz, nice=s.nice,
                    deceleration=s.limits.stop_deceleration,
                    early_step=s.mode != ServoMode.SERVO,
                    connect_timeout_s=cfg.robot.connect_timeout_s)  # fmt: skip
 
 
-def check_target_in_box(cfg: Config, T_base_tool: F64, where: str) -> None:
-    """Refuse (InputError) a target whose TCP would be outside the workspace box."""
+def box_problem(cfg: Config, T_base_tool: F64) -> str | None:
+    """Why a target cannot be handed to the loop — its TCP outside the workspace box —
+    or None."""
     assert cfg.servo is not None and cfg.T_tcp_tool is not None
     T_tcp = np.asarray(T_base_tool) @ np.linalg.inv(np.asarray(cfg.T_tcp_tool))
     lim = cfg.servo.limits
     p = T_tcp[:3, 3]
     lo, hi = np.array(lim.box_min), np.array(lim.box_max)
-    if not (np.all(p >= lo) and np.all(p <= hi)):
-        raise InputError(
-            f"{where}: the target puts the TCP at ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m, "
-            f"outside servo.limits' box {lo.tolist()}–{hi.tolist()}"
-        )
+    if np.all(p >= lo) and np.all(p <= hi):
+        return None
+    return (
+        f"the target puts the TCP at ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m, "
+        f"outside servo.limits' box {lo.tolist()}–{hi.tolist()}"
+    )
 
 
 # ---------------------------------------------------------------------------- targets
@@ -324,11 +317,8 @@ class Targets:
         marks = {name: m.latest() for name, m in self._marks.items()}
         T, why = resolve(target, self.spec.T_base_rect, {k: v for k, v in marks.items() if v},
                          now_ns, self.spec.max_age_s)  # fmt: skip
-        if T is not None:
-            try:
-                check_target_in_box(self.cfg, T, "servo target")
-            except InputError as e:
-                T, why = None, str(e).removeprefix("servo target: ")
+        if T is not None and (outside := box_problem(self.cfg, T)) is not None:
+            T, why = None, outside
         self._place(T, why)
 
     def _place(self, T: F64 | None, why: str | None) -> None:
