@@ -86,6 +86,12 @@ class PoseResult:
     #: Time spent per stage (ns): detect, p3p, select.
     stage_ns: dict = field(default_factory=dict)
     all_candidates: list[F64] = field(default_factory=list)
+    #: (6, 6) covariance of ``T_cam_tool`` in :mod:`tracker.posterior`'s convention:
+    #: position along the camera's x, y, z (m²), then rotation about the camera's fixed
+    #: x, y, z axes (rad²) — ROS PoseWithCovariance order. The error of an estimate
+    #: against a truth in the same convention is ``posterior.difference(T_cam_tool,
+    #: T_true)``. None when no pose was chosen.
+    covariance: F64 | None = None
 
     @property
     def candidates(self) -> list[F64]:
