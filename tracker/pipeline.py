@@ -33,36 +33,75 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from tracker import p3p, singularity
+from tracker import p3p, posterior, singularity
 from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.checks import rigid_problem
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.schema import Status
-from tracker.transforms import angle_between, inv
+from tracker.transforms import inv
+
+#: χ²(6) at 1 − 1e-6: a reference this far from the best branch disagrees with the image.
+CHI2_6_1E6 = 38.26
 
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Gates of the choice. A candidate is "near" a reference pose when
-    rot/rot_gate + trans/trans_gate ≤ 1; it is taken only if the next candidate is at
-    least ``decisive`` times farther."""
+    """How a pose is chosen among the P3P branches and how sure it must be.
 
-    prior_rot_gate: float = math.radians(12.0)
-    prior_trans_gate: float = 0.03
-    continuity_rot_gate: float = math.radians(8.0)
-    continuity_trans_gate: float = 0.02
+    The robot's prior has σ ``prior_sigma_m`` (m, each position axis) and
+    ``prior_sigma_rad`` (rad, each rotation axis) in the camera frame; the defaults are an
+    uncalibrated arm's absolute accuracy (a few mm: its 0.03 mm repeatability is not what
+    the prior compares), the extrinsics' (≈0.5 mm / 0.1° from ``tracker calibrate
+    extrinsics``) and the time alignment of report and frame at speed. A branch is taken
+    when its evidence beats every other branch's by ``min_branch_ratio`` and the reference
+    is within χ² ``max_chi2`` of it. Without a prior the reference is a constant-velocity
+    prediction from the last two poses, with the tool's acceleration of σ
+    ``motion_sigma_accel`` (m/s²) and ``motion_sigma_angular_accel`` (rad/s²), or, from
+    a single last pose, speeds of σ ``motion_sigma_speed`` (m/s) and
+    ``motion_sigma_angular_speed`` (rad/s). ``fuse_prior``: the prior is also a
+    measurement of the pose (the MAP), not only the judge of the branch.
+    """
+
+    prior_sigma_m: float = 0.002
+    prior_sigma_rad: float = math.radians(0.6)
+    fuse_prior: bool = True
+    min_branch_ratio: float = 1000.0
+    max_chi2: float = CHI2_6_1E6
     continuity_max_age_s: float = 0.25
-    decisive: float = 3.0
+    motion_sigma_accel: float = 5.0
+    motion_sigma_angular_accel: float = 20.0
+    motion_sigma_speed: float = 0.5
+    motion_sigma_angular_speed: float = 2.0
     #: Drop solutions that show the mark's back (an opaque plate is never seen so); the
     #: front is DetectorConfig.front.
     front_only: bool = True
-    #: Degraded below these.
+    #: ``degraded`` ("uncertain") when the pose's covariance has a σ above these.
+    max_sigma_position_m: float = 0.005
+    max_sigma_rotation_rad: float = math.radians(1.0)
+    #: Without a prior, degraded below these.
     #: (0.15 for the estimated s, so that a true s within ±0.1 is not called ok: the
     #: estimate itself is least certain there.)
     min_cylinder_distance: float = 0.15
     min_score: float = 0.3
     min_gap_rotation: float = math.radians(3.0)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "prior_sigma_m", "prior_sigma_rad", "min_branch_ratio", "max_chi2",
+            "continuity_max_age_s", "motion_sigma_accel", "motion_sigma_angular_accel",
+            "motion_sigma_speed", "motion_sigma_angular_speed", "max_sigma_position_m",
+            "max_sigma_rotation_rad",
+        ):  # fmt: skip
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SelectionConfig.{name}: {v!r}, expected a finite number > 0")
+        if self.min_branch_ratio < 1.0:
+            raise ValueError(f"SelectionConfig.min_branch_ratio: {self.min_branch_ratio} < 1")
+
+    @property
+    def prior(self) -> posterior.PriorModel:
+        return posterior.PriorModel(self.prior_sigma_m, self.prior_sigma_rad)
 
 
 @dataclass
@@ -139,8 +178,13 @@ class Pipeline:
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
         self.T_tcp_tool = None if T_tcp_tool is None else np.asarray(T_tcp_tool, dtype=np.float64)
-        self._last_T_cam_tool: F64 | None = None
-        self._last_t_ns: int | None = None
+        # Undistorted pixels (the detector's vertex covariances are in them) through a
+        # pinhole of the same K: the lens is already taken out of the vertices.
+        self._pinhole = CameraModel(
+            K=camera.K, D=np.zeros(5), width=camera.width, height=camera.height, name=camera.name
+        )
+        #: The last two accepted poses, oldest first: (t_ns, T_cam_tool, covariance).
+        self._history: list[tuple[int, F64, F64]] = []
         #: Priors refused (not finite, not rigid): each such frame is ``ambiguous``,
         #: reason ``bad_prior``, whatever continuity would say.
         self.bad_priors = 0
@@ -149,7 +193,7 @@ class Pipeline:
 
     def reset(self) -> None:
         self.detector.reset()
-        self._last_T_cam_tool = self._last_t_ns = None
+        self._history = []
 
     # ------------------------------------------------------------------ public
 
@@ -197,27 +241,35 @@ class Pipeline:
         prior = None
         if T_base_tcp is not None and prior_problem is None:
             prior = self._mapped_prior(T_base_tcp)
-        T_cam_ref = prior if prior is not None else self._last_T_cam_tool
         if prior_problem is not None:
             # The prior's source is broken: continuity would hide that it is.
-            chosen, how = None, "bad_prior"
+            choice = _Choice(None, "bad_prior")
         else:
-            chosen, how = self._select(cands, prior, t_ns)
+            choice = self._choose(cands, det, prior, t_ns)
+        chosen = choice.candidate
         if chosen is None:
             res.status = Status.AMBIGUOUS
             res.quality = {
                 "n_candidates": len(cands),
                 "detector_score": det.score,
-                "reason": how,
+                "reason": choice.how,
             }
+            if choice.ratio is not None:
+                res.quality["branch_ratio"] = choice.ratio
         else:
+            order = [(i + chosen.shift) % 3 for i in range(3)]
             if chosen.shift:
                 self.detector.relabel(chosen.shift)
-                res.vertices_px = det.vertices[[(i + chosen.shift) % 3 for i in range(3)]]
-            T_cam_tool = chosen.T_cam_tool
-            self._last_T_cam_tool, self._last_t_ns = T_cam_tool, int(t_ns)
-            res.T_cam_tool = T_cam_tool
-            res.selected_by = how
+                res.vertices_px = det.vertices[order]
+            fused = prior is not None and self.sel.fuse_prior
+            T_cam_tool, cov, fit = self._estimate(
+                chosen, choice.score, det, prior, fused, choice.fit
+            )
+            if choice.merged:
+                fit["branches_merged"] = True
+            self._remember(int(t_ns), T_cam_tool, cov)
+            res.T_cam_tool, res.covariance = T_cam_tool, cov
+            res.selected_by = choice.how
             if self.T_base_cam is not None:
                 res.T_base_tool = self.T_base_cam @ T_cam_tool
             others = [
@@ -227,18 +279,24 @@ class Pipeline:
             ]
             q = singularity.analyze(self.X, T_cam_tool[:3, :3], T_cam_tool[:3, 3], others)
             # Near the cylinder the estimate itself is least certain, and so is the
-            # distance computed from it: ask the reference pose (prior or last) too.
-            s_ref = singularity.cylinder_distance_of(self.X, T_cam_ref)
+            # distance computed from it: ask the reference pose (prior or prediction) too.
+            s_ref = singularity.cylinder_distance_of(self.X, choice.reference)
+            sigma_p, sigma_r = posterior.sigmas(cov)
             res.quality = {
                 **q.as_dict(),
                 "cylinder_distance_reference": s_ref,
-                # The pose reprojects the vertices exactly, so the edge points' distance to
-                # the reprojected triangle is their distance to the fitted lines.
+                # The P3P pose reprojects the vertices exactly, so the edge points'
+                # distance to the reprojected triangle is their distance to the lines.
                 "reprojection_rms_px": float(np.sqrt(np.mean(det.residuals**2))),
                 "detector_score": det.score,
-                "selected_by": how,
+                "selected_by": choice.how,
+                "sigma_position_m": _finite_or_none(sigma_p),
+                "sigma_rotation_rad": _finite_or_none(sigma_r),
+                "branch_ratio": choice.ratio,
+                "chi2_reference": choice.score.chi2,
+                **fit,
             }
-            why = self._degraded_by(q, s_ref, det)
+            why = self._degraded_by(q, s_ref, det, sigma_p, sigma_r, fused)
             if why is not None:
                 res.quality["reason"] = why
             res.quality["saturated"] = det.saturated
@@ -248,13 +306,26 @@ class Pipeline:
 
     # ------------------------------------------------------------------ internals
 
-    def _degraded_by(self, q: singularity.PoseQuality, s_ref: float, det: Detection) -> str | None:
-        """Why a chosen pose is only ``degraded`` (the first cause), or None if it is ok."""
+    def _degraded_by(
+        self,
+        q: singularity.PoseQuality,
+        s_ref: float,
+        det: Detection,
+        sigma_p: float,
+        sigma_r: float,
+        fused: bool,
+    ) -> str | None:
+        """Why a chosen pose is only ``degraded`` (the first cause), or None if it is ok.
+        A pose fused with the prior is judged by its covariance alone: near the cylinder,
+        or between two merging branches, the prior holds what vision cannot."""
         sel = self.sel
-        if min(abs(q.cylinder_distance), abs(s_ref)) < sel.min_cylinder_distance:
-            return "near_singular"  # near the danger cylinder (seed 002)
-        if q.gap_rotation < sel.min_gap_rotation:
-            return "close_solutions"  # another P3P solution nearly the same
+        if not fused:
+            if min(abs(q.cylinder_distance), abs(s_ref)) < sel.min_cylinder_distance:
+                return "near_singular"  # near the danger cylinder (seed 002)
+            if q.gap_rotation < sel.min_gap_rotation:
+                return "close_solutions"  # another P3P solution nearly the same
+        if sigma_p > sel.max_sigma_position_m or sigma_r > sel.max_sigma_rotation_rad:
+            return "uncertain"
         if det.score < sel.min_score:
             return "weak_detection"
         if det.saturated:
@@ -283,36 +354,163 @@ class Pipeline:
                 out.append(_Candidate(T, s))
         return out
 
-    def _select(
-        self, cands: list[_Candidate], prior: F64 | None, t_ns: int
-    ) -> tuple[_Candidate | None, str]:
-        """The chosen candidate and how ("prior", "continuity"), or None and why not."""
+    def _choose(
+        self, cands: list[_Candidate], det: Detection, prior: F64 | None, t_ns: int
+    ) -> _Choice:
+        """The branch the reference (the prior, else the motion model's prediction)
+        makes decisively the most likely, or none and why: "no_prior" (no reference),
+        "<kind>_far" (the reference disagrees with every branch: χ² beyond max_chi2),
+        "<kind>_undecided" (two branches about as likely)."""
         sel = self.sel
         if prior is not None:
-            c, why = self._nearest(cands, prior, sel.prior_rot_gate, sel.prior_trans_gate)
-            return c, "prior" if c is not None else f"prior_{why}"
-        last = self._last_T_cam_tool
-        if last is None or (t_ns - self._last_t_ns) / 1e9 > sel.continuity_max_age_s:
-            return None, "no_prior"
-        c, why = self._nearest(cands, last, sel.continuity_rot_gate, sel.continuity_trans_gate)
-        return c, "continuity" if c is not None else f"continuity_{why}"
-
-    def _nearest(
-        self, cands: list[_Candidate], T_cam_ref: F64, rot_gate: float, trans_gate: float
-    ) -> tuple[_Candidate | None, str]:
-        """The candidate nearest the reference pose ``T_cam_ref`` (4×4, tool → camera)
-        if it is within the gates (rad, m) and decisively nearer than the next; else None
-        and why: "far" (none within the gates) or "undecided" (two about as near)."""
-        d = []
-        R_ref, t_ref = T_cam_ref[:3, :3].tolist(), T_cam_ref[:3, 3].tolist()
+            kind, ref_T, ref_cov = "prior", prior, sel.prior.cov
+        else:
+            predicted = self._prediction(t_ns)
+            if predicted is None:
+                return _Choice(None, "no_prior")
+            kind, (ref_T, ref_cov) = "continuity", predicted
+        W = {}
+        infos = []
         for c in cands:
-            rot = angle_between(R_ref, c.T_cam_tool[:3, :3].tolist())
-            trans = math.dist(t_ref, c.T_cam_tool[:3, 3].tolist())
-            d.append(rot / rot_gate + trans / trans_gate)
-        order = np.argsort(d)
-        best = d[order[0]]
-        if best > 1.0:
-            return None, "far"
-        if len(d) > 1 and d[order[1]] < self.sel.decisive * best:
-            return None, "undecided"  # two about as near: not decidable from this reference
-        return cands[order[0]], ""
+            if c.shift not in W:
+                W[c.shift] = posterior.vertex_whitening(
+                    det.vertex_cov[[(i + c.shift) % 3 for i in range(3)]]
+                )
+            infos.append(
+                posterior.vision_information(self.X, W[c.shift], self._pinhole, c.T_cam_tool)
+            )
+        scores = posterior.score_branches([c.T_cam_tool for c in cands], infos, ref_T, ref_cov)
+        order = sorted(range(len(cands)), key=lambda k: -scores[k].log_evidence)
+        best = scores[order[0]]
+        ratio = None
+        if len(order) > 1:
+            log_ratio = best.log_evidence - scores[order[1]].log_evidence
+            ratio = math.exp(min(log_ratio, _MAX_LOG_RATIO))
+        if best.chi2 <= sel.max_chi2 and (ratio is None or ratio >= sel.min_branch_ratio):
+            return _Choice(cands[order[0]], kind, ratio, best, ref_T)
+        if kind == "prior" and sel.fuse_prior:
+            return self._choose_by_map(cands, det, prior, order, scores, ratio)
+        if not best.chi2 <= sel.max_chi2:
+            return _Choice(None, f"{kind}_far", ratio)
+        return _Choice(None, f"{kind}_undecided", ratio)
+
+    def _choose_by_map(
+        self,
+        cands: list[_Candidate],
+        det: Detection,
+        prior: F64,
+        order: list[int],
+        scores: list[posterior.BranchScore],
+        ratio: float | None,
+    ) -> _Choice:
+        """The linearised evidence did not decide: refine the two likeliest branches
+        with the prior and compare their MAPs. Two that end in the same pose (within a
+        tenth of its σ: the branches merge under the prior, as near fronto-parallel)
+        are one answer; else the evidence at the MAPs decides, or nothing does."""
+        sel = self.sel
+        fits = [self._map(cands[k], det, prior) for k in order[:2]]
+        if fits[0] is None:
+            return _Choice(None, "prior_far", ratio)
+        if len(fits) == 1 or fits[1] is None:
+            best, k_best, ratio, merged = fits[0], order[0], None, False
+        else:
+            evidence = [-f.cost + 0.5 * np.linalg.slogdet(f.cov)[1] for f in fits]
+            i = int(evidence[1] > evidence[0])
+            best, k_best = fits[i], order[i]
+            ratio = math.exp(min(abs(evidence[0] - evidence[1]), _MAX_LOG_RATIO))
+            d = posterior.difference(fits[1 - i].T_cam_tool, best.T_cam_tool)
+            merged = bool(d @ np.linalg.solve(best.cov, d) < _MERGED)
+        if not 2.0 * best.cost <= sel.max_chi2:
+            return _Choice(None, "prior_far", ratio)
+        if not merged and ratio is not None and ratio < sel.min_branch_ratio:
+            return _Choice(None, "prior_undecided", ratio)
+        return _Choice(cands[k_best], "prior", ratio, scores[k_best], prior, best, merged)
+
+    def _map(self, c: _Candidate, det: Detection, prior: F64) -> posterior.MapResult | None:
+        """The MAP pose from branch ``c`` with the prior; None if it would go behind the
+        camera."""
+        order = [(i + c.shift) % 3 for i in range(3)]
+        K = self.camera.K
+        m_px = det.normalized[order] @ K[:2, :2].T + K[:2, 2]
+        try:
+            return posterior.refine(
+                self.X, m_px, det.vertex_cov[order], self._pinhole, c.T_cam_tool, prior,
+                self.sel.prior,
+            )  # fmt: skip
+        except ValueError:
+            return None
+
+    def _prediction(self, t_ns: int) -> tuple[F64, F64] | None:
+        """The pose at ``t_ns`` (T_cam_tool 4×4, covariance 6×6) from the last accepted
+        poses moving at constant velocity (position of the tool origin and rotation about
+        the camera axes, each its own), or None when there is no recent pose."""
+        sel, h = self.sel, self._history
+        if not h:
+            return None
+        t1, T1, C1 = h[-1]
+        dt = (t_ns - t1) / 1e9
+        if not 0.0 <= dt <= sel.continuity_max_age_s or not np.all(np.isfinite(C1)):
+            return None
+        Q = np.zeros((6, 6))
+        if len(h) == 2 and 0.0 < (t1 - h[0][0]) / 1e9 <= sel.continuity_max_age_s:
+            t0, T0, C0 = h[0]
+            k = dt / ((t1 - t0) / 1e9)
+            T_pred = posterior.perturb(T1, k * posterior.difference(T1, T0))
+            # The velocity is the difference of two estimates: their errors grow with k.
+            cov = C1 + k * k * (C0 + C1) if np.all(np.isfinite(C0)) else None
+            a, alpha = (
+                0.5 * sel.motion_sigma_accel * dt * dt,
+                0.5 * sel.motion_sigma_angular_accel * dt * dt,
+            )
+        else:
+            T_pred, cov = T1, None
+        if cov is None:  # from one pose: it may be moving at any speed
+            cov = C1.copy()
+            a, alpha = sel.motion_sigma_speed * dt, sel.motion_sigma_angular_speed * dt
+        Q[:3, :3] = np.eye(3) * a * a
+        Q[3:, 3:] = np.eye(3) * alpha * alpha
+        return T_pred, cov + Q
+
+    def _estimate(
+        self,
+        chosen: _Candidate,
+        score: posterior.BranchScore,
+        det: Detection,
+        prior: F64 | None,
+        fused: bool,
+        fit: posterior.MapResult | None,
+    ) -> tuple[F64, F64, dict]:
+        """The pose of the chosen branch, its covariance (6, 6) and what the fit says:
+        the MAP with the prior when ``fused``, else the P3P pose with vision's covariance
+        (three points: the P3P pose is vision's own MAP)."""
+        if fused:
+            r = fit if fit is not None else self._map(chosen, det, prior)
+            if r is not None:
+                return r.T_cam_tool, r.cov, {"chi2_image": r.chi2_image, "chi2_prior": r.chi2_prior}
+            # else: a refinement that would go behind the camera: keep the branch
+        return chosen.T_cam_tool, posterior.covariance_from_information(score.vision_info), {}
+
+    def _remember(self, t_ns: int, T_cam_tool: F64, cov: F64) -> None:
+        self._history = [*self._history[-1:], (t_ns, T_cam_tool, cov)]
+
+
+#: Two MAPs this close (Mahalanobis², in the better one's covariance) are one pose.
+_MERGED = 0.01
+#: exp() of more than this would overflow; a ratio this large is already certainty.
+_MAX_LOG_RATIO = 700.0
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+@dataclass
+class _Choice:
+    candidate: _Candidate | None
+    how: str
+    ratio: float | None = None
+    score: posterior.BranchScore | None = None
+    reference: F64 | None = None
+    #: The MAP already computed for the choice, and whether two branches ended in it.
+    fit: posterior.MapResult | None = None
+    merged: bool = False

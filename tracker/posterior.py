@@ -40,10 +40,12 @@ from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.transforms import R_from_rotvec, rotvec_from_R
 
-#: Stop when a step moves the position by less than this fraction of its distance from
-#: the camera and the rotation by less than this many radians: 1e-10 of 0.5 m is 50 pm,
-#: far below anything three pixels can say, and a step that small is already at rounding.
+#: Stop when a step would move the estimate by less than this many of its own standard
+#: deviations, squared (the step's dᵀHd): 1e-5 σ, far below anything three pixels can say.
 STEP_TOL = 1e-10
+#: ... or once a step of at most 1e-3 σ has been taken: Gauss–Newton's next step would be
+#: about its square.
+_SMALL_STEP = 1e-8
 
 # Marquardt's damping: start almost Gauss–Newton (the start is a P3P solution, close), ×10
 # on a step that raised the cost, ÷10 on one that lowered it.
@@ -66,6 +68,11 @@ class PriorModel:
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"PriorModel.{name}: {v!r}, expected a finite number > 0")
 
+    @property
+    def cov(self) -> F64:
+        """(6, 6) the prior's covariance in the module's convention (m², rad²)."""
+        return np.diag([self.sigma_m**2] * 3 + [self.sigma_rad**2] * 3)
+
 
 @dataclass(frozen=True)
 class MapResult:
@@ -77,7 +84,8 @@ class MapResult:
     normal matrix is singular. cost: ½ χ² at the estimate (reprojection + prior);
     chi2_image: the reprojection part of 2·cost (whitened by the vertex covariances);
     chi2_prior: the prior part, None without a prior. iterations: LM iterations run;
-    converged: the last step computed was below :data:`STEP_TOL` (and was not taken).
+    converged: the last step was below :data:`STEP_TOL` (and was not taken), or a step
+    small enough that the next would be was taken.
     """
 
     T_cam_tool: F64
@@ -297,15 +305,17 @@ def refine(
         iterations += 1
         H = J.T @ J
         try:
-            d = np.linalg.solve(H + lam * np.diag(np.diag(H)), -(J.T @ r)).tolist()
+            d = np.linalg.solve(H + lam * np.diag(np.diag(H)), -(J.T @ r))
         except np.linalg.LinAlgError:
             lam *= 10.0
             continue
-        step_p = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        step_r = math.sqrt(d[3] * d[3] + d[4] * d[4] + d[5] * d[5])
-        converged = step_p <= STEP_TOL * math.sqrt(sum(c * c for c in p)) and step_r <= STEP_TOL
-        if converged:  # a step this small changes nothing a pixel can see: stay put
+        # The step's size in the estimate's own standard deviations, squared: what the
+        # measurements can tell apart, whatever the units.
+        decrement = float(d @ H @ d)
+        if decrement <= STEP_TOL:  # nothing left to move that the pixels could see
+            converged = True
             break
+        d = d.tolist()
         R_new = _matmul(_exp_so3(d[3], d[4], d[5]), R)
         p_new = [p[k] + d[k] for k in range(3)]
         lin = linearise(R_new, p_new)
@@ -314,30 +324,22 @@ def refine(
         if cost_new <= cost:
             R, p, r, J, cost = R_new, p_new, r_new, np.array(lin[1]), cost_new
             lam = max(lam / 10.0, _LAMBDA_MIN)
-        else:  # a step that raised the cost: damp harder (a tiny one is rounding: done)
+            # Gauss–Newton converges quadratically from here: the next step would be
+            # about this one squared, far below STEP_TOL.
+            converged = decrement <= _SMALL_STEP
+        else:  # a step that raised the cost: damp harder
             lam *= 10.0
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, p
     return MapResult(
         T_cam_tool=T,
-        cov=_covariance(J),
+        cov=covariance_from_information(J.T @ J),
         cost=cost,
         chi2_image=float(r[:6] @ r[:6]),
         chi2_prior=None if prior is None else float(r[6:] @ r[6:]),
         iterations=iterations,
         converged=converged,
     )
-
-
-def _covariance(J: F64) -> F64:
-    """(JᵀJ)⁻¹ (6, 6) of the whitened Jacobian, symmetrised; inf if singular."""
-    try:
-        cov = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        return np.full((6, 6), np.inf)
-    if not np.all(np.isfinite(cov)):
-        return np.full((6, 6), np.inf)
-    return 0.5 * (cov + cov.T)
 
 
 def _checked(
@@ -375,3 +377,116 @@ def _checked(
         ) from None
     W = np.linalg.inv(L)
     return out["X"], out["m_px"], W, out["T0"], out.get("prior_T")
+
+
+# ---- which P3P branch
+
+
+@dataclass(frozen=True)
+class BranchScore:
+    """How well one P3P branch explains the image given a reference pose (the robot's
+    prior, or a motion model's prediction), linearised at the branch.
+
+    log_evidence: log p(image | branch) up to a constant shared by every branch of the
+    frame — ½ χ² plus the Laplace term ½ log det H, so that a branch whose vision
+    information is weak (near the danger cylinder) is not favoured for the room it
+    leaves. chi2: the reference's Mahalanobis distance from the branch through the
+    combined covariance (vision ⊕ reference), χ²(6) when both are right. vision_info:
+    (6, 6) the vision information JᵀΣ⁻¹J at the branch (the inverse of its vision-only
+    covariance, which is singular on the cylinder).
+    """
+
+    log_evidence: float
+    chi2: float
+    vision_info: F64
+
+
+def vertex_whitening(vertex_cov_px: ArrayLike) -> F64:
+    """W (3, 2, 2) with Wᵢ Σᵢ Wᵢᵀ = I for the vertex covariances Σ (3, 2, 2) px², the
+    inverse Cholesky factors; ValueError unless each Σᵢ is symmetric positive definite."""
+    C = np.asarray(vertex_cov_px, dtype=np.float64)
+    if C.shape != (3, 2, 2) or not np.all(np.isfinite(C)):
+        raise ValueError(f"vertex_cov_px: expected finite (3, 2, 2), got {C.tolist()}")
+    try:
+        return np.linalg.inv(np.linalg.cholesky(C))
+    except np.linalg.LinAlgError:
+        raise ValueError(f"vertex_cov_px is not positive definite: {C.tolist()}") from None
+
+
+def vision_information(X: ArrayLike, W: ArrayLike, camera: CameraModel, T: ArrayLike) -> F64:
+    """JᵀΣ⁻¹J (6, 6) of the tool points X (3, 3) placed by T (4, 4), for vertex
+    whitenings W (3, 2, 2) (:func:`vertex_whitening`): the information the three
+    vertices carry about the pose, in the module's convention; the inverse is the
+    vision-only covariance. ValueError if a point is at or behind the camera."""
+    T = np.asarray(T, dtype=np.float64)
+    terms = _image_terms(camera, np.asarray(X, dtype=np.float64).tolist(), T[:3, :3].tolist(),
+                         T[:3, 3].tolist())  # fmt: skip
+    if terms is None:
+        raise ValueError("vision_information: T puts a tool point at or behind the camera")
+    J = np.array(terms[1]).reshape(3, 2, 6)
+    A = (np.asarray(W, dtype=np.float64) @ J).reshape(6, 6)
+    return A.T @ A
+
+
+def score_branches(
+    Ts: list[F64], vision_infos: list[F64], ref_T: F64, ref_cov: F64
+) -> list[BranchScore]:
+    """:class:`BranchScore` of each branch ``Ts[i]`` (4, 4, T_cam_tool) with vision
+    information ``vision_infos[i]`` (6, 6, :func:`vision_information`) against the
+    reference pose ``ref_T`` (4, 4) of covariance ``ref_cov`` (6, 6), both in the module's
+    convention. At a P3P branch the image residual is zero, so the posterior about it is
+    the reference's residual r = difference(T, ref_T) seen through H = Hv + P (P =
+    ref_cov⁻¹): χ² = rᵀ(P − P H⁻¹ P) r (Woodbury: rᵀ(Σv + Σref)⁻¹r, finite even where Hv
+    is singular). The log-det of the residual's own Jacobian (1 + θ²/12 for branches θ
+    apart) is left out: below 0.01 for branches less than 20° from the reference."""
+    if not Ts:
+        return []
+    P = np.linalg.inv(np.asarray(ref_cov, dtype=np.float64))
+    P = 0.5 * (P + P.T)
+    Rr, pr = ref_T[:3, :3].tolist(), ref_T[:3, 3].tolist()
+    r = np.array(
+        [
+            [T[0, 3] - pr[0], T[1, 3] - pr[1], T[2, 3] - pr[2],
+             *_log_so3(_matmul_t(T[:3, :3].tolist(), Rr))]
+            for T in Ts
+        ]
+    )  # fmt: skip
+    H = np.asarray(vision_infos, dtype=np.float64) + P
+    g = r @ P  # (n, 6): P r, P symmetric
+    sign, logdet = np.linalg.slogdet(H)
+    Hg = np.linalg.solve(H, g[..., None])[..., 0]
+    chi2 = np.einsum("ni,ni->n", r, g) - np.einsum("ni,ni->n", g, Hg)
+    return [
+        BranchScore(
+            log_evidence=float(-0.5 * c - 0.5 * ld) if s > 0 else -math.inf,
+            chi2=float(max(c, 0.0)),
+            vision_info=vi,
+        )
+        for c, ld, s, vi in zip(
+            chi2.tolist(), logdet.tolist(), sign.tolist(), vision_infos, strict=True
+        )
+    ]
+
+
+def covariance_from_information(info: ArrayLike) -> F64:
+    """(6, 6) the covariance for an information matrix, symmetrised; inf everywhere if it
+    is singular (a direction the measurements do not see)."""
+    info = np.asarray(info, dtype=np.float64)
+    try:
+        cov = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), np.inf)
+    if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+        return np.full((6, 6), np.inf)
+    return 0.5 * (cov + cov.T)
+
+
+def sigmas(cov: ArrayLike) -> tuple[float, float]:
+    """The largest standard deviation of the position block (m) and of the rotation
+    block (rad) of a covariance (6, 6) in the module's convention; inf if not finite."""
+    cov = np.asarray(cov, dtype=np.float64)
+    if not np.all(np.isfinite(cov)):
+        return math.inf, math.inf
+    ep = np.linalg.eigvalsh(cov[:3, :3])[-1]
+    er = np.linalg.eigvalsh(cov[3:, 3:])[-1]
+    return math.sqrt(max(ep, 0.0)), math.sqrt(max(er, 0.0))

@@ -13,6 +13,7 @@
      "quaternion_xyzw": [x, y, z, w] | null,
      "frame": "base" | "camera" | null,     # which of the two position/quaternion are in
      "vertices_px": [[u, v] × 3] | null,     # P0, P1, P2 in the distorted image
+     "covariance": [36 numbers] | null,     # of position/quaternion: ROS PoseWithCovariance
      "candidates": [4×4, ...],              # T_cam_tool of every candidate when ambiguous
      "quality": {...}}                      # singularity record, residuals, scores
 
@@ -122,9 +123,30 @@ def pose_message(
         else quat_xyzw(np.asarray(T_frame_tool)[:3, :3]),
         "frame": frame,
         "vertices_px": listed(result.vertices_px),
+        "covariance": _published_covariance(result, frame),
         "candidates": [listed(c) for c in result.candidates],
         "quality": result.quality,
     }
+
+
+def _published_covariance(result: PoseResult, frame: str | None) -> list[float] | None:
+    """The pose's covariance in ``frame`` as 36 numbers, row-major (ROS
+    ``PoseWithCovariance.covariance``: x, y, z in m², then rotations about the frame's
+    fixed X, Y, Z axes in rad²); None without one or where it is not finite (a direction
+    nothing measures). In the base frame both blocks turn with the camera's rotation;
+    the extrinsics' own uncertainty is not in it."""
+    cov = getattr(result, "covariance", None)
+    if cov is None or frame is None:
+        return None
+    cov = np.asarray(cov, dtype=np.float64)
+    if not np.all(np.isfinite(cov)):
+        return None
+    if frame == "base":
+        R = np.asarray(result.T_base_tool)[:3, :3] @ np.asarray(result.T_cam_tool)[:3, :3].T
+        B = np.zeros((6, 6))
+        B[:3, :3] = B[3:, 3:] = R
+        cov = B @ cov @ B.T
+    return (0.5 * (cov + cov.T)).ravel().tolist()
 
 
 def status_header(camera: str, run_id: str, t_ns: int, time_unix_ns: int) -> dict:
@@ -221,9 +243,13 @@ def _matrix_problems(msg: dict) -> list[str]:
             errs.append(f"{key}: missing (null when there is no pose)")
         elif msg[key] is not None and (p := rigid_problem(msg[key])) is not None:
             errs.append(f"{key}: {p}")
-    for key, shape in (("position", (3,)), ("quaternion_xyzw", (4,)), ("vertices_px", (3, 2))):
+    shapes = {"position": (3,), "quaternion_xyzw": (4,), "vertices_px": (3, 2), "covariance": (36,)}
+    for key, shape in shapes.items():
         if (p := _optional(msg, key, shape)) is not None:
             errs.append(p)
+    cov = msg.get("covariance")
+    if cov is not None and numbers_problem(cov, (36,)) is None:
+        errs += _covariance_problems([float(x) for x in cov])
     q = msg.get("quaternion_xyzw")
     if q is not None and numbers_problem(q, (4,)) is None:
         norm = math.hypot(*(float(x) for x in q))
@@ -238,6 +264,21 @@ def _matrix_problems(msg: dict) -> list[str]:
                 errs.append(f"candidates[{i}]: {p}")
                 break
     return errs
+
+
+def _covariance_problems(c: list[float]) -> list[str]:
+    """A covariance (36 numbers, row-major 6×6): symmetric, a positive diagonal, and
+    every correlation within ±1 (cheap necessary conditions of positive definiteness)."""
+    for i in range(6):
+        if not c[7 * i] > 0.0:
+            return [f"covariance: diagonal element {i} is {c[7 * i]!r}, not > 0"]
+        for j in range(i):
+            a, b = c[6 * i + j], c[6 * j + i]
+            if abs(a - b) > 1e-9 * (abs(a) + abs(b)) + 1e-300:
+                return [f"covariance: not symmetric at ({i}, {j})"]
+            if a * a > c[7 * i] * c[7 * j] * (1.0 + 1e-9):
+                return [f"covariance: correlation of {i} and {j} beyond ±1"]
+    return []
 
 
 def _agreement_problems(msg: dict) -> list[str]:
@@ -277,7 +318,7 @@ def _status_problems(msg: dict) -> list[str]:
         if msg.get("candidates"):
             return [f"candidates: given with a chosen pose (status {status})"]
         return []
-    given = [k for k in (*pose_keys, "T_base_tool") if msg.get(k) is not None]
+    given = [k for k in (*pose_keys, "T_base_tool", "covariance") if msg.get(k) is not None]
     if given:
         return [f"{', '.join(given)}: given, but status is {status} (no pose chosen)"]
     if (status == Status.AMBIGUOUS) != bool(msg.get("candidates")):
@@ -373,6 +414,9 @@ class Pose:
     candidates: list[np.ndarray]
     quality: dict
     raw: dict
+    #: (6, 6) of position and rotation in ``frame`` (m², rad²; ROS PoseWithCovariance
+    #: order), None when not published.
+    covariance: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -404,6 +448,8 @@ class Pose:
             position=arr(msg.get("position")), quaternion_xyzw=arr(msg.get("quaternion_xyzw")),
             candidates=[np.array(c, dtype=np.float64) for c in msg["candidates"]],
             quality=msg["quality"], raw=msg,
+            covariance=None if msg.get("covariance") is None
+            else np.array(msg["covariance"], dtype=np.float64).reshape(6, 6),
         )  # fmt: skip
 
 

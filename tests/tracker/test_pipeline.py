@@ -5,7 +5,7 @@ import pytest
 
 from tracker.camera import CameraModel
 from tracker.detect import DetectorConfig
-from tracker.pipeline import Pipeline
+from tracker.pipeline import Pipeline, SelectionConfig
 from tracker.schema import pose_message, validate
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
@@ -87,20 +87,33 @@ def test_every_frame_without_an_ok_pose_says_why():
     assert res.status == "ambiguous" and res.quality["reason"] == "prior_far"
 
 
-def test_a_degraded_pose_says_why_and_an_ok_one_has_no_reason():
+@pytest.mark.parametrize("fuse", [False, True])
+def test_a_degraded_pose_says_why_and_an_ok_one_has_no_reason(fuse):
     # A pass through the danger cylinder (seed 002), with the true pose as the prior.
-    poses, _ = tj.danger_cylinder_pass(20, depth=0.5)
-    reasons = {}
+    poses, s_true = tj.danger_cylinder_pass(20, depth=0.5)
+    reasons, undecided_s = {}, []
+    sel = SelectionConfig(fuse_prior=fuse)
     for i, T in enumerate(poses):
         img = rd.render(rd.Scene(CAM, T_cam_tool=T, effects=rd.Effects(noise_sigma=1.0)))
-        pl = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4))
+        pl = Pipeline(
+            CAM, rd.TOOL_TRIANGLE, selection=sel, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4)
+        )
         res = pl.process(img, i, i, T)
         reasons.setdefault(str(res.status), set()).add(res.quality.get("reason"))
         assert res.quality.get("saturated") in (None, False)
+        if res.status == "ambiguous":
+            undecided_s.append(s_true[i])
     assert reasons["ok"] == {None}  # an ok pose has no reason
-    assert reasons["degraded"] <= {"near_singular", "close_solutions"}
-    assert "near_singular" in reasons["degraded"]
-    assert reasons["ambiguous"] == {"prior_undecided"}  # two solutions both near the prior
+    if fuse:
+        # The prior is a measurement: where vision alone is singular, the posterior holds
+        # and says how well (its covariance), so nothing is degraded or ambiguous.
+        assert set(reasons) == {"ok"}
+        return
+    # The prior only judges: near the cylinder two branches are both about as likely
+    # given it (what seed 002's merging solutions mean), which is not for it to pick.
+    assert reasons.get("degraded", set()) <= {"near_singular", "close_solutions", "uncertain"}
+    assert reasons["ambiguous"] == {"prior_undecided"}
+    assert all(abs(s) < 0.5 for s in undecided_s) and len(undecided_s) >= 2
 
 
 def _sheared(T):

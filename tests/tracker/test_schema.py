@@ -297,3 +297,55 @@ def test_a_robot_pose_message_never_raises_anything_but_value_error():
         with pytest.raises(ValueError):
             robot_pose_from_message(bad)
     assert robot_pose_from_message({"schema": ROBOT_POSE_SCHEMA, "t_s": 5, "T_base_tcp": eye})
+
+
+def _with_covariance(base: bool):
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 6))
+    cov = A @ A.T * 1e-6 + np.eye(6) * 1e-8
+    T_cam_tool = _pose([0.2, -0.1, 0.3], [0.01, 0.02, 0.5])
+    res = PoseResult(seq=1, t_capture_ns=2, status=Status.OK, T_cam_tool=T_cam_tool)
+    if base:
+        res.T_base_tool = _pose([0.4, 0.5, -0.6], [0.3, 0.1, 0.2]) @ T_cam_tool
+    res.covariance = cov
+    return res, cov
+
+
+@pytest.mark.parametrize("base", [False, True])
+def test_the_covariance_is_published_in_the_frame_of_the_position(base):
+    res, cov = _with_covariance(base)
+    p = Pose.from_message(json.loads(encode(pose_message(res, "cam", 3))))
+    if not base:
+        np.testing.assert_allclose(p.covariance, cov, rtol=1e-12)
+        return
+    # In the base frame: a small motion δ of the camera-frame pose is B δ there.
+    R_bc = res.T_base_tool[:3, :3] @ res.T_cam_tool[:3, :3].T
+    rng = np.random.default_rng(0)
+    d = rng.multivariate_normal(np.zeros(6), cov, size=20000)
+    d_base = np.c_[d[:, :3] @ R_bc.T, d[:, 3:] @ R_bc.T]
+    np.testing.assert_allclose(p.covariance, np.cov(d_base.T), atol=0.05 * np.abs(cov).max())
+
+
+@pytest.mark.parametrize(
+    "spoil, why",
+    [
+        (lambda c: c.__setitem__(7, -1e-6), "diagonal element 1"),
+        (lambda c: c.__setitem__(1, c[1] + 1e-3), "not symmetric"),
+        (lambda c: (c.__setitem__(1, 1.0), c.__setitem__(6, 1.0)), "beyond ±1"),
+        (lambda c: c.pop(), "covariance"),
+    ],
+)
+def test_a_covariance_that_cannot_be_one_is_refused(spoil, why):
+    res, _ = _with_covariance(False)
+    msg = json.loads(encode(pose_message(res, "cam", 3)))
+    spoil(msg["covariance"])
+    assert any(why in p for p in validate(msg)), validate(msg)
+
+
+def test_an_infinite_covariance_is_not_published_and_no_pose_has_none():
+    res, _ = _with_covariance(False)
+    res.covariance = np.full((6, 6), np.inf)
+    assert pose_message(res, "cam", 3)["covariance"] is None
+    msg = json.loads(encode(pose_message(_with_covariance(False)[0], "cam", 3)))
+    msg.update(status="lost", T_cam_tool=None, position=None, quaternion_xyzw=None, frame=None)
+    assert any("covariance" in p for p in validate(msg))
