@@ -44,6 +44,7 @@ from tracker.marks import (
     front_orientation,
     points_problem,
 )
+from tracker.pipeline import SelectionConfig
 from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX
 from tracker.servo.law import LawConfig
 from tracker.servo.loop import Mode as ServoMode
@@ -526,6 +527,15 @@ class PriorConfig:
         metadata=_meta("source zenoh: a pose older than this is never a prior", lo=0.005, hi=5,
                        unit="s"),
     )  # fmt: skip
+    sigma_m: float = field(
+        default=SelectionConfig.prior_sigma_m,
+        metadata=_meta("the prior's σ on each position axis of the mark, in the camera "
+                       "(arm accuracy + extrinsics + timing)", lo=1e-5, hi=0.1, unit="m"),
+    )  # fmt: skip
+    sigma_rad: float = field(
+        default=SelectionConfig.prior_sigma_rad,
+        metadata=_meta("the prior's σ about each rotation axis", lo=1e-5, hi=0.5, unit="rad"),
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -670,6 +680,8 @@ class Config:
     #: prior.source = zenoh: the key, and the oldest pose (s) still used.
     prior_key: str | None
     prior_max_age_s: float
+    #: How the pose is chosen and fused: the prior's σ from ``[prior]``.
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
     zenoh: ZenohConfig
     status_interval_s: float
     log_level: LogLevel
@@ -986,6 +998,7 @@ def load(path: str | Path) -> Config:
         prior=f.prior.source or (PriorSource.RECORDING if replay else PriorSource.NONE),
         prior_key=f.prior.key,
         prior_max_age_s=f.prior.max_age_s,
+        selection=SelectionConfig(prior_sigma_m=f.prior.sigma_m, prior_sigma_rad=f.prior.sigma_rad),
         zenoh=f.zenoh,
         status_interval_s=f.daemon.status_interval_s,
         log_level=f.daemon.log_level,

@@ -314,6 +314,7 @@ class Daemon:
             self.model,
             np.array(m.points),
             m.detector_config(compressed_stream(cfg.camera)),
+            selection=cfg.selection,
             T_base_cam=setup.T_base_cam,
             T_tcp_tool=setup.T_tcp_tool,
         )
