@@ -122,7 +122,8 @@ class PoseResult:
     vertices_px: F64 | None = None
     quality: dict = field(default_factory=dict)
     selected_by: str | None = None  # "prior" | "continuity"
-    #: Time spent per stage (ns): detect, p3p, select.
+    #: Time spent per stage (ns): detect, p3p, choose (the branch), map (the MAP pose
+    #: and its covariance, when a pose was chosen), quality (the singularity record).
     stage_ns: dict = field(default_factory=dict)
     all_candidates: list[F64] = field(default_factory=list)
     #: (6, 6) covariance of ``T_cam_tool`` in :mod:`tracker.posterior`'s convention:
@@ -183,6 +184,7 @@ class Pipeline:
         self._pinhole = CameraModel(
             K=camera.K, D=np.zeros(5), width=camera.width, height=camera.height, name=camera.name
         )
+        self._prior_model = self.sel.prior
         #: The last two accepted poses, oldest first: (t_ns, T_cam_tool, covariance).
         self._history: list[tuple[int, F64, F64]] = []
         #: Priors refused (not finite, not rigid): each such frame is ``ambiguous``,
@@ -246,6 +248,7 @@ class Pipeline:
             choice = _Choice(None, "bad_prior")
         else:
             choice = self._choose(cands, det, prior, t_ns)
+        t3 = t4 = time.perf_counter_ns()
         chosen = choice.candidate
         if chosen is None:
             res.status = Status.AMBIGUOUS
@@ -263,8 +266,9 @@ class Pipeline:
                 res.vertices_px = det.vertices[order]
             fused = prior is not None and self.sel.fuse_prior
             T_cam_tool, cov, fit = self._estimate(
-                chosen, choice.score, det, prior, fused, choice.fit
+                chosen, choice.score, det, prior, fused, choice.fit, choice.whitening
             )
+            t4 = time.perf_counter_ns()
             if choice.merged:
                 fit["branches_merged"] = True
             self._remember(int(t_ns), T_cam_tool, cov)
@@ -301,7 +305,10 @@ class Pipeline:
                 res.quality["reason"] = why
             res.quality["saturated"] = det.saturated
             res.status = Status.OK if why is None else Status.DEGRADED
-        res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1, "select": time.perf_counter_ns() - t2}
+        res.stage_ns = {
+            "detect": t1 - t0, "p3p": t2 - t1, "choose": t3 - t2, "map": t4 - t3,
+            "quality": time.perf_counter_ns() - t4,
+        }  # fmt: skip
         return res
 
     # ------------------------------------------------------------------ internals
@@ -387,9 +394,10 @@ class Pipeline:
             log_ratio = best.log_evidence - scores[order[1]].log_evidence
             ratio = math.exp(min(log_ratio, _MAX_LOG_RATIO))
         if best.chi2 <= sel.max_chi2 and (ratio is None or ratio >= sel.min_branch_ratio):
-            return _Choice(cands[order[0]], kind, ratio, best, ref_T)
+            c = cands[order[0]]
+            return _Choice(c, kind, ratio, best, ref_T, whitening=W[c.shift])
         if kind == "prior" and sel.fuse_prior:
-            return self._choose_by_map(cands, det, prior, order, scores, ratio)
+            return self._choose_by_map(cands, det, prior, order, scores, ratio, W)
         if not best.chi2 <= sel.max_chi2:
             return _Choice(None, f"{kind}_far", ratio)
         return _Choice(None, f"{kind}_undecided", ratio)
@@ -402,13 +410,14 @@ class Pipeline:
         order: list[int],
         scores: list[posterior.BranchScore],
         ratio: float | None,
+        W: dict[int, F64],
     ) -> _Choice:
         """The linearised evidence did not decide: refine the two likeliest branches
         with the prior and compare their MAPs. Two that end in the same pose (within a
         tenth of its σ: the branches merge under the prior, as near fronto-parallel)
         are one answer; else the evidence at the MAPs decides, or nothing does."""
         sel = self.sel
-        fits = [self._map(cands[k], det, prior) for k in order[:2]]
+        fits = [self._map(cands[k], det, prior, W[cands[k].shift], scores[k]) for k in order[:2]]
         if fits[0] is None:
             return _Choice(None, "prior_far", ratio)
         if len(fits) == 1 or fits[1] is None:
@@ -424,21 +433,34 @@ class Pipeline:
             return _Choice(None, "prior_far", ratio)
         if not merged and ratio is not None and ratio < sel.min_branch_ratio:
             return _Choice(None, "prior_undecided", ratio)
-        return _Choice(cands[k_best], "prior", ratio, scores[k_best], prior, best, merged)
+        return _Choice(
+            cands[k_best], "prior", ratio, scores[k_best], prior, best, merged,
+            W[cands[k_best].shift],
+        )  # fmt: skip
 
-    def _map(self, c: _Candidate, det: Detection, prior: F64) -> posterior.MapResult | None:
-        """The MAP pose from branch ``c`` with the prior; None if it would go behind the
-        camera."""
+    def _map(
+        self,
+        c: _Candidate,
+        det: Detection,
+        prior: F64,
+        W: F64,
+        score: posterior.BranchScore,
+    ) -> posterior.MapResult | None:
+        """The MAP pose from branch ``c`` with the prior, started one Gauss–Newton step
+        on (``score.step``, already computed to score it); W the vertex whitening of
+        its labels. None if it would go behind the camera."""
         order = [(i + c.shift) % 3 for i in range(3)]
         K = self.camera.K
         m_px = det.normalized[order] @ K[:2, :2].T + K[:2, 2]
-        try:
-            return posterior.refine(
-                self.X, m_px, det.vertex_cov[order], self._pinhole, c.T_cam_tool, prior,
-                self.sel.prior,
-            )  # fmt: skip
-        except ValueError:
-            return None
+        # Checked where they came in: the detector's own arrays, the prior at the boundary.
+        for T0 in (posterior.perturb(c.T_cam_tool, score.step), c.T_cam_tool):
+            try:
+                return posterior.refine_whitened(
+                    self.X, m_px, W, self._pinhole, T0, prior, self._prior_model
+                )
+            except ValueError:
+                continue  # that start puts a point behind the camera: the branch itself
+        return None
 
     def _prediction(self, t_ns: int) -> tuple[F64, F64] | None:
         """The pose at ``t_ns`` (T_cam_tool 4×4, covariance 6×6) from the last accepted
@@ -479,12 +501,13 @@ class Pipeline:
         prior: F64 | None,
         fused: bool,
         fit: posterior.MapResult | None,
+        W: F64,
     ) -> tuple[F64, F64, dict]:
         """The pose of the chosen branch, its covariance (6, 6) and what the fit says:
         the MAP with the prior when ``fused``, else the P3P pose with vision's covariance
         (three points: the P3P pose is vision's own MAP)."""
         if fused:
-            r = fit if fit is not None else self._map(chosen, det, prior)
+            r = fit if fit is not None else self._map(chosen, det, prior, W, score)
             if r is not None:
                 return r.T_cam_tool, r.cov, {"chi2_image": r.chi2_image, "chi2_prior": r.chi2_prior}
             # else: a refinement that would go behind the camera: keep the branch
@@ -514,3 +537,5 @@ class _Choice:
     #: The MAP already computed for the choice, and whether two branches ended in it.
     fit: posterior.MapResult | None = None
     merged: bool = False
+    #: (3, 2, 2) the vertex whitening in the chosen candidate's labels.
+    whitening: F64 | None = None

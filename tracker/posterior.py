@@ -268,6 +268,23 @@ def refine(
     behind the camera, or only one of prior_T / prior.
     """
     X, m_px, W, T0, prior_T = _checked(X, m_px, vertex_cov_px, T0, prior_T, prior)
+    return refine_whitened(X, m_px, W, camera, T0, prior_T, prior, max_iter)
+
+
+def refine_whitened(
+    X: F64,
+    m_px: F64,
+    W: F64,
+    camera: CameraModel,
+    T0: F64,
+    prior_T: F64 | None = None,
+    prior: PriorModel | None = None,
+    max_iter: int = 10,
+) -> MapResult:
+    """:func:`refine` for inputs already checked (the per-frame path): float arrays of
+    the shapes :func:`refine` names, finite, and the vertex whitening W (3, 2, 2) from
+    :func:`vertex_whitening` in place of the covariances. ValueError only if T0 puts a
+    point behind the camera."""
     Xl, ml, Wl = X.tolist(), m_px.tolist(), W.tolist()
     if prior is not None:
         wp, wr = 1.0 / prior.sigma_m, 1.0 / prior.sigma_rad
@@ -333,7 +350,7 @@ def refine(
     T[:3, :3], T[:3, 3] = R, p
     return MapResult(
         T_cam_tool=T,
-        cov=covariance_from_information(J.T @ J),
+        cov=covariance_from_information(J.T @ J, checked=False),
         cost=cost,
         chi2_image=float(r[:6] @ r[:6]),
         chi2_prior=None if prior is None else float(r[6:] @ r[6:]),
@@ -393,12 +410,15 @@ class BranchScore:
     leaves. chi2: the reference's Mahalanobis distance from the branch through the
     combined covariance (vision ⊕ reference), χ²(6) when both are right. vision_info:
     (6, 6) the vision information JᵀΣ⁻¹J at the branch (the inverse of its vision-only
-    covariance, which is singular on the cylinder).
+    covariance, which is singular on the cylinder). step: −H⁻¹Pr, the first step of the
+    MAP from the branch when the reference is the prior.
     """
 
     log_evidence: float
     chi2: float
     vision_info: F64
+    #: (6,) the Gauss–Newton step from the branch towards the posterior's mode.
+    step: F64
 
 
 def vertex_whitening(vertex_cov_px: ArrayLike) -> F64:
@@ -461,22 +481,24 @@ def score_branches(
             log_evidence=float(-0.5 * c - 0.5 * ld) if s > 0 else -math.inf,
             chi2=float(max(c, 0.0)),
             vision_info=vi,
+            step=-st,
         )
-        for c, ld, s, vi in zip(
-            chi2.tolist(), logdet.tolist(), sign.tolist(), vision_infos, strict=True
+        for c, ld, s, vi, st in zip(
+            chi2.tolist(), logdet.tolist(), sign.tolist(), vision_infos, Hg, strict=True
         )
     ]
 
 
-def covariance_from_information(info: ArrayLike) -> F64:
+def covariance_from_information(info: ArrayLike, checked: bool = True) -> F64:
     """(6, 6) the covariance for an information matrix, symmetrised; inf everywhere if it
-    is singular (a direction the measurements do not see)."""
-    info = np.asarray(info, dtype=np.float64)
+    is singular (a direction the measurements do not see). ``checked=False`` skips the
+    test for finite positive variances where the information is JᵀJ of a finite J (the
+    inverse of a positive definite matrix, or a LinAlgError)."""
     try:
         cov = np.linalg.inv(info)
     except np.linalg.LinAlgError:
         return np.full((6, 6), np.inf)
-    if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+    if checked and (not np.isfinite(cov).all() or (np.diag(cov) <= 0).any()):
         return np.full((6, 6), np.inf)
     return 0.5 * (cov + cov.T)
 

@@ -153,7 +153,7 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
     st = daemon.stats
     by_stage = {
         k: np.array([s.get(k, 0) for s in stages]) / 1e3
-        for k in ("wait", "detect", "p3p", "select", "encode", "publish")
+        for k in ("wait", "detect", "p3p", "choose", "map", "quality", "encode", "publish")
     }
     received = len(rows)
     published = pub.health().published

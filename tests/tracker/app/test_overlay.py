@@ -37,7 +37,7 @@ def _result(status=Status.OK, pose=True, vertices=True, quality=None) -> PoseRes
         vertices_px=CAM.project(X) if vertices else None,
         quality=quality or {},
         selected_by="prior" if pose else None,
-        stage_ns={"detect": 400_000, "p3p": 50_000, "select": 20_000},
+        stage_ns={"detect": 400_000, "p3p": 50_000, "choose": 20_000},
         all_candidates=[T_CAM_TOOL, T_CAM_TOOL] if status == Status.AMBIGUOUS else [],
     )
 
