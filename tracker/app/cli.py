@@ -53,15 +53,22 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    import math
+
     from tracker.app.rendering import render_recording
     from tracker.sim import scenes
+
+    def si(v: float | None, scale: float) -> float | None:
+        return None if v is None else v * scale
 
     opt = scenes.options_from(
         args.preset, frames=args.frames, fps=args.fps, width=args.width, height=args.height,
         trajectory=args.trajectory, seed=args.seed, noise=args.noise, defocus=args.defocus,
         motion_blur=args.motion_blur, background=args.background, jpeg=args.jpeg,
         clutter=False if args.no_clutter else None, base=False if args.no_base else None,
-        distortion=False if args.no_distortion else None,
+        distortion=False if args.no_distortion else None, max_tilt_deg=args.max_tilt_deg,
+        prior_sigma_m=si(args.prior_sigma_mm, 1e-3),
+        prior_sigma_rad=si(args.prior_sigma_deg, math.pi / 180.0),
     )  # fmt: skip
     stats = render_recording(args.out, opt, force=args.force)
     print(
@@ -270,6 +277,17 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--no-clutter", action="store_true")
     render.add_argument("--no-base", action="store_true", help="leave out the base mark")
     render.add_argument("--no-distortion", action="store_true")
+    render.add_argument("--max-tilt-deg", type=float, help="smooth: largest tilt (default 50)")
+    render.add_argument(
+        "--prior-sigma-mm", type=float, metavar="S",
+        help="the robot's reports: the truth with Gaussian error of σ S mm per axis at the "
+        "mark and no bias, so the prior's σ is known (NEES can be checked); with neither "
+        "this nor --prior-sigma-deg, the demo rig's 0.5 mm / 0.1° bias, 0.1 mm / 0.02° jitter",
+    )  # fmt: skip
+    render.add_argument(
+        "--prior-sigma-deg", type=float, metavar="A",
+        help="the same for rotation: σ A degrees per axis at the mark",
+    )  # fmt: skip
     render.add_argument("--force", action="store_true", help="replace an existing recording")
     render.set_defaults(func=_render)
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from tracker.app.progress import Progress
 from tracker.errors import InputError
 from tracker.marks import MARK_BGR, TOOL_TRIANGLE
-from tracker.sim.scenes import RenderOptions, demo_camera, demo_rig, frames
+from tracker.sim.scenes import RenderOptions, demo_camera, frames, rig_for
 
 
 def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: bool = False) -> dict:
@@ -28,7 +28,7 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     cam = demo_camera(opt.width, opt.height, opt.distortion)
-    rig = demo_rig(opt.seed)
+    rig = rig_for(opt)
     render_s = 0.0
     t_start = time.perf_counter()
     try:

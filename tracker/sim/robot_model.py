@@ -1,5 +1,6 @@
 """What a robot reports for a true pose: the camera beside the robot, the mark on its tool,
-and the robot's kinematic error (a fixed bias plus per-report jitter)."""
+and the robot's kinematic error (a fixed bias plus per-report jitter), or an error of
+known σ at the mark (for checking a pose covariance against the truth)."""
 
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ class Rig:
     jitter_translation: float = 0.0
     jitter_rotation: float = 0.0
     seed: int = 0
+    mark_sigma_translation: float = 0.0
+    mark_sigma_rotation: float = 0.0
     _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -54,4 +57,13 @@ class Rig:
             R_from_rotvec(self._rng.normal(scale=self.jitter_rotation, size=(n, 3))),
             self._rng.normal(scale=self.jitter_translation, size=(n, 3)),
         )
-        return true @ self._T_tcp_reported @ jit
+        out = true @ self._T_tcp_reported @ jit
+        if self.mark_sigma_translation > 0 or self.mark_sigma_rotation > 0:
+            # Drawn only when asked for: without it the stream of draws, and so every
+            # report, is the same as it always was.
+            at_mark = make_T(
+                R_from_rotvec(self._rng.normal(scale=self.mark_sigma_rotation, size=(n, 3))),
+                self._rng.normal(scale=self.mark_sigma_translation, size=(n, 3)),
+            )
+            out = out @ self.T_tcp_tool @ at_mark @ inv(self.T_tcp_tool)
+        return out

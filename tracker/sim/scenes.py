@@ -67,6 +67,11 @@ class RenderOptions:
     motion_blur: float = 0.0  # exposure as a fraction of the frame interval
     max_tilt_deg: float = 50.0
     depth: tuple[float, float] = (0.4, 0.6)
+    #: The robot's report with an error of this σ per axis at the mark (m, rad) and no
+    #: bias or TCP jitter (:func:`rig_for`), so that the configured prior σ is the truth's;
+    #: both 0: the demo rig's bias and jitter (:func:`demo_rig`).
+    prior_sigma_m: float = 0.0
+    prior_sigma_rad: float = 0.0
 
 
 PRESETS = {
@@ -74,6 +79,18 @@ PRESETS = {
     "test": RenderOptions(frames=60, fps=60.0),
     "720p": RenderOptions(width=1280, height=720, frames=120),
 }
+
+
+def rig_for(opt: RenderOptions) -> Rig:
+    """The rig ``opt`` is rendered with: the demo rig, or, with a prior σ, its camera and
+    mark with that error at the mark and nothing else (no bias, no TCP jitter)."""
+    demo = demo_rig(opt.seed)
+    if opt.prior_sigma_m == 0 and opt.prior_sigma_rad == 0:
+        return demo
+    return Rig(
+        demo.T_base_cam, demo.T_tcp_tool, seed=opt.seed,
+        mark_sigma_translation=opt.prior_sigma_m, mark_sigma_rotation=opt.prior_sigma_rad,
+    )  # fmt: skip
 
 
 def tool_poses(opt: RenderOptions) -> np.ndarray:
@@ -139,12 +156,20 @@ def options_from(preset: str, **overrides) -> RenderOptions:
         ("defocus", 0 <= opt.defocus <= 50, "0–50"),
         ("motion-blur", 0 <= opt.motion_blur <= 1, "0–1 (exposure / frame interval)"),
         ("jpeg", opt.jpeg == 0 or 1 <= opt.jpeg <= 100, "1–100, or 0 for none"),
+        ("max-tilt-deg", 0 <= opt.max_tilt_deg <= 80, "0–80"),
     )
     for name, ok, what in checks:
         if not ok:
             raise InputError(
                 f"render: --{name}: {getattr(opt, name.replace('-', '_'))} (expected {what})"
             )
+    # Shown as the command line gives them (mm, degrees); a σ of 10 cm or 30° is no prior.
+    if not 0 <= opt.prior_sigma_m <= 0.1:
+        raise InputError(f"render: --prior-sigma-mm: {opt.prior_sigma_m * 1e3:g} (expected 0–100)")
+    if not 0 <= opt.prior_sigma_rad <= np.radians(30.0):
+        raise InputError(
+            f"render: --prior-sigma-deg: {np.degrees(opt.prior_sigma_rad):g} (expected 0–30)"
+        )
     if opt.background not in BACKGROUNDS:
         raise InputError(
             f"render: --background: {opt.background!r} unknown (one of {', '.join(BACKGROUNDS)})"
