@@ -199,7 +199,10 @@ def _record(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from tracker.app.evaluate import replay_recording
 
-    summary = replay_recording(args.recording, args.config, args.out, args.prior, args.overlay)
+    summary = replay_recording(
+        args.recording, args.config, args.out, args.prior, args.overlay,
+        report=args.report, force=args.force,
+    )  # fmt: skip
     print(summary)
     return 0
 
@@ -339,6 +342,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="robot",
         help="use the recorded robot pose as the prior (default) or not",
     )
+    rep.add_argument(
+        "--report", metavar="DIR",
+        help="write DIR/frames.csv (each frame's error vs truth, its σ, NEES) and "
+        "DIR/report.png (error with ±2σ bands, NEES, status over time)",
+    )  # fmt: skip
+    rep.add_argument("--force", action="store_true", help="replace an existing --report DIR")
     rep.set_defaults(func=_replay)
 
     markp = sub.add_parser("mark", help="the mark to print at exact scale (SVG, and a PDF)")
