@@ -49,6 +49,10 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import pipeline as bench_pipeline
 
         print(bench_pipeline.main(fps=args.fps, seconds=args.seconds))
+    elif args.what == "pose":
+        from tracker.bench import pose as bench_pose
+
+        print(bench_pose.main(frames=args.frames or 300, seed=args.seed))
     return 0
 
 
@@ -253,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print a table")
     bench.add_argument(
         "what",
-        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics", "servo"],
+        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics", "servo", "pose"],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
     bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
@@ -261,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--interval", type=float, default=30.0, help="soak: s between samples")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
+    bench.add_argument("--frames", type=int, help="pose: frames per recording (300)")
+    bench.add_argument("--seed", type=int, default=0, help="pose: the recordings' seed")
     bench.set_defaults(func=_bench)
 
     render = sub.add_parser("render", help="render a synthetic recording with ground truth")
