@@ -49,19 +49,30 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import pipeline as bench_pipeline
 
         print(bench_pipeline.main(fps=args.fps, seconds=args.seconds))
+    elif args.what == "pose":
+        from tracker.bench import pose as bench_pose
+
+        print(bench_pose.main(frames=args.frames or 300, seed=args.seed))
     return 0
 
 
 def _render(args: argparse.Namespace) -> int:
+    import math
+
     from tracker.app.rendering import render_recording
     from tracker.sim import scenes
+
+    def si(v: float | None, scale: float) -> float | None:
+        return None if v is None else v * scale
 
     opt = scenes.options_from(
         args.preset, frames=args.frames, fps=args.fps, width=args.width, height=args.height,
         trajectory=args.trajectory, seed=args.seed, noise=args.noise, defocus=args.defocus,
         motion_blur=args.motion_blur, background=args.background, jpeg=args.jpeg,
         clutter=False if args.no_clutter else None, base=False if args.no_base else None,
-        distortion=False if args.no_distortion else None,
+        distortion=False if args.no_distortion else None, max_tilt_deg=args.max_tilt_deg,
+        prior_sigma_m=si(args.prior_sigma_mm, 1e-3),
+        prior_sigma_rad=si(args.prior_sigma_deg, math.pi / 180.0),
     )  # fmt: skip
     stats = render_recording(args.out, opt, force=args.force)
     print(
@@ -192,7 +203,10 @@ def _record(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from tracker.app.evaluate import replay_recording
 
-    summary = replay_recording(args.recording, args.config, args.out, args.prior, args.overlay)
+    summary = replay_recording(
+        args.recording, args.config, args.out, args.prior, args.overlay,
+        report=args.report, force=args.force,
+    )  # fmt: skip
     print(summary)
     return 0
 
@@ -243,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print a table")
     bench.add_argument(
         "what",
-        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics", "servo"],
+        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics", "servo", "pose"],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
     bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
@@ -251,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--interval", type=float, default=30.0, help="soak: s between samples")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
+    bench.add_argument("--frames", type=int, help="pose: frames per recording (300)")
+    bench.add_argument("--seed", type=int, default=0, help="pose: the recordings' seed")
     bench.set_defaults(func=_bench)
 
     render = sub.add_parser("render", help="render a synthetic recording with ground truth")
@@ -270,6 +286,17 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--no-clutter", action="store_true")
     render.add_argument("--no-base", action="store_true", help="leave out the base mark")
     render.add_argument("--no-distortion", action="store_true")
+    render.add_argument("--max-tilt-deg", type=float, help="smooth: largest tilt (default 50)")
+    render.add_argument(
+        "--prior-sigma-mm", type=float, metavar="S",
+        help="the robot's reports: the truth with Gaussian error of σ S mm per axis at the "
+        "mark and no bias, so the prior's σ is known (NEES can be checked); with neither "
+        "this nor --prior-sigma-deg, the demo rig's 0.5 mm / 0.1° bias, 0.1 mm / 0.02° jitter",
+    )  # fmt: skip
+    render.add_argument(
+        "--prior-sigma-deg", type=float, metavar="A",
+        help="the same for rotation: σ A degrees per axis at the mark",
+    )  # fmt: skip
     render.add_argument("--force", action="store_true", help="replace an existing recording")
     render.set_defaults(func=_render)
 
@@ -321,6 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="robot",
         help="use the recorded robot pose as the prior (default) or not",
     )
+    rep.add_argument(
+        "--report", metavar="DIR",
+        help="write DIR/frames.csv (each frame's error vs truth, its σ, NEES) and "
+        "DIR/report.png (error with ±2σ bands, NEES, status over time)",
+    )  # fmt: skip
+    rep.add_argument("--force", action="store_true", help="replace an existing --report DIR")
     rep.set_defaults(func=_replay)
 
     markp = sub.add_parser("mark", help="the mark to print at exact scale (SVG, and a PDF)")
