@@ -132,6 +132,8 @@ class PoseResult:
     #: against a truth in the same convention is ``posterior.difference(T_cam_tool,
     #: T_true)``. None when no pose was chosen.
     covariance: F64 | None = None
+    #: Which of ``all_candidates`` the chosen pose was refined from (None if none was).
+    chosen_index: int | None = None
 
     @property
     def candidates(self) -> list[F64]:
@@ -140,7 +142,7 @@ class PoseResult:
         return self.all_candidates if self.status == Status.AMBIGUOUS else []
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: which candidate, not what it holds
 class _Candidate:
     T_cam_tool: F64
     shift: int  # cyclic relabelling of the detector's vertices that produced it
@@ -273,6 +275,7 @@ class Pipeline:
                 fit["branches_merged"] = True
             self._remember(int(t_ns), T_cam_tool, cov)
             res.T_cam_tool, res.covariance = T_cam_tool, cov
+            res.chosen_index = cands.index(chosen)
             res.selected_by = choice.how
             if self.T_base_cam is not None:
                 res.T_base_tool = self.T_base_cam @ T_cam_tool

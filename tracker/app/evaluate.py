@@ -113,8 +113,14 @@ def judge(res: PoseResult, truth: F64 | None, T_prior: F64 | None = None) -> Fra
     if res.covariance is not None:
         with np.errstate(invalid="ignore"):  # a negative variance is shown as NaN
             sigma = np.sqrt(np.diagonal(np.asarray(res.covariance, dtype=np.float64)))
-    nearest = min(res.all_candidates, key=lambda T: rotation_angle(T[:3, :3].T @ truth[:3, :3]))
-    right = bool(np.allclose(nearest, res.T_cam_tool) and np.linalg.norm(error[3:]) < WRONG_ROT)
+    nearest = min(
+        range(len(res.all_candidates)),
+        key=lambda i: rotation_angle(res.all_candidates[i][:3, :3].T @ truth[:3, :3]),
+    )
+    # The chosen pose is the MAP refined from a candidate, not the candidate itself; where
+    # two branches ended in the same MAP (branches_merged) it is either one's.
+    seeded = res.chosen_index == nearest or bool(res.quality.get("branches_merged"))
+    right = bool(seeded and np.linalg.norm(error[3:]) < WRONG_ROT)
     return FrameEval(
         **base, error=error, sigma=sigma, nees=nees(error, res.covariance),
         right_branch=right, prior_error=prior_error,

@@ -58,9 +58,12 @@ def test_without_a_prior_nothing_is_chosen_silently(trajectory, tmp_path):
             assert len(m["candidates"]) >= 2 and min(errs) < np.radians(2.0)
 
 
-def test_danger_cylinder_pass_is_flagged(tmp_path):
+def test_through_the_danger_cylinder_the_prior_holds_what_vision_cannot(tmp_path):
     from tracker.marks import TOOL_TRIANGLE
+    from tracker.pipeline import SelectionConfig
     from tracker.singularity import cylinder_distance
+
+    sigma_rad = SelectionConfig().prior_sigma_rad
 
     out = tmp_path / "cyl"
     render_recording(
@@ -73,8 +76,11 @@ def test_danger_cylinder_pass_is_flagged(tmp_path):
         T = fr.T_cam_tool_true
         s = cylinder_distance(TOOL_TRIANGLE @ T[:3, :3].T + T[:3, 3])
         if abs(s) < 0.1:
+            # Vision alone is singular here; fused with the prior the pose is ok, and no
+            # less sure than the prior alone.
             near += 1
-            assert m["status"] in ("degraded", "ambiguous"), (m["seq"], s, m["status"])
+            assert m["status"] == "ok", (m["seq"], s, m["status"], m["quality"].get("reason"))
+            assert m["quality"]["sigma_rotation_rad"] <= sigma_rad * (1 + 1e-6)
         elif abs(s) > 0.5:
             far += 1
             far_ok += m["status"] == "ok"

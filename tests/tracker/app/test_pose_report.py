@@ -21,7 +21,7 @@ from tracker.transforms import R_from_rotvec, make_T
 #: pose fills ``PoseResult.covariance``, replay's σ and NEES cells are empty. Lead: after
 #: the merge set this True; then every chosen pose of the end-to-end replay must have a
 #: finite σ and NEES, and the summary a NEES line.
-PIPELINE_FILLS_COVARIANCE = False
+PIPELINE_FILLS_COVARIANCE = True
 
 RNG = np.random.default_rng(15)
 T_TRUE = make_T(R_from_rotvec([0.3, -0.2, 0.1]), [0.02, -0.01, 0.55])
@@ -42,6 +42,7 @@ def _result(T_est, cov=None, status=Status.OK, candidates=None, seq=0, **quality
     return PoseResult(
         seq=seq, t_capture_ns=seq * 16_666_667, status=status, T_cam_tool=T_est,
         all_candidates=candidates if candidates is not None else [T_est, T_OTHER],
+        chosen_index=0 if status.chosen else None,
         covariance=cov, selected_by="prior", quality=dict(quality),
     )  # fmt: skip
 
