@@ -344,9 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "--prior",
-        choices=["robot", "none"],
+        choices=["robot", "choose", "first", "none"],
         default="robot",
-        help="use the recorded robot pose as the prior (default) or not",
+        help="the recorded robot pose as the prior, fused (robot, the default), only to "
+        "choose the branch (choose), only until a pose is chosen (first: then continuity), "
+        "or not at all (none)",
     )
     rep.add_argument(
         "--report", metavar="DIR",

@@ -19,7 +19,7 @@ import math
 import os
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ from tracker._types import F64
 from tracker.app.progress import each
 from tracker.detect import DetectorConfig
 from tracker.errors import InputError
-from tracker.pipeline import Pipeline, PoseResult
+from tracker.pipeline import Pipeline, PoseResult, SelectionConfig
 from tracker.posterior import difference
 from tracker.schema import Status, encode, pose_message
 from tracker.transforms import rotation_angle
@@ -285,15 +285,20 @@ class _Overlay:
         return [] if w is None else [f"overlay: {w.frames} frames to {w.out}"]
 
 
+#: What ``--prior`` may be (:func:`_frames`).
+PRIORS = ("robot", "choose", "first", "none")
+
+
 def _pipeline_for(rec, recording: str, config: str | None, prior: str) -> tuple:
     """The pipeline the daemon would run on ``rec``: (pipeline, model points (3, 3), the
     camera's name)."""
+    selection = SelectionConfig()
     if config is not None:
         from tracker.app import config as cfgmod
 
         cfg = cfgmod.load(config)
         points, det = np.array(cfg.marker.points), cfg.marker.detector_config()
-        name = cfg.camera.name
+        name, selection = cfg.camera.name, cfg.selection
     else:
         if rec.marker is None:
             from tracker.marks import MARK_BGR, TOOL_TRIANGLE
@@ -303,19 +308,28 @@ def _pipeline_for(rec, recording: str, config: str | None, prior: str) -> tuple:
             points, color = rec.marker.tool_points, rec.marker.color_bgr
         det = DetectorConfig(color_bgr=color, model_points=tuple(map(tuple, points)))
         name = rec.camera.name
-    if prior == "robot" and (rec.T_base_cam is None or rec.T_tcp_tool is None):
+    if prior != "none" and (rec.T_base_cam is None or rec.T_tcp_tool is None):
         raise InputError(
-            f"{recording}: --prior robot needs T_base_cam and T_tcp_tool in recording.json"
+            f"{recording}: --prior {prior} needs T_base_cam and T_tcp_tool in recording.json"
         )
-    pl = Pipeline(rec.camera, points, det, T_base_cam=rec.T_base_cam, T_tcp_tool=rec.T_tcp_tool)
+    pl = Pipeline(
+        rec.camera, points, det, selection=replace(selection, fuse_prior=prior != "choose"),
+        T_base_cam=rec.T_base_cam, T_tcp_tool=rec.T_tcp_tool,
+    )  # fmt: skip
     return pl, points, name
 
 
 def _frames(rec, pl: Pipeline, prior: str) -> Iterator[tuple[np.ndarray, PoseResult, FrameEval]]:
-    """Each frame of ``rec`` through ``pl``: (image, result, its judgement)."""
+    """Each frame of ``rec`` through ``pl``: (image, result, its judgement). ``prior``
+    (:data:`PRIORS`): "robot" the recorded robot pose, fused; "choose" the same, only
+    to choose the branch (the pose is vision's); "first" the robot pose until a pose is
+    chosen, then none (continuity carries on); "none"."""
+    started = False
     for fr, img in each(rec, "replay", len(rec), "frames"):
-        T_base_tcp = fr.T_base_tcp if prior == "robot" else None
+        use = prior in ("robot", "choose") or (prior == "first" and not started)
+        T_base_tcp = fr.T_base_tcp if use else None
         res = pl.process(img, fr.t_ns, fr.seq, T_base_tcp)
+        started = started or res.T_cam_tool is not None
         yield img, res, judge(res, fr.T_cam_tool_true, pl.prior_from_robot(T_base_tcp))
 
 

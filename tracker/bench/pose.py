@@ -39,14 +39,16 @@ RECORDINGS = {
     "smooth, tilt 60°": {"trajectory": "smooth", "max_tilt_deg": 60.0},
     "approach": {"trajectory": "approach"},
 }
-PRIORS = ("robot", "none")
+#: Fused; choosing only (vision's pose and covariance); the prior until the first pose,
+#: then continuity. ("none" is all ambiguous: tests/tracker/app/test_evaluate.py.)
+PRIORS = ("robot", "choose", "first")
 
 #: Progress stages: rendering and replaying, the table.
 STAGES = 2
 
 #: The table's columns and their widths (the first two left-aligned).
 COLUMNS = (
-    ("recording", 18), ("prior", 5), ("frames", 6), ("ok%", 6), ("right%", 6),
+    ("recording", 18), ("prior", 6), ("frames", 6), ("ok%", 6), ("right%", 6),
     ("wrong-ok", 8), ("amb%", 6), ("mm med", 7), ("mm p95", 7), ("° med", 6), ("° p95", 6),
     ("NEES mean", 9), ("in95%", 6),
 )  # fmt: skip
@@ -88,7 +90,7 @@ def table_row(name: str, prior: str, a: Accuracy) -> str:
 
     nees_mean = float(np.mean(a.nees)) if len(a.nees) else float("nan")
     return (
-        f"{name:18s} {prior:5s} {a.frames:6d} {_cell(a.share('ok'), 6, 1)} "
+        f"{name:18s} {prior:6s} {a.frames:6d} {_cell(a.share('ok'), 6, 1)} "
         f"{_cell(a.right_pct, 6, 1)} {a.wrong_ok:8d} {_cell(a.share('ambiguous'), 6, 1)} "
         f"{_cell(q(a.position_mm, 50), 7, 3)} {_cell(q(a.position_mm, 95), 7, 3)} "
         f"{_cell(q(a.rotation_deg, 50), 6, 3)} {_cell(q(a.rotation_deg, 95), 6, 3)} "
