@@ -14,8 +14,8 @@ def test_bench_pose_prints_a_row_per_recording_and_prior_and_the_pooled_rows(run
     assert len(rows) == len(names) * len(pose.PRIORS)
     for i, row in enumerate(rows):
         name, prior = names[i % len(names)], pose.PRIORS[i // len(names)]
-        assert row.startswith(f"{name:18s} {prior:5s}"), row
-        cells = row[24:].split()
+        assert row.startswith(f"{name:18s} {prior:6s}"), row
+        cells = row[25:].split()
         assert len(cells) == len(pose.COLUMNS) - 2, row
         frames = int(cells[0])
         assert frames == (16 if name == "all" else 4)
