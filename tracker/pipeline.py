@@ -187,6 +187,7 @@ class Pipeline:
             K=camera.K, D=np.zeros(5), width=camera.width, height=camera.height, name=camera.name
         )
         self._prior_model = self.sel.prior
+        self._prior_info = np.linalg.inv(self._prior_model.cov)
         #: The last two accepted poses, oldest first: (t_ns, T_cam_tool, covariance).
         self._history: list[tuple[int, F64, F64]] = []
         #: Priors refused (not finite, not rigid): each such frame is ``ambiguous``,
@@ -380,16 +381,18 @@ class Pipeline:
                 return _Choice(None, "no_prior")
             kind, (ref_T, ref_cov) = "continuity", predicted
         W = {}
-        infos = []
         for c in cands:
             if c.shift not in W:
                 W[c.shift] = posterior.vertex_whitening(
                     det.vertex_cov[[(i + c.shift) % 3 for i in range(3)]]
                 )
-            infos.append(
-                posterior.vision_information(self.X, W[c.shift], self._pinhole, c.T_cam_tool)
-            )
-        scores = posterior.score_branches([c.T_cam_tool for c in cands], infos, ref_T, ref_cov)
+        Ts = [c.T_cam_tool for c in cands]
+        # (P3P's poses put every point in front of the camera: no ValueError here.)
+        infos = posterior.vision_informations(
+            self.X, [W[c.shift] for c in cands], self._pinhole, Ts
+        )
+        info = self._prior_info if kind == "prior" else None
+        scores = posterior.score_branches(Ts, infos, ref_T, ref_cov, info)
         order = sorted(range(len(cands)), key=lambda k: -scores[k].log_evidence)
         best = scores[order[0]]
         ratio = None
@@ -451,12 +454,29 @@ class Pipeline:
     ) -> posterior.MapResult | None:
         """The MAP pose from branch ``c`` with the prior, started one Gauss–Newton step
         on (``score.step``, already computed to score it); W the vertex whitening of
-        its labels. None if it would go behind the camera."""
+        its labels. None if it would go behind the camera.
+
+        A step within :data:`LINEAR_STEP_M` and :data:`LINEAR_STEP_RAD` is the MAP
+        already: at the branch the image residual is zero and both residuals are linear
+        in the step to second order, so what a second iteration would add is below
+        1 % of the posterior's σ (typically 0.2 %: tests/tracker/test_posterior.py
+        measures it); its covariance is the linearised one. Larger steps (near fronto-parallel, where the
+        prior pulls along a valley) are iterated to convergence."""
+        step = score.step
+        T1 = posterior.perturb(c.T_cam_tool, step)
+        if (
+            step[0] ** 2 + step[1] ** 2 + step[2] ** 2 <= LINEAR_STEP_M**2
+            and step[3] ** 2 + step[4] ** 2 + step[5] ** 2 <= LINEAR_STEP_RAD**2
+        ):
+            return posterior.MapResult(
+                T_cam_tool=T1, cov=score.cov, cost=0.5 * score.chi2, chi2_image=math.nan,
+                chi2_prior=math.nan, iterations=0, converged=True,
+            )  # fmt: skip
         order = [(i + c.shift) % 3 for i in range(3)]
         K = self.camera.K
         m_px = det.normalized[order] @ K[:2, :2].T + K[:2, 2]
         # Checked where they came in: the detector's own arrays, the prior at the boundary.
-        for T0 in (posterior.perturb(c.T_cam_tool, score.step), c.T_cam_tool):
+        for T0 in (T1, c.T_cam_tool):
             try:
                 return posterior.refine_whitened(
                     self.X, m_px, W, self._pinhole, T0, prior, self._prior_model
@@ -512,7 +532,7 @@ class Pipeline:
         if fused:
             r = fit if fit is not None else self._map(chosen, det, prior, W, score)
             if r is not None:
-                return r.T_cam_tool, r.cov, {"chi2_image": r.chi2_image, "chi2_prior": r.chi2_prior}
+                return r.T_cam_tool, r.cov, {}
             # else: a refinement that would go behind the camera: keep the branch
         return chosen.T_cam_tool, posterior.covariance_from_information(score.vision_info), {}
 
@@ -520,6 +540,8 @@ class Pipeline:
         self._history = [*self._history[-1:], (t_ns, T_cam_tool, cov)]
 
 
+#: A Gauss–Newton step from a branch within these (m, rad) lands on the MAP (:meth:`_map`).
+LINEAR_STEP_M, LINEAR_STEP_RAD = 0.001, math.radians(0.2)
 #: Two MAPs this close (Mahalanobis², in the better one's covariance) are one pose.
 _MERGED = 0.01
 #: exp() of more than this would overflow; a ratio this large is already certainty.

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike
 
 from tracker._types import F64
 from tracker.camera import CameraModel
-from tracker.transforms import R_from_rotvec, rotvec_from_R
+from tracker.transforms import rotvec_from_R
 
 #: Stop when a step would move the estimate by less than this many of its own standard
 #: deviations, squared (the step's dᵀHd): 1e-5 σ, far below anything three pixels can say.
@@ -103,10 +103,11 @@ class MapResult:
 def perturb(T: ArrayLike, delta: ArrayLike) -> F64:
     """T (4, 4) moved by δ (6,) = (δp m, ω rad): p + δp, exp([ω]×) R (module docstring)."""
     T = np.asarray(T, dtype=np.float64)
-    d = np.asarray(delta, dtype=np.float64)
+    d = np.asarray(delta, dtype=np.float64).tolist()
     out = np.eye(4)
-    out[:3, :3] = R_from_rotvec(d[3:]) @ T[:3, :3]
-    out[:3, 3] = T[:3, 3] + d[:3]
+    # Plain floats: NumPy's per-call cost on 3×3 is most of the time (the per-frame path).
+    out[:3, :3] = _matmul(_exp_so3(d[3], d[4], d[5]), T[:3, :3].tolist())
+    out[:3, 3] = [T[0, 3] + d[0], T[1, 3] + d[1], T[2, 3] + d[2]]
     return out
 
 
@@ -419,6 +420,8 @@ class BranchScore:
     vision_info: F64
     #: (6,) the Gauss–Newton step from the branch towards the posterior's mode.
     step: F64
+    #: (6, 6) H⁻¹: the posterior's covariance, linearised at the branch.
+    cov: F64
 
 
 def vertex_whitening(vertex_cov_px: ArrayLike) -> F64:
@@ -448,8 +451,27 @@ def vision_information(X: ArrayLike, W: ArrayLike, camera: CameraModel, T: Array
     return A.T @ A
 
 
+def vision_informations(X: ArrayLike, Ws: ArrayLike, camera: CameraModel, Ts: list[F64]) -> F64:
+    """:func:`vision_information` (n, 6, 6) of n poses ``Ts`` at once, each with its own
+    vertex whitening ``Ws`` (n, 3, 2, 2): one NumPy pass for every candidate of a frame."""
+    Xl = np.asarray(X, dtype=np.float64).tolist()
+    rows = []
+    for T in Ts:
+        terms = _image_terms(camera, Xl, T[:3, :3].tolist(), T[:3, 3].tolist())
+        if terms is None:
+            raise ValueError("vision_information: T puts a tool point at or behind the camera")
+        rows.append(terms[1])
+    n = len(rows)
+    A = (np.asarray(Ws, dtype=np.float64) @ np.array(rows).reshape(n, 3, 2, 6)).reshape(n, 6, 6)
+    return A.transpose(0, 2, 1) @ A
+
+
 def score_branches(
-    Ts: list[F64], vision_infos: list[F64], ref_T: F64, ref_cov: F64
+    Ts: list[F64],
+    vision_infos: list[F64] | F64,
+    ref_T: F64,
+    ref_cov: F64,
+    ref_info: F64 | None = None,
 ) -> list[BranchScore]:
     """:class:`BranchScore` of each branch ``Ts[i]`` (4, 4, T_cam_tool) with vision
     information ``vision_infos[i]`` (6, 6, :func:`vision_information`) against the
@@ -458,11 +480,15 @@ def score_branches(
     the reference's residual r = difference(T, ref_T) seen through H = Hv + P (P =
     ref_cov⁻¹): χ² = rᵀ(P − P H⁻¹ P) r (Woodbury: rᵀ(Σv + Σref)⁻¹r, finite even where Hv
     is singular). The log-det of the residual's own Jacobian (1 + θ²/12 for branches θ
-    apart) is left out: below 0.01 for branches less than 20° from the reference."""
-    if not Ts:
+    apart) is left out: below 0.01 for branches less than 20° from the reference.
+    ``ref_info``: ref_cov⁻¹, when the caller has it (a fixed prior), symmetric."""
+    if not len(Ts):
         return []
-    P = np.linalg.inv(np.asarray(ref_cov, dtype=np.float64))
-    P = 0.5 * (P + P.T)
+    if ref_info is None:
+        P = np.linalg.inv(np.asarray(ref_cov, dtype=np.float64))
+        P = 0.5 * (P + P.T)
+    else:
+        P = ref_info
     Rr, pr = ref_T[:3, :3].tolist(), ref_T[:3, 3].tolist()
     r = np.array(
         [
@@ -474,7 +500,10 @@ def score_branches(
     H = np.asarray(vision_infos, dtype=np.float64) + P
     g = r @ P  # (n, 6): P r, P symmetric
     sign, logdet = np.linalg.slogdet(H)
-    Hg = np.linalg.solve(H, g[..., None])[..., 0]
+    # H = Hv + P with P positive definite: never singular.
+    Hinv = np.linalg.inv(H)
+    Hinv = 0.5 * (Hinv + Hinv.transpose(0, 2, 1))
+    Hg = (Hinv @ g[..., None])[..., 0]
     chi2 = np.einsum("ni,ni->n", r, g) - np.einsum("ni,ni->n", g, Hg)
     return [
         BranchScore(
@@ -482,9 +511,10 @@ def score_branches(
             chi2=float(max(c, 0.0)),
             vision_info=vi,
             step=-st,
+            cov=C,
         )
-        for c, ld, s, vi, st in zip(
-            chi2.tolist(), logdet.tolist(), sign.tolist(), vision_infos, Hg, strict=True
+        for c, ld, s, vi, st, C in zip(
+            chi2.tolist(), logdet.tolist(), sign.tolist(), vision_infos, Hg, Hinv, strict=True
         )
     ]
 
@@ -506,9 +536,28 @@ def covariance_from_information(info: ArrayLike, checked: bool = True) -> F64:
 def sigmas(cov: ArrayLike) -> tuple[float, float]:
     """The largest standard deviation of the position block (m) and of the rotation
     block (rad) of a covariance (6, 6) in the module's convention; inf if not finite."""
-    cov = np.asarray(cov, dtype=np.float64)
-    if not np.all(np.isfinite(cov)):
+    c = np.asarray(cov, dtype=np.float64).tolist()
+    if not all(math.isfinite(x) for row in c for x in row):
         return math.inf, math.inf
-    ep = np.linalg.eigvalsh(cov[:3, :3])[-1]
-    er = np.linalg.eigvalsh(cov[3:, 3:])[-1]
-    return math.sqrt(max(ep, 0.0)), math.sqrt(max(er, 0.0))
+    return (
+        math.sqrt(max(_largest_eigenvalue([r[:3] for r in c[:3]]), 0.0)),
+        math.sqrt(max(_largest_eigenvalue([r[3:] for r in c[3:]]), 0.0)),
+    )
+
+
+def _largest_eigenvalue(A: list) -> float:
+    """The largest eigenvalue of a symmetric 3×3 (nested lists), in closed form (the
+    trigonometric solution of the characteristic cubic)."""
+    (a, b, c), (_, d, e), (_, _, f) = A
+    q = (a + d + f) / 3.0
+    p1 = b * b + c * c + e * e
+    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
+    if p2 <= 1e-300:
+        return q  # a multiple of I
+    p = math.sqrt(p2 / 6.0)
+    # det((A − qI)/p) / 2, clamped against rounding
+    a, d, f = (a - q) / p, (d - q) / p, (f - q) / p
+    b, c, e = b / p, c / p, e / p
+    r = 0.5 * (a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c))
+    phi = math.acos(max(-1.0, min(1.0, r))) / 3.0
+    return q + 2.0 * p * math.cos(phi)

@@ -343,3 +343,43 @@ def test_cost_per_call():
         us = (time.perf_counter() - t0) / n * 1e6
         print(f"\nrefine, {name}: {us:.0f} µs per call ({r.iterations} iterations)")
         assert r.converged
+
+
+def test_a_small_first_step_from_the_branch_is_the_map_already():
+    # The pipeline's fast path (tracker.pipeline.Pipeline._map): a Gauss–Newton step from
+    # the P3P branch (image residual zero) within LINEAR_STEP_M / _RAD lands on refine()'s
+    # MAP to 1 % of its σ (typically 0.2 %), with the same covariance to 1 %.
+    from tracker.pipeline import LINEAR_STEP_M, LINEAR_STEP_RAD
+
+    pin = CameraModel(K=CAM.K, D=np.zeros(5), width=CAM.width, height=CAM.height)
+    rng = np.random.default_rng(8)
+    f = CAM.K[0, 0]
+    fast = 0
+    for _ in range(300):
+        z = rng.uniform(0.4, 0.8)
+        u, v = rng.uniform(60, 580) - CAM.K[0, 2], rng.uniform(60, 420) - CAM.K[1, 2]
+        tilt = rng.uniform(10.0, 60.0)
+        T = _pose(z, tilt, rng.uniform(-np.pi, np.pi), rng.uniform(-np.pi, np.pi), (u / f, v / f))
+        C = _anisotropic(rng)
+        m = pin.project(apply(T, X)) + [rng.multivariate_normal(np.zeros(2), c) for c in C]
+        sols = [make_T(R, t) for R, t in p3p.solve(X, pin.undistort(m))]
+        T0 = min(sols, key=lambda Tc: pose_error(Tc, T)[1])
+        d = np.r_[rng.normal(0, PRIOR.sigma_m, 3), rng.normal(0, PRIOR.sigma_rad, 3)]
+        T_prior = po.perturb(T, d)
+        W = po.vertex_whitening(C)
+        (score,) = po.score_branches(
+            [T0], [po.vision_information(X, W, pin, T0)], T_prior, PRIOR.cov
+        )
+        if not (
+            np.linalg.norm(score.step[:3]) <= LINEAR_STEP_M
+            and np.linalg.norm(score.step[3:]) <= LINEAR_STEP_RAD
+        ):
+            continue
+        fast += 1
+        r = po.refine(X, m, C, pin, T0, T_prior, PRIOR)
+        e = po.difference(po.perturb(T0, score.step), r.T_cam_tool)
+        assert e @ np.linalg.solve(r.cov, e) < 1e-4
+        L = np.linalg.cholesky(r.cov)
+        white = np.linalg.solve(L, np.linalg.solve(L, score.cov).T)  # L⁻¹ C L⁻ᵀ: I if same
+        assert np.abs(white - np.eye(6)).max() < 1e-2
+    assert fast >= 100  # a common case, not a corner (a third to a half of frames)

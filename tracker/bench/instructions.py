@@ -5,6 +5,9 @@
 ``run`` run, so the difference is the hot path alone.
 
 - ``detect``: N tracked frames of the triangle detector (640×480, noise σ = 2);
+- ``pipeline``: N tracked frames through the whole pipeline (detect, P3P, the branch
+  chosen against the robot prior, the MAP and its covariance, quality) — minus
+  ``detect``, what pose estimation costs;
 - ``p3p`` / ``p3p-mark``: N batches of 20 000 ``p3p.solve_batch`` problems (the Lambda
   Twist protocol / the tool triangle, given once).
 """
@@ -16,17 +19,18 @@ from collections.abc import Callable
 
 import numpy as np
 
-WORKLOADS = ("detect", "p3p", "p3p-mark")
+WORKLOADS = ("detect", "pipeline", "p3p", "p3p-mark")
 P3P_BATCH = 20000
 
 
 def prepare(what: str, n: int) -> Callable[[], None]:
     """Set up ``what`` for ``n`` repetitions; returns the function that runs them."""
-    if what == "detect":
+    if what in ("detect", "pipeline"):
         from tracker.detect import TriangleDetector
+        from tracker.pipeline import Pipeline
         from tracker.sim import render as rd
         from tracker.sim import trajectory as tj
-        from tracker.sim.scenes import demo_camera
+        from tracker.sim.scenes import demo_camera, demo_rig
 
         cam = demo_camera(640, 480)
         T = tj.smooth_random(
@@ -37,6 +41,18 @@ def prepare(what: str, n: int) -> Callable[[], None]:
             rd.render(rd.Scene(cam, T_cam_tool=t, effects=fx))
             for t, fx in zip(T, effects, strict=True)
         ]
+        if what == "pipeline":
+            rig = demo_rig()
+            pl = Pipeline(cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam,
+                          T_tcp_tool=rig.T_tcp_tool)  # fmt: skip
+            reports = rig.report(T)
+            pl.process(images[0], 0, 0, reports[0])  # acquisition: what follows is tracked
+
+            def run_pipeline() -> None:
+                for i in range(1, n + 1):
+                    pl.process(images[i], i * 16_666_667, i, reports[i])
+
+            return run_pipeline
         det = TriangleDetector(camera=cam)
         det.detect(images[0])  # acquisition: what follows is tracked
 
