@@ -1,17 +1,27 @@
-"""Frame → tool pose: detection, every P3P solution, an honest choice, quality.
+"""Frame → tool pose: detection, every P3P solution, an honest choice, the MAP pose and
+its covariance, quality.
 
-For each frame: the detector's three vertices (undistorted, normalised), every P3P pose
-of the configured triangle for them — for each cyclic labelling when the labels are not
-known from tracking — then the choice, in this order:
+For each frame: the detector's three vertices (undistorted, normalised) and their
+covariance, every P3P pose of the configured triangle for them — for each cyclic
+labelling when the labels are not known from tracking — then the choice against a
+**reference** pose with its covariance:
 
 1. **prior**: the robot's reported TCP pose mapped into the camera,
-   ``T_cam_tool_prior = inv(T_base_cam) @ T_base_tcp @ T_tcp_tool``. The candidate
-   nearest to it is taken when it is within the gates and clearly nearer than the next.
-   When a prior exists it alone decides: if no candidate passes, nothing is taken (the
-   robot and the camera disagree, or two branches sit equally near it — not something
-   for continuity to paper over);
-2. **continuity**: the same test against the last accepted pose, if recent;
+   ``T_cam_tool_prior = inv(T_base_cam) @ T_base_tcp @ T_tcp_tool``, of σ
+   ``SelectionConfig.prior_sigma_m`` / ``prior_sigma_rad``. When a prior exists it
+   alone decides: if no candidate is chosen, nothing is (the robot and the camera
+   disagree, or two branches are equally likely — not for continuity to paper over);
+2. **continuity**: a constant-velocity prediction from the last two accepted poses
+   (:meth:`Pipeline._prediction`), if recent;
 3. otherwise **ambiguous**: every candidate is published, none is chosen.
+
+Each candidate's evidence p(image | candidate, reference) is linearised at it
+(:func:`tracker.posterior.score_branches`); the likeliest is taken when the reference
+agrees with it (χ² within ``max_chi2``) and it beats the next by ``min_branch_ratio``.
+With a prior that does not decide, the two likeliest are refined with the prior: two
+that end in one pose are one answer. With a prior the published pose is the MAP of the
+vertices and the prior (:mod:`tracker.posterior`), else the P3P pose; either way with
+its 6×6 covariance (``PoseResult.covariance``).
 
 A prior that is not a finite rigid transform (NaN, infinity, a non-orthonormal rotation:
 :func:`tracker.checks.rigid_problem`) is refused, counted, and the frame is
@@ -19,9 +29,10 @@ A prior that is not a finite rigid transform (NaN, infinity, a non-orthonormal r
 
 Poses: ``T_cam_tool`` (4×4, tool → camera) and, with the extrinsics,
 ``T_base_tool = T_base_cam @ T_cam_tool`` (= inv(T_cam_base) @ T_cam_tool). Status:
-``ok``, ``degraded`` (chosen, but near the danger cylinder, two solutions about to merge,
-or a weak detection), ``ambiguous``, ``lost`` (no detection, or a detection that no
-front-facing pose explains).
+``ok``, ``degraded`` (chosen, but its covariance too wide, a weak detection, or —
+without a prior to hold what vision cannot see — near the danger cylinder or two
+solutions about to merge), ``ambiguous``, ``lost`` (no detection, or a detection that
+no front-facing pose explains).
 """
 
 from __future__ import annotations
