@@ -471,8 +471,9 @@ class Pipeline:
         already: at the branch the image residual is zero and both residuals are linear
         in the step to second order, so what a second iteration would add is below
         1 % of the posterior's σ (typically 0.2 %: tests/tracker/test_posterior.py
-        measures it); its covariance is the linearised one. Larger steps (near fronto-parallel, where the
-        prior pulls along a valley) are iterated to convergence."""
+        measures it); its covariance is the linearised one. Larger steps (near
+        fronto-parallel, where the prior pulls along a valley) are iterated to
+        convergence."""
         step = score.step
         T1 = posterior.perturb(c.T_cam_tool, step)
         if (
