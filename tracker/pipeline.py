@@ -471,7 +471,7 @@ class Pipeline:
         already: at the branch the image residual is zero and both residuals are linear
         in the step to second order, so what a second iteration would add is below
         1 % of the posterior's σ (typically 0.2 %: tests/tracker/test_posterior.py
-        measures it); its covariance is the linearised one. Larger steps (near
+        measures it); its covariance is taken there, as :func:`refine` would. Larger steps (near
         fronto-parallel, where the prior pulls along a valley) are iterated to
         convergence."""
         step = score.step
@@ -480,8 +480,11 @@ class Pipeline:
             step[0] ** 2 + step[1] ** 2 + step[2] ** 2 <= LINEAR_STEP_M**2
             and step[3] ** 2 + step[4] ** 2 + step[5] ** 2 <= LINEAR_STEP_RAD**2
         ):
+            cov = posterior.posterior_covariance(
+                self.X, W, self._pinhole, T1, prior, self._prior_info
+            )
             return posterior.MapResult(
-                T_cam_tool=T1, cov=score.cov, cost=0.5 * score.chi2, chi2_image=math.nan,
+                T_cam_tool=T1, cov=cov, cost=0.5 * score.chi2, chi2_image=math.nan,
                 chi2_prior=math.nan, iterations=0, converged=True,
             )  # fmt: skip
         order = [(i + c.shift) % 3 for i in range(3)]

@@ -466,6 +466,20 @@ def vision_informations(X: ArrayLike, Ws: ArrayLike, camera: CameraModel, Ts: li
     return A.transpose(0, 2, 1) @ A
 
 
+def posterior_covariance(
+    X: ArrayLike, W: ArrayLike, camera: CameraModel, T: F64, prior_T: F64, prior_info: F64
+) -> F64:
+    """(6, 6) the posterior covariance at the pose T (4, 4): the vertices' information
+    (whitening W (3, 2, 2)) plus the prior's (``prior_info`` (6, 6), the inverse of its
+    covariance, about ``prior_T``) through its residual's Jacobian at T — what
+    :func:`refine` reports when it ends at T."""
+    Hv = vision_informations(X, [W], camera, [T])[0]
+    phi = _log_so3(_matmul_t(T[:3, :3].tolist(), prior_T[:3, :3].tolist()))
+    Jr = np.eye(6)
+    Jr[3:, 3:] = _jl_inv(*phi)
+    return covariance_from_information(Hv + Jr.T @ prior_info @ Jr, checked=False)
+
+
 def score_branches(
     Ts: list[F64],
     vision_infos: list[F64] | F64,

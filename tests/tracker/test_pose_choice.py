@@ -581,13 +581,11 @@ def test_a_fused_covariance_is_never_larger_than_the_priors_or_visions(varied):
         )
         W = po.vertex_whitening(det.vertex_cov[_order(shift)])
         Hv = po.vision_information(X, W, CAM, res.T_cam_tool)
-        # (To 3 %: a small step's MAP keeps the covariance linearised at the branch,
-        # within 3 % of the one at the pose: test_posterior's fast-path test.)
         L = np.linalg.cholesky(cov)
-        assert np.linalg.eigvalsh(L.T @ Hv @ L).max() <= 1.0 + 3e-2, i
+        assert np.linalg.eigvalsh(L.T @ Hv @ L).max() <= 1.0 + 1e-6, i
         cov_v = po.covariance_from_information(Hv)
         if np.all(np.isfinite(cov_v)) and np.linalg.cond(Hv) < 1e10:
             finite += 1
             gap = np.linalg.eigvalsh(cov_v - cov)
-            assert gap.min() >= -3e-2 * gap.max(), (i, gap)
+            assert gap.min() >= -1e-9 * gap.max(), (i, gap)
     assert finite >= len(varied) // 2

@@ -348,8 +348,8 @@ def test_cost_per_call():
 def test_a_small_first_step_from_the_branch_is_the_map_already():
     # The pipeline's fast path (tracker.pipeline.Pipeline._map): a Gauss–Newton step from
     # the P3P branch (image residual zero) within LINEAR_STEP_M / _RAD lands on refine()'s
-    # MAP to 1 % of its σ (typically 0.2 %), with the same covariance to 3 % (linearised
-    # at the branch, and the prior's residual Jacobian taken as I there).
+    # MAP to 1 % of its σ (typically 0.2 %); the scoring's covariance (linearised at the
+    # branch, the prior's residual Jacobian taken as I) is refine()'s to 3 %.
     from tracker.pipeline import LINEAR_STEP_M, LINEAR_STEP_RAD
 
     pin = CameraModel(K=CAM.K, D=np.zeros(5), width=CAM.width, height=CAM.height)
@@ -383,4 +383,9 @@ def test_a_small_first_step_from_the_branch_is_the_map_already():
         L = np.linalg.cholesky(r.cov)
         white = np.linalg.solve(L, np.linalg.solve(L, score.cov).T)  # L⁻¹ C L⁻ᵀ: I if same
         assert np.abs(white - np.eye(6)).max() < 3e-2
+        # ... and the one taken at the step's end, as the pipeline publishes, to 1e-3.
+        C1 = po.posterior_covariance(X, W, pin, po.perturb(T0, score.step), T_prior,
+                                     np.linalg.inv(PRIOR.cov))  # fmt: skip
+        white = np.linalg.solve(L, np.linalg.solve(L, C1).T)
+        assert np.abs(white - np.eye(6)).max() < 1e-3
     assert fast >= 100  # a common case, not a corner (a third to a half of frames)
