@@ -429,27 +429,43 @@ class Pipeline:
         ratio: float | None,
         W: dict[int, F64],
     ) -> _Choice:
-        """The linearised evidence did not decide: refine the two likeliest branches
-        with the prior and compare their MAPs. Two that end in the same pose (within a
-        tenth of its σ: the branches merge under the prior, as near fronto-parallel)
-        are one answer; else the evidence at the MAPs decides, or nothing does."""
+        """The linearised evidence did not decide: refine with the prior from the two
+        likeliest branches and from the prior's own pose (near fronto-parallel both
+        branches can sit degrees off, the truth between or beyond them on the valley
+        the prior's pose is in), and compare the modes found by their evidence. Modes
+        within a tenth of σ of each other are one (two branches that end in one mode
+        have merged under the prior); the likeliest is taken when it is decisively
+        likelier than every other mode, or nothing is."""
         sel = self.sel
-        fits = [self._map(cands[k], det, prior, W[cands[k].shift], scores[k]) for k in order[:2]]
-        if fits[0] is None:
+        k0 = order[0]
+        runs = [
+            (k, self._map(cands[k], det, prior, W[cands[k].shift], scores[k])) for k in order[:2]
+        ]
+        runs.append((None, self._refine((prior,), cands[k0].shift, det, prior, W[cands[k0].shift])))
+        fits = [(k, f) for k, f in runs if f is not None]
+        if not fits:
             return _Choice(None, "prior_far", ratio)
-        if len(fits) == 1 or fits[1] is None:
-            best, k_best, ratio, merged = fits[0], order[0], None, False
-        else:
-            evidence = [-f.cost + 0.5 * np.linalg.slogdet(f.cov)[1] for f in fits]
-            i = int(evidence[1] > evidence[0])
-            best, k_best = fits[i], order[i]
-            ratio = math.exp(min(abs(evidence[0] - evidence[1]), _MAX_LOG_RATIO))
-            d = posterior.difference(fits[1 - i].T_cam_tool, best.T_cam_tool)
-            merged = bool(d @ np.linalg.solve(best.cov, d) < _MERGED)
+        evidence = [-f.cost + 0.5 * np.linalg.slogdet(f.cov)[1] for _, f in fits]
+        i = int(np.argmax(evidence))
+        k_best, best = fits[i]
+
+        def same(f: posterior.MapResult) -> bool:
+            d = posterior.difference(f.T_cam_tool, best.T_cam_tool)
+            return bool(d @ np.linalg.solve(best.cov, d) < _MERGED)
+
+        rivals = [e for (_, f), e in zip(fits, evidence, strict=True) if not same(f)]
+        ratio = None if not rivals else math.exp(min(evidence[i] - max(rivals), _MAX_LOG_RATIO))
+        merged = sum(1 for k, f in fits if k is not None and same(f)) >= 2
         if not 2.0 * best.cost <= sel.max_chi2:
             return _Choice(None, "prior_far", ratio)
-        if not merged and ratio is not None and ratio < sel.min_branch_ratio:
+        if ratio is not None and ratio < sel.min_branch_ratio:
             return _Choice(None, "prior_undecided", ratio)
+        if k_best is None:  # the prior's start found it: the branch of its basin
+            same_labels = [k for k in range(len(cands)) if cands[k].shift == cands[k0].shift]
+            k_best = min(
+                same_labels,
+                key=lambda k: _mahalanobis2(cands[k].T_cam_tool, best.T_cam_tool, best.cov),
+            )
         return _Choice(
             cands[k_best], "prior", ratio, scores[k_best], prior, best, merged,
             W[cands[k_best].shift],
@@ -487,17 +503,25 @@ class Pipeline:
                 T_cam_tool=T1, cov=cov, cost=0.5 * score.chi2, chi2_image=math.nan,
                 chi2_prior=math.nan, iterations=0, converged=True,
             )  # fmt: skip
-        order = [(i + c.shift) % 3 for i in range(3)]
+        return self._refine((T1, c.T_cam_tool), c.shift, det, prior, W)
+
+    def _refine(
+        self, starts: tuple[F64, ...], shift: int, det: Detection, prior: F64, W: F64
+    ) -> posterior.MapResult | None:
+        """The MAP with the prior from the first of ``starts`` that puts every point in
+        front of the camera, for the vertices in the labels ``shift`` (whitening W)."""
+        order = [(i + shift) % 3 for i in range(3)]
         K = self.camera.K
         m_px = det.normalized[order] @ K[:2, :2].T + K[:2, 2]
         # Checked where they came in: the detector's own arrays, the prior at the boundary.
-        for T0 in (T1, c.T_cam_tool):
+        for T0 in starts:
             try:
                 return posterior.refine_whitened(
-                    self.X, m_px, W, self._pinhole, T0, prior, self._prior_model
-                )
+                    self.X, m_px, W, self._pinhole, T0, prior, self._prior_model,
+                    max_iter=_MAX_ITER,
+                )  # fmt: skip
             except ValueError:
-                continue  # that start puts a point behind the camera: the branch itself
+                continue  # that start puts a point behind the camera: the next
         return None
 
     def _prediction(self, t_ns: int) -> tuple[F64, F64] | None:
@@ -559,8 +583,15 @@ class Pipeline:
 LINEAR_STEP_M, LINEAR_STEP_RAD = 0.001, math.radians(0.2)
 #: Two MAPs this close (Mahalanobis², in the better one's covariance) are one pose.
 _MERGED = 0.01
+#: Iterations of a MAP from a start degrees off (near fronto-parallel the valley is long).
+_MAX_ITER = 20
 #: exp() of more than this would overflow; a ratio this large is already certainty.
 _MAX_LOG_RATIO = 700.0
+
+
+def _mahalanobis2(T: F64, T_ref: F64, cov: F64) -> float:
+    d = posterior.difference(T, T_ref)
+    return float(d @ np.linalg.solve(cov, d))
 
 
 def _finite_or_none(x: float) -> float | None:
