@@ -89,7 +89,7 @@ def test_every_frame_without_an_ok_pose_says_why():
 
 def test_a_degraded_pose_says_why_and_an_ok_one_has_no_reason():
     # A pass through the danger cylinder (seed 002), with the true pose as the prior.
-    poses, _ = tj.danger_cylinder_pass(20, depth=0.5)
+    poses, _ = tj.danger_cylinder_pass(30, depth=0.5)
     reasons = {}
     for i, T in enumerate(poses):
         img = rd.render(rd.Scene(CAM, T_cam_tool=T, effects=rd.Effects(noise_sigma=1.0)))

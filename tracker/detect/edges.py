@@ -253,7 +253,7 @@ def fit_edges(
     j = j[hit]
     before = hit * K + j  # flat index of each crossing's sample before the level
     d0, d1 = np.take(d, before), np.take(d, before + 1)
-    frac = d0 / (d0 - d1)
+    frac = _pair_sum_crossing(d, before, j, d0, d1, K)
     edge = per_line[2, hit].astype(np.int64)
     # Score per px across the edge: a scan line is within 45° of the normal (cos ≥ 0.7).
     slope = (d1 - d0) / per_line[3, hit]
@@ -275,6 +275,35 @@ def fit_edges(
     if isinstance(fitted, Reason):
         return fitted
     return fitted[0], replace(fitted[1], saturated=saturated)
+
+
+def _pair_sum_crossing(
+    d: F64, before: NDArray[np.int64], j: NDArray[np.int64], d0: F64, d1: F64, K: int
+) -> F64:
+    """Where each scan line crosses the level, in px from its sample ``before`` (flat
+    index into d (n, K), j its place on the line, d0 and d1 it and the next sample): the
+    level crossing of the sums of neighbouring samples d_i + d_(i+1), which sit at
+    i + ½, linearly interpolated; 0–1 from the two samples' linear interpolation where
+    the sums' crossing is not among the four samples around it.
+
+    Each pixel is its footprint's mean, so a sum of two is the mean over two pixels: the
+    edge profile filtered by a 2 px box. That filter's level crossing is the edge's, and
+    between its samples it is linear wherever the edge's own ramp fits inside the two
+    pixels on either side; so this is exact for a sharp edge at any phase against the
+    pixel grid, and for blurred ones to a few thousandths of a pixel. The two samples'
+    own linear interpolation is not: on a step that covers a fraction f of a pixel it is
+    off by up to 0.086 px, the same on every scan line when the edge runs along the
+    rows or columns (a systematic offset of the line, not noise)."""
+    dm = np.take(d, before - 1)  # j ≥ 1, else not used
+    dp = np.take(d, before + 2, mode="clip")  # j ≤ K − 3, else not used
+    mid = d0 + d1  # the sum at j + ½
+    up = mid >= 0.0  # the sums cross between j − ½ and j + ½, else between j + ½ and j + 1½
+    lo = np.where(up, dm + d0, mid)
+    hi = np.where(up, mid, d1 + dp)
+    ok = (lo < 0.0) & (hi >= 0.0) & (j >= 1) & (j <= K - 3)
+    lo = np.where(ok, lo, d0)
+    hi = np.where(ok, hi, d1)
+    return np.where(ok, np.where(up, -0.5, 0.5), 0.0) + lo / (lo - hi)
 
 
 def _plan(
