@@ -24,6 +24,15 @@ RAW_CHROMA_WEIGHT = 1.0
 #: resolution and coarsely quantised (tracker bench robust measures both).
 COMPRESSED_CHROMA_WEIGHT = 0.12
 
+#: The plain numeric settings' ranges, checked by DetectorConfig: names, test, the
+#: range as said in the error.
+_NUMBER_RANGES = (
+    (("max_candidates", "max_passes"), lambda v: v >= 1, "≥ 1"),
+    (("level_offset_px", "outlier_rms", "score_rms_px", "score_width_px"), lambda v: v > 0, "> 0"),
+    (("edge_chroma_weight", "edge_gain_invariance"), lambda v: 0 <= v <= 1, "0–1"),
+    (("vertex_fit_scale", "vertex_floor_px", "max_extrapolation"), lambda v: v >= 0, "≥ 0"),
+)
+
 
 @dataclass(frozen=True)
 class DetectorConfig:
@@ -118,6 +127,20 @@ class DetectorConfig:
     #: each edge is measured instead, from the scan windows' ends. 1 suits raw frames
     #: under uneven light.
     edge_gain_invariance: float = 0.0
+    #: Variance factor (≥ 0) on each line fit's own term, rms²/n, in the vertices'
+    #: covariance (edges.vertex_covariance; the crossing level's noise is its own term).
+    #: Above 1 because the residuals are those of the kept points, about their own
+    #: line: a little under the points' noise. Calibrated on rendered recordings (640×480,
+    #: the smooth, fronto, cylinder and approach trajectories, seeds 1–2, noise σ 2 and
+    #: 0.5, defocus 1 px): with 1.1 and vertex_floor_px 0.0005 the vertices' mean
+    #: eᵀΣ⁻¹e / 2 is 0.89–1.02 per recording and 94–96 % fall inside χ²(2) 95 % (seeds
+    #: 3–4: 0.87–1.13, 92–97 %). The points of raw frames' edges are independent from one
+    #: scan line to the next, JPEG's are not (8 px blocks): there this is optimistic.
+    vertex_fit_scale: float = 1.1
+    #: Floor of each line's offset standard deviation in that covariance, px (≥ 0): what
+    #: stays systematic when the noise goes (the renderer's own coverage error, averaged
+    #: along an edge, is about this). Calibrated with vertex_fit_scale.
+    vertex_floor_px: float = 0.0005
 
     # ---- corners
     #: Each corner's mark sample lies this far inside both of its edges, px.
@@ -163,14 +186,7 @@ class DetectorConfig:
                 f"detector min_blob_fill, max_blob_fill: {self.min_blob_fill}, "
                 f"{self.max_blob_fill} (0 ≤ min < max)"
             )
-        for name in ("max_candidates", "max_passes"):
-            if not getattr(self, name) >= 1:
-                raise ValueError(f"detector {name}: {getattr(self, name)} (≥ 1)")
-        for name in ("level_offset_px", "outlier_rms", "score_rms_px", "score_width_px"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"detector {name}: {getattr(self, name)} (> 0)")
-        for name in ("edge_chroma_weight", "edge_gain_invariance"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"detector {name}: {getattr(self, name)} (0–1)")
-        if not self.max_extrapolation >= 0:
-            raise ValueError(f"detector max_extrapolation: {self.max_extrapolation} (≥ 0)")
+        for names, ok, allowed in _NUMBER_RANGES:
+            for name in names:
+                if not ok(getattr(self, name)):
+                    raise ValueError(f"detector {name}: {getattr(self, name)} ({allowed})")

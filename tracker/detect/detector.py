@@ -26,7 +26,13 @@ from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.detect import acquire
 from tracker.detect.config import DetectorConfig
-from tracker.detect.edges import EdgeFit, corners_ok, fit_edges, vertex_covariance
+from tracker.detect.edges import (
+    EdgeFit,
+    corners_ok,
+    fit_edges,
+    settled_px,
+    vertex_covariance,
+)
 from tracker.detect.labels import Labeller
 from tracker.detect.lines import lines_from_vertices, vertices_from_lines
 from tracker.detect.reasons import Reason
@@ -244,7 +250,8 @@ class TriangleDetector:
             L = lines_from_vertices(v) if lens else L_fit  # scan windows follow the chords
             if L is None:
                 return Reason.SHAPE
-            if moved < cfg.rescan_px:
+            # A blurred edge's pass leans on where the last one put it: settle it further.
+            if moved < min(cfg.rescan_px, settled_px(L_fit, fit, cfg)):
                 break
         if not corners_ok(img, v, fit, self._score, cfg):
             return Reason.OCCLUDED  # a corner cut off
@@ -308,7 +315,7 @@ class TriangleDetector:
             v, L, fit = v[order], L[order], fit.reordered(order)
             if normalized is not None:
                 normalized = normalized[order]
-        cov, sigma = vertex_covariance(L.tolist(), fit)
+        cov, sigma = vertex_covariance(L.tolist(), fit, cfg)
         if not sigma <= cfg.max_vertex_sigma_px:
             return Reason.EDGE_FIT
         score = (

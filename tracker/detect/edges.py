@@ -8,9 +8,11 @@ the pixel's projection on the mark − plate colour difference of this triangle,
 for the stream (:meth:`MarkScore.edge_direction`: chroma counts less in JPEG). Along each
 scan line it crosses the level halfway between plate and mark, both measured beside
 that edge (so gradients in the light across the image do not bias it) and, where the
-light changes along the edge, following that change; the linear interpolation of that
-crossing is the edge point. Total least squares with one round of outlier rejection fits
-each edge's points; the fits give the vertices' covariance.
+light changes along the edge, following that change; where the sums of neighbouring
+samples cross twice that level (:func:`_pair_sum_crossing`: exact for a pixel-sampled
+step at any phase) is the edge point. Total least squares with one round of outlier
+rejection fits each edge's points; the fits and the level's own noise, which moves all
+the points of an edge together, give the vertices' covariance.
 
 The per-edge set-up is plain float arithmetic (three edges do not pay for NumPy's call
 overhead); NumPy does the pixel reads and the crossings, all edges at once. Pixels and
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -36,13 +38,31 @@ from tracker.detect.score import MarkScore
 
 # ---- level samples: the plate's and the mark's score beside each edge
 _EDGES = 3
-_EDGE_IDS = np.arange(float(_EDGES))
+_EDGE_IDS = [float(i) for i in range(_EDGES)]
 _SIDES = 2  # inside (the mark), outside (the plate)
 #: Samples per edge and side, spread over the middle half of the edge, clear of the
-#: corners' blur.
-_LEVEL_SAMPLES = 7
+#: corners' blur. The level's noise moves every point of an edge alike, so it does not
+#: average out along the edge: with 7 it was most of a line's offset error (at noise
+#: σ 2, 0.006 px against the fit's own 0.002); 21 make it 0.0037 px.
+_LEVEL_SAMPLES = 21
 _LEVEL_T = np.linspace(0.25, 0.75, _LEVEL_SAMPLES)[None, :]
-#: Level samples, read first in the pass's one pixel gather: 3 × 2 × 7 = 42.
+#: Each sample's offset from its edge is dithered over one pixel (golden-ratio steps, so
+#: neighbours along the edge differ): rounded to a pixel, an edge along the rows or
+#: columns would put every plate sample nearer the edge than every mark sample, or
+#: farther, and on a blurred edge that biases the level.
+_LEVEL_DITHER = (np.arange(_LEVEL_SAMPLES) * 0.5 * (math.sqrt(5.0) - 1.0)) % 1.0
+_LEVEL_DITHER -= _LEVEL_DITHER.mean()
+_SIDE_DITHER = np.array([[1.0], [-1.0]]) * _LEVEL_DITHER  # mark inwards, plate outwards
+#: The four samples of a crossing's scan line around it, from its last one below.
+_AROUND = np.array([-1, 0, 1, 2])
+#: A pass has settled when the next would move the vertices by less than this, px ...
+_SETTLED_PX = 0.01
+#: ... the next moving them by the last move times the level samples' pull: the ramp's
+#: slope where they sit against its slope at the edge, for a Gaussian blur of σ =
+#: width / 2 (the measured 10–90 % width of a blurred step is ≈ 2σ), times this (the
+#: pull measured on rendered edges, defocus σ 1–2 px, is 1.1–1.3 times the Gaussian's).
+_LEVEL_PULL = 1.3
+#: Level samples, read first in the pass's one pixel gather: 3 × 2 × 21 = 126.
 _N_LEVEL = _EDGES * _SIDES * _LEVEL_SAMPLES
 #: On a small mark the mark's samples go no deeper than this fraction of the inradius,
 #: so that they stay clear of the other two edges.
@@ -125,6 +145,13 @@ class EdgeFit:
     #: ramp's crossing is biased towards the plate, so the edge is less exact than its
     #: residuals say (overexposure).
     saturated: NDArray[np.bool_] | None = None
+    #: Standard deviation (3,) of each line's offset from the noise of its crossing
+    #: level (px): the level is measured once per edge, so its error moves every point
+    #: of the edge alike and the residuals cannot show it.
+    level_sd: F64 | None = None
+    #: Standard deviation (3,) of each line's angle from the fitted change of the light
+    #: along it (rad; 0 where none was fitted).
+    tilt_sd: F64 | None = None
 
     def reordered(self, order: Sequence[int]) -> EdgeFit:
         """The same fit with edge i taken from edge order[i]."""
@@ -212,37 +239,59 @@ def fit_edges(
         saturated = grey.max(axis=1) >= _SATURATED
     # The plate's brightness is the same all round, unless one "edge" is really an
     # occluder's (checked by the detector).
-    levels = scores[:_N_LEVEL].reshape(by_side).sum(axis=2) * (1.0 / _LEVEL_SAMPLES)
+    samples = scores[:_N_LEVEL].reshape(by_side)
+    levels = samples.sum(axis=2) * (1.0 / _LEVEL_SAMPLES)
+    squares = (samples * samples).sum(axis=2, dtype=np.float64).tolist()  # pixels' noise
     mark_score, plate_score = levels[:, 0], levels[:, 1]
     contrast = mark_score - plate_score
-    if min(contrast.tolist()) <= 0.0:
+    contrasts = contrast.tolist()
+    if min(contrasts) <= 0.0:
         return Reason.EDGE_MISSING  # the mark must score above its plate beside every edge
     level = 0.5 * (mark_score + plate_score)
     # Signed so that inside is positive and the level 0: per edge the sign, level·sign,
     # the edge's index and its cos, repeated onto its scan lines (contrast > 0: the
     # sign is the scan direction's).
-    sign = np.array([s.inward for s in plan])
-    per_edge = np.stack(
-        [sign, level * sign, _EDGE_IDS, [s.cos for s in plan], [s.mid for s in plan]]
+    sign, levels_l = [s.inward for s in plan], level.tolist()
+    per_edge = np.array(
+        [
+            sign,
+            [lv * sg for lv, sg in zip(levels_l, sign, strict=True)],
+            _EDGE_IDS,
+            [s.cos for s in plan],
+            [s.mid for s in plan],
+        ]
     )
     per_line = np.repeat(per_edge, counts, axis=1)  # (5, n)
     K = 2 * w + 1
     raw = scores[_N_LEVEL:].reshape(n, K)
     # Light that changes along an edge moves the half level with it: its slope along
-    # the edge, from the window's two ends on every scan line (mark and plate, or near
-    # them), fitted per edge. The level samples fix the level at the edge's middle.
+    # the edge, fitted per edge from the window's two ends on every scan line (mark and
+    # plate, or near them); the level samples fix the level at the edge's middle. A gain
+    # scales mark, plate and level alike, so the level's slope is the ends' mean's, or
+    # q = level / contrast times the slope of their difference. On a blurred edge the
+    # ends are on the ramp's tails, and a window sliding across the edge (a line at an
+    # angle to it) moves their mean but their difference only to second order: the
+    # difference, unless it is the noisier (2q² against ½ per scan line).
     kc = k - per_line[4]
-    ends = 0.5 * (raw[:, 0] + raw[:, -1])
+    q = [lv / c for lv, c in zip(levels_l, contrasts, strict=True)]
+    if 4.0 * max(x * x for x in q) < 1.0:
+        ends = (raw[:, -1] - raw[:, 0]) * per_line[0]  # mark − plate
+        factor = q
+    else:
+        ends = 0.5 * (raw[:, 0] + raw[:, -1])
+        factor = [1.0] * _EDGES
     sums = np.add.reduceat(
-        np.stack([kc, kc * kc, ends, kc * ends, ends * ends]), [0, counts[0], n - counts[2]], axis=1
+        np.array((kc, kc * kc, ends, kc * ends, ends * ends)), [0, counts[0], n - counts[2]], axis=1
     ).T.tolist()
-    gains = []
-    for m, (sk, skk, se, ske, see) in zip(counts, sums, strict=True):
+    gains, gain_sd = [], []
+    for m, (sk, skk, se, ske, see), f in zip(counts, sums, factor, strict=True):
         sxx, sxy, syy = skk - sk * sk / m, ske - sk * se / m, see - se * se / m
         g = sxy / sxx if sxx > 0 else 0.0
         # Only a slope well above its own noise: a fitted slope of noise tilts the line.
         var_g = max(syy - g * sxy, 0.0) / ((m - 2) * sxx) if sxx > 0 else math.inf
-        gains.append(g if g * g > _SLOPE_SIGNIFICANCE**2 * var_g else 0.0)
+        taken = g * g > _SLOPE_SIGNIFICANCE**2 * var_g
+        gains.append(f * g if taken else 0.0)
+        gain_sd.append(abs(f) * math.sqrt(var_g) if taken else 0.0)
     gain = np.repeat(np.array(gains), counts)
     line_level = (per_line[1] + (gain * kc) * per_line[0])[:, None]
     d = raw * per_line[0][:, None] - line_level
@@ -252,8 +301,9 @@ def fit_edges(
     hit = np.flatnonzero(cross.ravel()[np.arange(n) * (K - 1) + j])  # lines with a crossing
     j = j[hit]
     before = hit * K + j  # flat index of each crossing's sample before the level
-    d0, d1 = np.take(d, before), np.take(d, before + 1)
-    frac = _pair_sum_crossing(d, before, j, d0, d1, K)
+    # The samples before and after it, and one more each way (not used at the ends).
+    dm, d0, d1, dp = np.take(d, before[:, None] + _AROUND, mode="clip").T
+    frac, shift = _pair_sum_crossing(dm, d0, d1, dp, j, K)
     edge = per_line[2, hit].astype(np.int64)
     # Score per px across the edge: a scan line is within 45° of the normal (cos ≥ 0.7).
     slope = (d1 - d0) / per_line[3, hit]
@@ -271,20 +321,36 @@ def fit_edges(
         on_column = coef[3][hit] != 1.0
         x = np.where(on_column, at, along)
         y = np.where(on_column, along, at)
-    fitted = _fit_three(x, y, edge, counts, L, slope, contrast, level, plate, direction, config)
-    if isinstance(fitted, Reason):
-        return fitted
-    return fitted[0], replace(fitted[1], saturated=saturated)
+    # The level's noise, score: each side's mean of _LEVEL_SAMPLES (fewer distinct pixels
+    # on a short edge: they span half of it), the level the mean of the two sides; the
+    # samples' scatter is the pixels' noise. A gain error δg tilts the level by δg per
+    # scan line, δg·cos per px along the edge. Both times cos: the points' shift is
+    # along their scan lines, cos px across the edge per px.
+    n_lv = _LEVEL_SAMPLES
+    level_sd, tilt = [], []
+    for i, (s, sq, lv) in enumerate(zip(plan, squares, levels.tolist(), strict=True)):
+        scatter = (sq[0] + sq[1]) / n_lv - lv[0] * lv[0] - lv[1] * lv[1]
+        distinct = min(n_lv, 1.0 + 0.5 * sides[i] * max(abs(s.a), abs(s.b)))
+        var = scatter / (4.0 * (n_lv - 1) * distinct) * n_lv
+        level_sd.append(s.cos * math.sqrt(max(var, 0.0)))
+        tilt.append(s.cos * s.cos * gain_sd[i])
+    noise = (shift, level_sd, tilt)
+    return _fit_three(
+        x, y, edge, counts, L, slope, noise, contrast, level, plate, direction, saturated, config
+    )
 
 
 def _pair_sum_crossing(
-    d: F64, before: NDArray[np.int64], j: NDArray[np.int64], d0: F64, d1: F64, K: int
-) -> F64:
-    """Where each scan line crosses the level, in px from its sample ``before`` (flat
-    index into d (n, K), j its place on the line, d0 and d1 it and the next sample): the
-    level crossing of the sums of neighbouring samples d_i + d_(i+1), which sit at
-    i + ½, linearly interpolated; 0–1 from the two samples' linear interpolation where
-    the sums' crossing is not among the four samples around it.
+    dm: F64, d0: F64, d1: F64, dp: F64, j: NDArray[np.int64], K: int
+) -> tuple[F64, F64]:
+    """Where each scan line crosses the level, in px from its last sample d0 below it
+    (m,), at place j (m,) of the line's K; d1 is the next sample, dm and dp the ones
+    before and after those two (level 0, inside positive). The level crossing of the
+    sums of neighbouring samples d_i + d_(i+1), which sit at i + ½, linearly
+    interpolated; 0–1 from the two samples' linear interpolation where the sums'
+    crossing is not among the four (j at the line's ends). Also how far each moves, px
+    along its scan line, when the level rises by one (the level's own error moves all
+    the points of an edge together).
 
     Each pixel is its footprint's mean, so a sum of two is the mean over two pixels: the
     edge profile filtered by a 2 px box. That filter's level crossing is the edge's, and
@@ -294,16 +360,45 @@ def _pair_sum_crossing(
     own linear interpolation is not: on a step that covers a fraction f of a pixel it is
     off by up to 0.086 px, the same on every scan line when the edge runs along the
     rows or columns (a systematic offset of the line, not noise)."""
-    dm = np.take(d, before - 1)  # j ≥ 1, else not used
-    dp = np.take(d, before + 2, mode="clip")  # j ≤ K − 3, else not used
     mid = d0 + d1  # the sum at j + ½
-    up = mid >= 0.0  # the sums cross between j − ½ and j + ½, else between j + ½ and j + 1½
-    lo = np.where(up, dm + d0, mid)
-    hi = np.where(up, mid, d1 + dp)
-    ok = (lo < 0.0) & (hi >= 0.0) & (j >= 1) & (j <= K - 3)
-    lo = np.where(ok, lo, d0)
-    hi = np.where(ok, hi, d1)
-    return np.where(ok, np.where(up, -0.5, 0.5), 0.0) + lo / (lo - hi)
+    # The sums' step across the level: from j − ½ to j + ½ where the sum at j + ½ is
+    # above it, else from j + ½ to j + 1½; the crossing is mid / step before j + ½.
+    step = np.where(mid >= 0.0, d1 - dm, dp - d0)
+    ok = step > np.abs(mid)  # the level is between the two sums
+    if K >= 5:
+        ok &= (j - 1).view(np.uint64) <= K - 4  # all four samples on the scan line
+    else:
+        ok[:] = False
+    if ok.all():
+        return 0.5 - mid / step, 2.0 / step  # the sums have the level twice
+    step = np.where(ok, step, 1.0)
+    return (
+        np.where(ok, 0.5 - mid / step, d0 / (d0 - d1)),
+        np.where(ok, 2.0 / step, 1.0 / (d1 - d0)),
+    )
+
+
+def settled_px(lines: Sequence[Line], fit: EdgeFit, config: DetectorConfig) -> float:
+    """How far the vertices (px) may have moved in the pass that fitted ``lines`` (three
+    (a, b, c)) and ``fit`` for another pass to move them by less than _SETTLED_PX:
+    infinite on sharp edges.
+
+    On a blurred edge the samples the pass placed around the line it started from are
+    on the ramp's tails: the level samples, level_offset_px from it, and the scan
+    window's ends, window_px along the scan, from which the light's change along the
+    edge is fitted. So the level, and the line, follow where that line was: a line δ
+    off comes out about δ·exp(−o²/2σ²) off (measured: 0.23 δ at defocus σ 2 px, 0.09 δ
+    at 1.5 px, 0.008 δ at 1 px, through the level samples)."""
+    pull = 0.0
+    for (a, b, _), width in zip(lines, fit.width.tolist(), strict=True):
+        sigma = 0.5 * min(width, config.max_edge_width_px)
+        if sigma > 0:
+            # the window's ends are window_px along a scan line within 45° of the normal
+            o = min(config.level_offset_px, config.window_px * max(abs(a), abs(b)))
+            pull = max(pull, _LEVEL_PULL * math.exp(-0.5 * (o / sigma) ** 2))
+    if pull >= 1.0:
+        return 0.0
+    return math.inf if pull <= 0.0 else _SETTLED_PX * (1.0 - pull) / pull
 
 
 def _plan(
@@ -374,11 +469,16 @@ def _level_pixels(
             for i in range(3)
         ]
     )
+    # (side, sample): along the inward normal; a shallow mark side dithers less
+    dither = _SIDE_DITHER
+    if mark_depth < plate_offset:
+        dither = np.array([[mark_depth / plate_offset], [-1.0]]) * _LEVEL_DITHER
+    offsets = np.array([[mark_depth], [-plate_offset]]) + dither
     # (edge, x/y, side, sample)
     pts = np.rint(
         geometry[:, 0:2, None, None]
         + geometry[:, 2:4, None, None] * _LEVEL_T[:, None, :]
-        + geometry[:, 4:6, None, None] * np.array([mark_depth, -plate_offset])[:, None]
+        + geometry[:, 4:6, None, None] * offsets
     )
     if pts.min() < 0 or pts[:, 0].max() >= W or pts[:, 1].max() >= H:
         return None
@@ -392,15 +492,21 @@ def _fit_three(
     counts: list[int],
     L_ref: Sequence[Line],
     slope: F64,
+    noise: tuple[F64, list[float], list[float]],
     contrast: F64,
     level: F64,
     plate: F64,
     direction: NDArray[np.float32] | None,
+    saturated: NDArray[np.bool_],
     config: DetectorConfig,
 ) -> tuple[list[Line], EdgeFit] | Reason:
     """Fit lines 0, 1, 2 to their points (x, y) (N,), sorted by edge id ``edge``, with
     one round of outlier rejection; counts: scan lines per edge (≥ 3); slope: (N,)
-    score per px across the edge at each point. Lines come oriented like L_ref."""
+    score per px across the edge at each point; noise: each point's shift (N,) along its
+    scan line per unit of level, px, and per edge the level's standard deviation and
+    that of its tilt along the edge (score, score per px) times the scan lines' cos:
+    with the mean shift, the fit's level_sd and tilt_sd; the rest is passed on to the fit.
+    Lines come oriented like L_ref."""
     n = np.bincount(edge, minlength=3).tolist()
     least = config.min_hit_fraction
     if any(c < max(_MIN_EDGE_POINTS, least * m) for c, m in zip(n, counts, strict=True)):
@@ -430,8 +536,11 @@ def _fit_three(
         if a * L_ref[i][0] + b * L_ref[i][1] < 0:
             a, b, c = -a, -b, -c
         out.append((a, b, c))
-    # Edge width from the mean slope at the crossings, as if the ramp were linear.
-    mean_slope = (np.bincount(edge, slope * keep, 3) / kept).tolist()  # kept ≥ 4
+    # Edge width from the mean slope at the crossings, as if the ramp were linear; the
+    # level's error moves the kept points by their mean shift (noise).
+    shift, level_sd, tilt = noise
+    means = np.add.reduceat(np.array((slope, shift)) * keep, starts, axis=1) / kept
+    mean_slope, moved = means.tolist()  # kept ≥ 4
     width = np.array(
         [
             _RAMP_10_90 * abs(c) / s if s > 0 else math.inf
@@ -441,22 +550,35 @@ def _fit_three(
     coverage = kept / np.array(counts)
     fit = EdgeFit(
         kept.astype(np.int64), rms, width, coverage, contrast, level, plate,
-        np.stack([mx, my], axis=1), spread, direction,
+        np.array((mx, my)).T, spread, direction, saturated,
+        np.array([m * s for m, s in zip(moved, level_sd, strict=True)]),
+        np.array([m * t for m, t in zip(moved, tilt, strict=True)]),
     )  # fmt: skip
     return out, fit
 
 
-def vertex_covariance(lines: Sequence[Line], fit: EdgeFit) -> tuple[F64, float]:
+def vertex_covariance(
+    lines: Sequence[Line], fit: EdgeFit, config: DetectorConfig
+) -> tuple[F64, float]:
     """Covariance (3, 2, 2) of the vertices, px², from the three line fits, and the
-    largest standard deviation in it (px). Each line's offset is known to rms/√n at its
-    points' centroid and its angle to rms/(√n·spread), so its offset at a vertex u px
-    along it from the centroid has variance rms²/n · (1 + u²/spread²); vertex i moves
-    with lines i+1 and i+2 through the inverse of their normals. The residuals are taken
-    as independent: where they are not (JPEG's blocks), this is optimistic by the square
-    root of their correlation length. Plain floats: three 2×2 problems."""
+    largest standard deviation in it (px).
+
+    Each line's offset u px along it from its points' centroid has variance
+
+        f · rms²/n · (1 + u²/spread²) + level_sd² + (tilt_sd · u)² + floor²
+
+    f = config.vertex_fit_scale, floor = config.vertex_floor_px: the fit's own term
+    (offset rms/√n at the centroid, angle rms/(√n·spread)), the crossing level's noise,
+    shared by all the points of the edge, then what a gain fitted along the edge adds,
+    and a floor for what stays systematic. Vertex i moves with lines i+1 and i+2
+    through the inverse of their normals; the three edges' errors are independent.
+    Plain floats: three 2×2 problems."""
     centroid = fit.centroid.tolist()
     cx, cy = [c[0] for c in centroid], [c[1] for c in centroid]
     rms, n, spread = fit.rms.tolist(), fit.n.tolist(), fit.spread.tolist()
+    level = [0.0] * 3 if fit.level_sd is None else fit.level_sd.tolist()
+    tilt = [0.0] * 3 if fit.tilt_sd is None else fit.tilt_sd.tolist()
+    scale, floor2 = config.vertex_fit_scale, config.vertex_floor_px**2
     out, worst = [], 0.0
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
@@ -467,7 +589,8 @@ def vertex_covariance(lines: Sequence[Line], fit: EdgeFit) -> tuple[F64, float]:
         for e, (a, b) in ((j, (a1, b1)), (k, (a2, b2))):
             u = (x - cx[e]) * -b + (y - cy[e]) * a  # along the line from its centroid
             s2 = max(spread[e] * spread[e], 1e-12)
-            var.append(rms[e] * rms[e] / max(n[e], 1) * (1.0 + u * u / s2))
+            fitted = scale * rms[e] * rms[e] / max(n[e], 1) * (1.0 + u * u / s2)
+            var.append(fitted + level[e] ** 2 + (tilt[e] * u) ** 2 + floor2)
         # inv(A) = [[b2, -b1], [-a2, a1]] / det for A = [[a1, b1], [a2, b2]]
         p, q, r, t = b2 / det, -b1 / det, -a2 / det, a1 / det
         sxx = p * p * var[0] + q * q * var[1]

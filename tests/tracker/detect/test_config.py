@@ -37,6 +37,8 @@ def test_every_field_is_documented_by_a_comment_above_it():
         ("outlier_rms", -1.0),
         ("score_rms_px", 0.0),
         ("max_extrapolation", -0.5),
+        ("vertex_fit_scale", -1.0),
+        ("vertex_floor_px", float("nan")),
         ("mode", "colour"),
         ("grey_polarity", "light"),
     ],
