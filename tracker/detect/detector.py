@@ -127,6 +127,7 @@ class TriangleDetector:
             edge_width=d.edge_width[order],
             lines=d.lines[order],
             normalized=None if d.normalized is None else d.normalized[order],
+            vertex_cov=None if d.vertex_cov is None else d.vertex_cov[order],
             label_margin=math.inf,
         )
         if self._prev_vertices is not None:
