@@ -76,10 +76,12 @@ def test_with_5_mm_1_deg_kinematic_error_every_frame_is_ok_with_the_right_branch
     for res, frame in seen:
         truth = frame.T_cam_tool_true
         if res.T_cam_tool is not None:
+            cands = res.all_candidates
             nearest = min(
-                res.all_candidates, key=lambda T: rotation_angle(T[:3, :3].T @ truth[:3, :3])
+                range(len(cands)), key=lambda i: rotation_angle(cands[i][:3, :3].T @ truth[:3, :3])
             )
-            if not np.allclose(nearest, res.T_cam_tool):
+            # The pose is the MAP refined from the chosen candidate (or from two that merged).
+            if res.chosen_index != nearest and not res.quality.get("branches_merged"):
                 wrong.append(res.seq)
         if res.status != "ok" or res.selected_by != "prior":
             misses.append((res.seq, str(res.status), res.quality.get("reason")))
