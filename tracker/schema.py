@@ -146,7 +146,12 @@ def _published_covariance(result: PoseResult, frame: str | None) -> list[float] 
         B = np.zeros((6, 6))
         B[:3, :3] = B[3:, 3:] = R
         cov = B @ cov @ B.T
-    return (0.5 * (cov + cov.T)).ravel().tolist()
+    cov = 0.5 * (cov + cov.T)
+    try:  # what a receiver's validate() asks of it, with margin: positive definite
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return None  # nearly singular (a direction barely seen): rounded past definite
+    return cov.ravel().tolist()
 
 
 def status_header(camera: str, run_id: str, t_ns: int, time_unix_ns: int) -> dict:

@@ -346,6 +346,8 @@ def test_an_infinite_covariance_is_not_published_and_no_pose_has_none():
     res, _ = _with_covariance(False)
     res.covariance = np.full((6, 6), np.inf)
     assert pose_message(res, "cam", 3)["covariance"] is None
+    res.covariance = np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, -1e-20])  # rounded past definite
+    assert pose_message(res, "cam", 3)["covariance"] is None
     msg = json.loads(encode(pose_message(_with_covariance(False)[0], "cam", 3)))
     msg.update(status="lost", T_cam_tool=None, position=None, quaternion_xyzw=None, frame=None)
     assert any("covariance" in p for p in validate(msg))
