@@ -52,8 +52,9 @@ from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.schema import Status
 from tracker.transforms import inv
 
-#: χ²(6) at 1 − 1e-6: a reference this far from the best branch disagrees with the image.
-CHI2_6_1E6 = 38.26
+#: χ²(6) at 1 − 1e-6 and 1 − 1e-4: a reference this far from the best branch disagrees
+#: with the image.
+CHI2_6_1E6, CHI2_6_1E4 = 38.26, 27.86
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,11 @@ class SelectionConfig:
     the prior compares), the extrinsics' (≈0.5 mm / 0.1° from ``tracker calibrate
     extrinsics``) and the time alignment of report and frame at speed. A branch is taken
     when its evidence beats every other branch's by ``min_branch_ratio`` and the reference
-    is within χ² ``max_chi2`` of it. Without a prior the reference is a constant-velocity
+    is within χ² ``max_chi2`` of it — ``max_chi2_vision`` where the pose will rest on
+    vision alone (continuity, or a prior that only judges): near the danger cylinder the
+    right branch can vanish (merged with its partner, gone complex) and leave one degrees
+    off that a looser gate lets through, where a fused pose would absorb it. Without a
+    prior the reference is a constant-velocity
     prediction from the last two poses, with the tool's acceleration of σ
     ``motion_sigma_accel`` (m/s²) and ``motion_sigma_angular_accel`` (rad/s²), or, from
     a single last pose, speeds of σ ``motion_sigma_speed`` (m/s) and
@@ -79,6 +84,7 @@ class SelectionConfig:
     fuse_prior: bool = True
     min_branch_ratio: float = 1000.0
     max_chi2: float = CHI2_6_1E6
+    max_chi2_vision: float = CHI2_6_1E4
     continuity_max_age_s: float = 0.25
     motion_sigma_accel: float = 5.0
     motion_sigma_angular_accel: float = 20.0
@@ -99,7 +105,7 @@ class SelectionConfig:
 
     def __post_init__(self) -> None:
         for name in (
-            "prior_sigma_m", "prior_sigma_rad", "min_branch_ratio", "max_chi2",
+            "prior_sigma_m", "prior_sigma_rad", "min_branch_ratio", "max_chi2", "max_chi2_vision",
             "continuity_max_age_s", "motion_sigma_accel", "motion_sigma_angular_accel",
             "motion_sigma_speed", "motion_sigma_angular_speed", "max_sigma_position_m",
             "max_sigma_rotation_rad",
@@ -410,12 +416,14 @@ class Pipeline:
         if len(order) > 1:
             log_ratio = best.log_evidence - scores[order[1]].log_evidence
             ratio = math.exp(min(log_ratio, _MAX_LOG_RATIO))
-        if best.chi2 <= sel.max_chi2 and (ratio is None or ratio >= sel.min_branch_ratio):
+        fused = kind == "prior" and sel.fuse_prior
+        gate = sel.max_chi2 if fused else sel.max_chi2_vision
+        if best.chi2 <= gate and (ratio is None or ratio >= sel.min_branch_ratio):
             c = cands[order[0]]
             return _Choice(c, kind, ratio, best, ref_T, whitening=W[c.shift])
-        if kind == "prior" and sel.fuse_prior:
+        if fused:
             return self._choose_by_map(cands, det, prior, order, scores, ratio, W)
-        if not best.chi2 <= sel.max_chi2:
+        if not best.chi2 <= gate:
             return _Choice(None, f"{kind}_far", ratio)
         return _Choice(None, f"{kind}_undecided", ratio)
 
