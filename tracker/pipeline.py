@@ -318,7 +318,8 @@ class Pipeline:
                 "sigma_position_m": _finite_or_none(sigma_p),
                 "sigma_rotation_rad": _finite_or_none(sigma_r),
                 "branch_ratio": choice.ratio,
-                "chi2_reference": choice.score.chi2,
+                # the MAP's own after a second look (its 2 × cost), else the linearised
+                "chi2_reference": 2.0 * choice.fit.cost if choice.fit else choice.score.chi2,
                 **fit,
             }
             why = self._degraded_by(q, s_ref, det, sigma_p, sigma_r, fused)
@@ -415,7 +416,8 @@ class Pipeline:
         ratio = None
         if len(order) > 1:
             log_ratio = best.log_evidence - scores[order[1]].log_evidence
-            ratio = math.exp(min(log_ratio, _MAX_LOG_RATIO))
+            # (−inf − −inf: neither is a likelihood; undecided, not NaN in the message)
+            ratio = math.exp(min(log_ratio, _MAX_LOG_RATIO)) if log_ratio == log_ratio else 1.0
         fused = kind == "prior" and sel.fuse_prior
         gate = sel.max_chi2 if fused else sel.max_chi2_vision
         if best.chi2 <= gate and (ratio is None or ratio >= sel.min_branch_ratio):
@@ -438,7 +440,8 @@ class Pipeline:
         W: dict[int, F64],
     ) -> _Choice:
         """The linearised evidence did not decide: refine with the prior from the two
-        likeliest branches and from the prior's own pose (near fronto-parallel both
+        likeliest branches (and any other within ``min_branch_ratio`` of the first), and
+        from the prior's own pose (near fronto-parallel both
         branches can sit degrees off, the truth between or beyond them on the valley
         the prior's pose is in), and compare the modes found by their evidence. Modes
         within a tenth of σ of each other are one (two branches that end in one mode
@@ -446,11 +449,13 @@ class Pipeline:
         likelier than every other mode, or nothing is."""
         sel = self.sel
         k0 = order[0]
-        runs = [
-            (k, self._map(cands[k], det, prior, W[cands[k].shift], scores[k])) for k in order[:2]
-        ]
+        # The two likeliest, and any other the linearised evidence could not rule out.
+        band = scores[k0].log_evidence - math.log(sel.min_branch_ratio)
+        tried = [k for j, k in enumerate(order) if j < 2 or scores[k].log_evidence >= band]
+        runs = [(k, self._map(cands[k], det, prior, W[cands[k].shift], scores[k])) for k in tried]
         runs.append((None, self._refine((prior,), cands[k0].shift, det, prior, W[cands[k0].shift])))
-        fits = [(k, f) for k, f in runs if f is not None]
+        # A run stopped half-way along a valley is not a mode.
+        fits = [(k, f) for k, f in runs if f is not None and f.converged]
         if not fits:
             return _Choice(None, "prior_far", ratio)
         evidence = [-f.cost + 0.5 * np.linalg.slogdet(f.cov)[1] for _, f in fits]
@@ -547,9 +552,12 @@ class Pipeline:
         if len(h) == 2 and 0.0 < (t1 - h[0][0]) / 1e9 <= sel.continuity_max_age_s:
             t0, T0, C0 = h[0]
             k = dt / ((t1 - t0) / 1e9)
-            T_pred = posterior.perturb(T1, k * posterior.difference(T1, T0))
-            # The velocity is the difference of two estimates: their errors grow with k.
-            cov = C1 + k * k * (C0 + C1) if np.all(np.isfinite(C0)) else None
+            if np.all(np.isfinite(C0)):
+                T_pred = posterior.perturb(T1, k * posterior.difference(T1, T0))
+                # T1 + k (T1 − T0): the error is (1 + k) e1 − k e0.
+                cov = (1.0 + k) ** 2 * C1 + k * k * C0
+            else:
+                T_pred, cov = T1, None
             a, alpha = (
                 0.5 * sel.motion_sigma_accel * dt * dt,
                 0.5 * sel.motion_sigma_angular_accel * dt * dt,
@@ -581,7 +589,13 @@ class Pipeline:
             if r is not None:
                 return r.T_cam_tool, r.cov, {}
             # else: a refinement that would go behind the camera: keep the branch
-        return chosen.T_cam_tool, posterior.covariance_from_information(score.vision_info), {}
+        cov = posterior.covariance_from_information(score.vision_info)
+        if np.isfinite(cov).all():
+            try:  # nearly singular vision rounds past definite: say so, as a singular one
+                np.linalg.cholesky(cov)
+            except np.linalg.LinAlgError:
+                cov = np.full((6, 6), np.inf)
+        return chosen.T_cam_tool, cov, {}
 
     def _remember(self, t_ns: int, T_cam_tool: F64, cov: F64) -> None:
         self._history = [*self._history[-1:], (t_ns, T_cam_tool, cov)]

@@ -10,8 +10,8 @@ T = (R, p) (``T_cam_tool``: tool → camera) as
     p' = p + δp,    R' = exp([ω]×) · R,
 
 that is, a translation of the tool origin along the fixed x, y, z axes of the parent (the
-camera) frame, in metres, then a small rotation about those same fixed axes through the
-camera's origin — not through the tool origin — in radians. This is *not* the SE(3)
+camera) frame, in metres, then a small rotation about axes parallel to those, through the
+tool origin (p does not move with ω), in radians. This is *not* the SE(3)
 exponential exp([ω, v]^) · T, which would also move p by ω × p; keeping position and
 rotation separate is what ROS means by "position then rotation about fixed axes", so the
 covariance below can be published as it is. :func:`perturb` applies a δ,

@@ -541,6 +541,31 @@ def test_the_prediction_is_exact_at_constant_velocity(motion):
     assert pl._prediction(round((t1 + sel.continuity_max_age_s + 1e-3) * 1e9)) is None
 
 
+def test_the_predictions_covariance_is_its_error_spread():
+    # Two noisy poses at constant velocity: the prediction's error, over many draws, has
+    # the covariance the prediction states (motion noise off: SelectionConfig's σ tiny).
+    rng = np.random.default_rng(7)
+    T0 = _facing(rng, 1, (25.0, 25.0))[0]
+    v, w = np.r_[0.1, -0.05, 0.02], np.r_[0.4, -0.2, 0.3]
+
+    def at(t: float) -> np.ndarray:
+        return po.perturb(T0, np.r_[v * t, w * t])
+
+    tiny = dict(motion_sigma_accel=1e-9, motion_sigma_angular_accel=1e-9)
+    pl = _rig(SelectionConfig(**tiny))
+    C = np.diag(np.r_[[1e-8] * 3, [1e-6] * 3])
+    t0, t1, t2 = 0.0, 0.02, 0.05  # k = 1.5
+    errs = []
+    for _ in range(3000):
+        e0, e1 = rng.multivariate_normal(np.zeros(6), C, size=2)
+        pl._history = [(0, po.perturb(at(t0), e0), C), (round(t1 * 1e9), po.perturb(at(t1), e1), C)]
+        T_pred, cov = pl._prediction(round(t2 * 1e9))
+        errs.append(po.difference(T_pred, at(t2)))
+    emp = np.cov(np.array(errs).T)
+    # (1 + k)² C + k² C = 8.5 C; the old C + k² (C + C) = 5.5 C would fail.
+    np.testing.assert_allclose(np.diag(emp) / np.diag(cov), 1.0, atol=0.1)
+
+
 # ---- 5. the covariance of a fused pose
 
 

@@ -214,7 +214,12 @@ class ReportDir:
             old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
             shutil.rmtree(old, ignore_errors=True)  # left by a run that died here
             os.replace(self.out, old)
-        os.replace(self.tmp, self.out)
+        try:
+            os.replace(self.tmp, self.out)
+        except BaseException:
+            if old is not None:  # put the previous report back: never neither
+                os.replace(old, self.out)
+            raise
         if old is not None:
             if old.is_dir() and not old.is_symlink():
                 shutil.rmtree(old, ignore_errors=True)

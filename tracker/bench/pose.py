@@ -6,9 +6,9 @@ cylinder, a smooth path with tilts up to 60°, and a servo-like approach; 640×4
 demo lens, the 5 cm mark at 0.4–0.8 m, image noise σ 2, and a robot whose reports are
 the truth with 2 mm / 0.6° Gaussian error per axis at the mark (no bias: the prior's σ
 is then what the truth says it is). Each is rendered into a temporary directory (in
-worker processes) and replayed as `tracker replay` does, with the robot prior and with
-none; the figures are :func:`tracker.app.evaluate.accuracy` of the frames, per
-recording and pooled.
+worker processes) and replayed as `tracker replay` does with each of :data:`PRIORS`
+(fused; only choosing; only until the first pose); the figures are
+:func:`tracker.app.evaluate.accuracy` of the frames, per recording and pooled.
 
 Columns: frames; ok % (of frames); right % (frames whose chosen pose is the right branch,
 ok or degraded); wrong-ok (chosen poses that were not right yet ``ok``: must be 0);

@@ -30,7 +30,9 @@ _NUMBER_RANGES = (
     (("max_candidates", "max_passes"), lambda v: v >= 1, "≥ 1"),
     (("level_offset_px", "outlier_rms", "score_rms_px", "score_width_px"), lambda v: v > 0, "> 0"),
     (("edge_chroma_weight", "edge_gain_invariance"), lambda v: 0 <= v <= 1, "0–1"),
-    (("vertex_fit_scale", "vertex_floor_px", "max_extrapolation"), lambda v: v >= 0, "≥ 0"),
+    (("vertex_fit_scale", "max_extrapolation"), lambda v: v >= 0, "≥ 0"),
+    # > 0: a covariance must stay positive definite even on a noise-free frame.
+    (("vertex_floor_px",), lambda v: v > 0, "> 0"),
 )
 
 
