@@ -388,7 +388,8 @@ class Pipeline:
     ) -> _Choice:
         """The branch the reference (the prior, else the motion model's prediction)
         makes decisively the most likely, or none and why: "no_prior" (no reference),
-        "<kind>_far" (the reference disagrees with every branch: χ² beyond max_chi2),
+        "<kind>_far" (the reference disagrees with every branch: χ² beyond max_chi2, or
+        max_chi2_vision where the pose will rest on vision alone),
         "<kind>_undecided" (two branches about as likely)."""
         sel = self.sel
         if prior is not None:
