@@ -450,11 +450,21 @@ class Pipeline:
         likelier than every other mode, or nothing is."""
         sel = self.sel
         k0 = order[0]
+        from_prior = self._refine((prior,), cands[k0].shift, det, prior, W[cands[k0].shift])
+        if (
+            from_prior is not None
+            and from_prior.converged
+            and not 2.0 * from_prior.cost <= sel.max_chi2
+        ):
+            # The mode the prior itself sits in disagrees with the image: robot and camera
+            # disagree (an extrinsic off, a wrong T_tcp_tool). Refining from the branches
+            # too would only cost, every frame for as long as that lasts.
+            return _Choice(None, "prior_far", ratio)
         # The two likeliest, and any other the linearised evidence could not rule out.
         band = scores[k0].log_evidence - math.log(sel.min_branch_ratio)
         tried = [k for j, k in enumerate(order) if j < 2 or scores[k].log_evidence >= band]
         runs = [(k, self._map(cands[k], det, prior, W[cands[k].shift], scores[k])) for k in tried]
-        runs.append((None, self._refine((prior,), cands[k0].shift, det, prior, W[cands[k0].shift])))
+        runs.append((None, from_prior))
         # A run stopped half-way along a valley is not a mode.
         fits = [(k, f) for k, f in runs if f is not None and f.converged]
         if not fits:

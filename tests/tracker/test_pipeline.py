@@ -87,6 +87,29 @@ def test_every_frame_without_an_ok_pose_says_why():
     assert res.status == "ambiguous" and res.quality["reason"] == "prior_far"
 
 
+def test_a_prior_a_little_off_everywhere_is_refused_after_one_refinement(monkeypatch):
+    # An extrinsic 2 cm / 2° off: every frame is prior_far, and the second look gives up
+    # after the refinement from the prior's own pose (not three per frame, for as long
+    # as the cell is miscalibrated).
+    from tracker import posterior
+
+    calls = []
+    real = posterior.refine_whitened
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(posterior, "refine_whitened", counted)
+    off = make_T(R_from_rotvec([0.0, np.radians(2.0), 0.0]), [0.02, 0.0, 0.0])
+    pl = Pipeline(CAM, rd.TOOL_TRIANGLE, T_base_cam=np.eye(4), T_tcp_tool=np.eye(4))
+    for i, (img, T) in enumerate(_frames(rd.TOOL_TRIANGLE, n=4)):
+        calls.clear()
+        res = pl.process(img, i * 16_666_667, i, T @ off)
+        assert res.status == "ambiguous" and res.quality["reason"] == "prior_far", i
+        assert len(calls) == 1, (i, len(calls))
+
+
 @pytest.mark.parametrize("fuse", [False, True])
 def test_a_degraded_pose_says_why_and_an_ok_one_has_no_reason(fuse):
     # A pass through the danger cylinder (seed 002), with the true pose as the prior.
