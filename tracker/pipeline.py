@@ -204,7 +204,8 @@ class Pipeline:
             K=camera.K, D=np.zeros(5), width=camera.width, height=camera.height, name=camera.name
         )
         self._prior_model = self.sel.prior
-        self._prior_info = np.linalg.inv(self._prior_model.cov)
+        self._prior_cov = self._prior_model.cov
+        self._prior_info = np.linalg.inv(self._prior_cov)
         #: The last two accepted poses, oldest first: (t_ns, T_cam_tool, covariance).
         self._history: list[tuple[int, F64, F64]] = []
         #: Priors refused (not finite, not rigid): each such frame is ``ambiguous``,
@@ -285,12 +286,10 @@ class Pipeline:
                 self.detector.relabel(chosen.shift)
                 res.vertices_px = det.vertices[order]
             fused = prior is not None and self.sel.fuse_prior
-            T_cam_tool, cov, fit = self._estimate(
+            T_cam_tool, cov = self._estimate(
                 chosen, choice.score, det, prior, fused, choice.fit, choice.whitening
             )
             t4 = time.perf_counter_ns()
-            if choice.merged:
-                fit["branches_merged"] = True
             self._remember(int(t_ns), T_cam_tool, cov)
             res.T_cam_tool, res.covariance = T_cam_tool, cov
             res.chosen_index = cands.index(chosen)
@@ -320,8 +319,9 @@ class Pipeline:
                 "branch_ratio": choice.ratio,
                 # the MAP's own after a second look (its 2 × cost), else the linearised
                 "chi2_reference": 2.0 * choice.fit.cost if choice.fit else choice.score.chi2,
-                **fit,
             }
+            if choice.merged:
+                res.quality["branches_merged"] = True
             why = self._degraded_by(q, s_ref, det, sigma_p, sigma_r, fused)
             if why is not None:
                 res.quality["reason"] = why
@@ -393,7 +393,7 @@ class Pipeline:
         "<kind>_undecided" (two branches about as likely)."""
         sel = self.sel
         if prior is not None:
-            kind, ref_T, ref_cov = "prior", prior, sel.prior.cov
+            kind, ref_T, ref_cov = "prior", prior, self._prior_cov
         else:
             predicted = self._prediction(t_ns)
             if predicted is None:
@@ -474,8 +474,7 @@ class Pipeline:
         k_best, best = fits[i]
 
         def same(f: posterior.MapResult) -> bool:
-            d = posterior.difference(f.T_cam_tool, best.T_cam_tool)
-            return bool(d @ np.linalg.solve(best.cov, d) < _MERGED)
+            return _mahalanobis2(f.T_cam_tool, best.T_cam_tool, best.cov) < _MERGED
 
         rivals = [e for (_, f), e in zip(fits, evidence, strict=True) if not same(f)]
         ratio = None if not rivals else math.exp(min(evidence[i] - max(rivals), _MAX_LOG_RATIO))
@@ -591,14 +590,14 @@ class Pipeline:
         fused: bool,
         fit: posterior.MapResult | None,
         W: F64,
-    ) -> tuple[F64, F64, dict]:
-        """The pose of the chosen branch, its covariance (6, 6) and what the fit says:
-        the MAP with the prior when ``fused``, else the P3P pose with vision's covariance
-        (three points: the P3P pose is vision's own MAP)."""
+    ) -> tuple[F64, F64]:
+        """The pose of the chosen branch and its covariance (6, 6): the MAP with the prior
+        when ``fused``, else the P3P pose with vision's covariance (three points: the P3P
+        pose is vision's own MAP)."""
         if fused:
             r = fit if fit is not None else self._map(chosen, det, prior, W, score)
             if r is not None:
-                return r.T_cam_tool, r.cov, {}
+                return r.T_cam_tool, r.cov
             # else: a refinement that would go behind the camera: keep the branch
         cov = posterior.covariance_from_information(score.vision_info)
         if np.isfinite(cov).all():
@@ -606,7 +605,7 @@ class Pipeline:
                 np.linalg.cholesky(cov)
             except np.linalg.LinAlgError:
                 cov = np.full((6, 6), np.inf)
-        return chosen.T_cam_tool, cov, {}
+        return chosen.T_cam_tool, cov
 
     def _remember(self, t_ns: int, T_cam_tool: F64, cov: F64) -> None:
         self._history = [*self._history[-1:], (t_ns, T_cam_tool, cov)]

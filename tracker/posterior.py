@@ -388,12 +388,9 @@ def _checked(
     if not np.allclose(C, np.swapaxes(C, 1, 2), rtol=1e-9, atol=0.0):
         raise ValueError(f"refine: vertex_cov_px is not symmetric: {C.tolist()}")
     try:
-        L = np.linalg.cholesky(C)
-    except np.linalg.LinAlgError:
-        raise ValueError(
-            f"refine: vertex_cov_px is not positive definite: {out['vertex_cov_px'].tolist()}"
-        ) from None
-    W = np.linalg.inv(L)
+        W = vertex_whitening(C)
+    except ValueError as e:
+        raise ValueError(f"refine: {e}") from None
     return out["X"], out["m_px"], W, out["T0"], out.get("prior_T")
 
 
@@ -441,14 +438,7 @@ def vision_information(X: ArrayLike, W: ArrayLike, camera: CameraModel, T: Array
     whitenings W (3, 2, 2) (:func:`vertex_whitening`): the information the three
     vertices carry about the pose, in the module's convention; the inverse is the
     vision-only covariance. ValueError if a point is at or behind the camera."""
-    T = np.asarray(T, dtype=np.float64)
-    terms = _image_terms(camera, np.asarray(X, dtype=np.float64).tolist(), T[:3, :3].tolist(),
-                         T[:3, 3].tolist())  # fmt: skip
-    if terms is None:
-        raise ValueError("vision_information: T puts a tool point at or behind the camera")
-    J = np.array(terms[1]).reshape(3, 2, 6)
-    A = (np.asarray(W, dtype=np.float64) @ J).reshape(6, 6)
-    return A.T @ A
+    return vision_informations(X, [W], camera, [np.asarray(T, dtype=np.float64)])[0]
 
 
 def vision_informations(X: ArrayLike, Ws: ArrayLike, camera: CameraModel, Ts: list[F64]) -> F64:
@@ -473,7 +463,7 @@ def posterior_covariance(
     (whitening W (3, 2, 2)) plus the prior's (``prior_info`` (6, 6), the inverse of its
     covariance, about ``prior_T``) through its residual's Jacobian at T — what
     :func:`refine` reports when it ends at T."""
-    Hv = vision_informations(X, [W], camera, [T])[0]
+    Hv = vision_information(X, W, camera, T)
     phi = _log_so3(_matmul_t(T[:3, :3].tolist(), prior_T[:3, :3].tolist()))
     Jr = np.eye(6)
     Jr[3:, 3:] = _jl_inv(*phi)

@@ -135,7 +135,7 @@ def _published_covariance(result: PoseResult, frame: str | None) -> list[float] 
     fixed X, Y, Z axes in rad²); None without one or where it is not finite (a direction
     nothing measures). In the base frame both blocks turn with the camera's rotation;
     the extrinsics' own uncertainty is not in it."""
-    cov = getattr(result, "covariance", None)
+    cov = result.covariance
     if cov is None or frame is None:
         return None
     cov = np.asarray(cov, dtype=np.float64)
