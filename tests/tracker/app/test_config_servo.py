@@ -37,7 +37,7 @@ def test_the_shipped_sim_cell_servo_reads_into_the_core_records(tmp_path):
     assert s is not None and s.mode == Mode.SPEED and s.watchdog_hz == 4
     assert isinstance(s.law, LawConfig) and s.law == LawConfig()
     assert isinstance(s.limits, SafetyLimits)
-    assert s.limits.box_min == (0.15, -0.35, 0.3) and s.limits.pose_max_age_s == 0.15
+    assert s.limits.box_min == (0.15, -0.35, 0.3) and s.limits.pose_max_age_s == 0.25
     assert cfg.servo_target is None
 
 
