@@ -66,6 +66,9 @@ LOOKAHEAD_S = (0.03, 0.2)
 GAIN = (100.0, 2000.0)
 SPEED_ACC_MAX = 150.0
 _RESTART_BACKOFF_S = (0.1, 2.0)
+#: How long a re-arm waits for the re-uploaded control script to run (a real controller
+#: takes well under a second; a loaded host running the simulator can take several).
+RESTART_TIMEOUT_S = 5.0
 _WINDOW = 1000  # samples kept for percentiles (2 s of cycles at 500 Hz)
 
 
@@ -513,10 +516,12 @@ class _Streamer:
         if not s.program_running:
             # A protective stop, the watchdog or the pendant ended the script: start it
             # again (blocks this cycle for the upload) and set the watchdog anew.
+            t0 = time.monotonic_ns()
             if not self._restart_script():
-                self.event("rearm refused", message="control script did not restart")
+                self.event("rearm refused", message="control script did not restart "
+                           f"within {RESTART_TIMEOUT_S:g} s")  # fmt: skip
                 return
-            self.event("script restarted")
+            self.event("script restarted", message=f"in {(time.monotonic_ns() - t0) / 1e6:.0f} ms")
             # The controller judges a re-arm by the last state it was stepped with, which
             # still says "program stopped" (a safety gate refuses on it): one cycle with
             # the state read now, still latched here (a stop or an idle goes out).
@@ -536,7 +541,7 @@ class _Streamer:
             return False
         # It returns before the script runs; a command before that is refused, and a
         # cycle reading the old state would latch again on "program stopped".
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + RESTART_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.r.getRuntimeState() == _PLAYING and self.c.isProgramRunning():
                 return bool(self.c.setWatchdog(self.cfg.watchdog_hz))
@@ -561,8 +566,12 @@ class _Streamer:
             self.drain()  # first: a re-arm changes what the state must show
             if self.closing:
                 break
-            self.step(self.read(start), start)
-            self._forward(start)
+            # Stamped after the drain: a re-arm can block it for a script upload, and a
+            # state stamped at the cycle's start would look that much older next cycle
+            # (the link-loss gate latched right after a re-arm on a slow host).
+            now_ns = time.monotonic_ns()
+            self.step(self.read(now_ns), now_ns)
+            self._forward(now_ns)
             self._wait(t0, start + self.period_ns)
         self._close()
 

@@ -121,8 +121,11 @@ class URSimServer:
                     next_t += period
                     if now - next_t > 10 * period:  # overran (suspended): resynchronise
                         next_t = now + period
-                    continue
-                for key, ev in self.sel.select(next_t - now):
+                # Inputs every cycle, as a controller reads its registers, even when it runs
+                # behind: catching up cycle after cycle without reading once starved the
+                # inputs for 300+ ms on a loaded host, and the watchdog stopped a client
+                # that was writing at 500 Hz.
+                for key, ev in self.sel.select(max(0.0, next_t - time.monotonic())):
                     self._on_event(key.fileobj, ev)  # type: ignore[arg-type]
         finally:
             self.close()

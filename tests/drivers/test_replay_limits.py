@@ -75,13 +75,17 @@ def test_cached_errors_hold_neither_a_traceback_nor_the_file(tmp_path):
     for i in bad:
         junk_png(rec / "frames" / f"{i:06d}.png", 1_000_000)
     gc.collect()
-    tracemalloc.start()
+    tracemalloc.start(32)
     try:
         cam = ReplayCamera(rec, preload=True)
         gc.collect()
-        held, _ = tracemalloc.get_traced_memory()
+        snap = tracemalloc.take_snapshot()
     finally:
         tracemalloc.stop()
+    # Only what the reader allocated: threads left by earlier tests (Zenoh, loggers)
+    # allocate in the same window.
+    mine = snap.filter_traces([tracemalloc.Filter(True, "*replay_camera.py", all_frames=True)])
+    held = sum(s.size for s in mine.statistics("filename"))
     assert held < 1e6, held  # five 1 MB files were read
     cam.open()
     assert [cam.read_next(1.0).seq for _ in range(3)] == [0, 6, 7]

@@ -462,6 +462,8 @@ def _serve(cfg, args, spec, daemon, urservo, freq, signals, closing) -> tuple:
         pub.publish(servo_message(status_report(cfg, run_id, targets, r, time.monotonic_ns())))
 
     def control(word: str) -> str:
+        # Logged as asked: the servo's own events then say what came of it, and when.
+        event(log, "info", f"{word} requested", source="operator")
         if word == "arm":
             if not urservo.rearm():
                 return "error: the streaming process did not take the request (not ready)"

@@ -137,6 +137,12 @@ class Servo:
     def log_lines(self) -> list[dict]:
         return [json.loads(x) for x in self.log().splitlines() if x.startswith("{")]
 
+    def events(self, last: int = 30) -> str:
+        """The log's last ``last`` events, without the periodic status (a failure's
+        story: what was asked, what the driver and the gate did, and when)."""
+        lines = [x for x in self.log().splitlines() if x.startswith("{") and '"status"' not in x]
+        return "\n".join(lines[-last:])
+
     def ask(self, word: str) -> subprocess.CompletedProcess[str]:
         return run_cli("servo", word, "--camera", CELL, "--connect", self.endpoint,
                        "--timeout", "5", timeout=30)  # fmt: skip
@@ -202,7 +208,7 @@ def test_the_servo_moves_the_arm_stops_on_request_and_on_a_protective_stop(sim, 
     # 1. The arm goes 2 cm toward the target; every status is a valid tracker.servo/1.
     d0, d1 = _moves_toward(sim, target)
     assert d0 == pytest.approx(0.02, abs=1e-3)
-    assert d1 < 0.2 * d0, f"{d0=} {d1=}: {s.log()[-2000:]}"
+    assert d1 < 0.2 * d0, f"{d0=} {d1=}: {s.events()}"
     msgs = s.since()
     assert msgs and all(validate_servo(m) == [] for m in msgs), [
         (m, validate_servo(m)) for m in msgs if validate_servo(m)
@@ -240,7 +246,7 @@ def test_the_servo_moves_the_arm_stops_on_request_and_on_a_protective_stop(sim, 
     assert m is not None and "protective stop" in m["fault"], s.since(n)[-1:]
     assert wait_until(lambda: any(
         e["level"] == "warning" and "protective stop" in e["msg"] for e in s.log_lines()
-    ), 2.0), s.log()[-2000:]  # fmt: skip
+    ), 2.0), s.events()  # fmt: skip
     assert _distance(sim, target) > 2e-3  # it was stopped before getting there
     assert sim.cmd("sim estop_release") == "ok"
     assert _state(sim)["safety_mode"] == 1  # normal: only the servo's latch holds it
@@ -249,7 +255,7 @@ def test_the_servo_moves_the_arm_stops_on_request_and_on_a_protective_stop(sim, 
     n = s.count()
     r = s.ask("arm")
     assert r.returncode == 0, r
-    assert s.wait(lambda m: m["state"] == "armed", 8.0, n) is not None, s.log()[-2000:]
+    assert s.wait(lambda m: m["state"] == "armed", 8.0, n) is not None, s.events()
     d0, d1 = _moves_toward(sim, target)
     assert d1 < 0.2 * d0, f"{d0=} {d1=}"
 
@@ -270,7 +276,7 @@ def test_a_stream_target_is_followed_and_one_outside_the_box_withheld(sim, tmp_p
     target = [HOME[0], HOME[1] + 0.02, HOME[2], *HOME[3:]]
     publish_target(s.session, TARGET_KEY, T_from_rotvec(target[3:], target[:3]), seq=1)
     d0, d1 = _moves_toward(sim, target)
-    assert d1 < 0.2 * d0, f"{d0=} {d1=}: {s.log()[-2000:]}"
+    assert d1 < 0.2 * d0, f"{d0=} {d1=}: {s.events()}"
     assert s.since()[-1]["target"]["seq"] == 1
 
     # Above the box (z ≤ 0.55 m): withheld, the arm comes to rest where it is.
