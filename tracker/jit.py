@@ -1,0 +1,114 @@
+"""numba for the hot paths, when it can be imported: one switch, one cache, one warm-up.
+
+The NumPy implementations stay the reference and the fallback (numba has no wheel for
+32-bit ARM or musl, and each release supports a bounded NumPy range). A kernel module
+(``*_jit.py``) decorates its functions with :func:`kernel`; the code that calls it asks
+:func:`enabled` and keeps its NumPy path for when it is not.
+
+Environment (read once, at the first :func:`enabled`):
+
+- ``TRACKER_JIT=0`` turns the kernels off (the NumPy path everywhere);
+- ``NUMBA_CACHE_DIR`` (numba's own) or :func:`configure`'s ``cache_dir``: where compiled
+  kernels are kept; without either, numba's default (``__pycache__`` beside the module,
+  or the user's cache directory when that is not writable).
+
+A cold compile costs seconds per module; a cached load ~0.1 s. The daemon calls
+:func:`warm_up` before it opens its camera, so no frame waits for a compile.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any, TypeVar
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+#: The kernel modules :func:`warm_up` compiles or loads, each with a ``warm_up()`` that
+#: calls its kernels once on inputs of the dtypes and layouts they get at run time.
+KERNEL_MODULES: tuple[str, ...] = ()
+
+_state: dict[str, Any] = {}
+
+
+def _numba():
+    """The numba module, or None (not installed, refused to import, or turned off)."""
+    if "numba" not in _state:
+        mod = None
+        why = None
+        if os.environ.get("TRACKER_JIT", "1").strip() in ("0", "off", "false", "no"):
+            why = "turned off (TRACKER_JIT=0)"
+        else:
+            try:
+                import numba as mod  # optional, and slow to import: only when asked
+            except Exception as e:  # ImportError, or numba's own NumPy-version check
+                why = f"numba cannot be imported: {e}"
+        _state["numba"], _state["why_not"] = mod, why
+    return _state["numba"]
+
+
+def enabled() -> bool:
+    """True when the numba kernels run (False: the NumPy path). Callers ask at every
+    call (a dict lookup), so :func:`numpy_path` switches a running process."""
+    return not _state.get("forced_off", False) and _numba() is not None
+
+
+@contextlib.contextmanager
+def numpy_path() -> Iterator[None]:
+    """Within: the NumPy path everywhere, kernels compiled or not (the benchmarks' and
+    the equivalence tests' other side)."""
+    before = _state.get("forced_off", False)
+    _state["forced_off"] = True
+    try:
+        yield
+    finally:
+        _state["forced_off"] = before
+
+
+def why_not() -> str | None:
+    """Why the kernels do not run, or None when they do."""
+    _numba()
+    return _state["why_not"]
+
+
+def configure(cache_dir: str | Path | None = None, enable: bool | None = None) -> None:
+    """Set the cache directory and/or turn the kernels on or off; call before the first
+    kernel module is imported (numba fixes a function's cache locator when it is
+    decorated). ``enable=False`` always wins; ``True`` only undoes an earlier False."""
+    if cache_dir is not None:
+        path = Path(cache_dir).expanduser()
+        path.mkdir(parents=True, exist_ok=True)
+        os.environ["NUMBA_CACHE_DIR"] = str(path)
+        mod = _state.get("numba")
+        if mod is not None:
+            mod.config.CACHE_DIR = str(path)
+    if enable is not None:
+        os.environ["TRACKER_JIT"] = "1" if enable else "0"
+        _state.pop("numba", None)
+
+
+def kernel(fn: F) -> F:
+    """``numba.njit(cache=True, nogil=True)`` when numba runs, else ``fn`` unchanged (the
+    kernel's pure-Python body: correct, slow, and only used by the equivalence tests
+    when numba is absent — the callers take their NumPy path then)."""
+    nb = _numba()
+    if nb is None:
+        return fn
+    return nb.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+def warm_up(modules: tuple[str, ...] | None = None) -> dict[str, float]:
+    """Compile or load every kernel (calling each module's ``warm_up()``); the seconds
+    each module took, {} when the kernels are off."""
+    if not enabled():
+        return {}
+    took: dict[str, float] = {}
+    for name in KERNEL_MODULES if modules is None else modules:
+        t0 = time.perf_counter()
+        importlib.import_module(name).warm_up()
+        took[name] = time.perf_counter() - t0
+    return took
