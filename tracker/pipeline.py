@@ -290,8 +290,6 @@ class Pipeline:
                 chosen, choice.score, det, prior, fused, choice.fit, choice.whitening
             )
             t4 = time.perf_counter_ns()
-            self._remember(int(t_ns), T_cam_tool, cov)
-            res.T_cam_tool, res.covariance = T_cam_tool, cov
             res.chosen_index = cands.index(chosen)
             res.selected_by = choice.how
             if self.T_base_cam is not None:
@@ -305,6 +303,10 @@ class Pipeline:
             # Near the cylinder the estimate itself is least certain, and so is the
             # distance computed from it: ask the reference pose (prior or prediction) too.
             s_ref = singularity.cylinder_distance_of(self.X, choice.reference)
+            if not fused and self._near_cylinder(q.cylinder_distance, s_ref):
+                cov = _unreliable_vision_cov(cov, T_cam_tool, choice)
+            self._remember(int(t_ns), T_cam_tool, cov)
+            res.T_cam_tool, res.covariance = T_cam_tool, cov
             sigma_p, sigma_r = posterior.sigmas(cov)
             res.quality = {
                 **q.as_dict(),
@@ -349,7 +351,7 @@ class Pipeline:
         or between two merging branches, the prior holds what vision cannot."""
         sel = self.sel
         if not fused:
-            if min(abs(q.cylinder_distance), abs(s_ref)) < sel.min_cylinder_distance:
+            if self._near_cylinder(q.cylinder_distance, s_ref):
                 return "near_singular"  # near the danger cylinder (seed 002)
             if q.gap_rotation < sel.min_gap_rotation:
                 return "close_solutions"  # another P3P solution nearly the same
@@ -360,6 +362,15 @@ class Pipeline:
         if det.saturated:
             return "saturated"
         return None
+
+    def _near_cylinder(self, s_est: float, s_ref: float) -> bool:
+        """The estimate or the reference near the danger cylinder, or the two on either
+        side of it: there a branch of the true configuration has vanished from the
+        measured one (two merge and turn complex), and the P3P pose left is off by more
+        than vision's linearised covariance says (measured: NEES up to 360 on a pass
+        across the cylinder with s_est 0.66, s_ref −0.28)."""
+        lim = self.sel.min_cylinder_distance
+        return min(abs(s_est), abs(s_ref)) < lim or s_est * s_ref < 0.0
 
     def _candidates(self, det: Detection) -> list[_Candidate]:
         m = det.normalized  # the detector has the camera model, so this is always set
@@ -423,7 +434,7 @@ class Pipeline:
         gate = sel.max_chi2 if fused else sel.max_chi2_vision
         if best.chi2 <= gate and (ratio is None or ratio >= sel.min_branch_ratio):
             c = cands[order[0]]
-            return _Choice(c, kind, ratio, best, ref_T, whitening=W[c.shift])
+            return _Choice(c, kind, ratio, best, ref_T, whitening=W[c.shift], reference_cov=ref_cov)
         if fused:
             return self._choose_by_map(cands, det, prior, order, scores, ratio, W)
         if not best.chi2 <= gate:
@@ -613,6 +624,20 @@ class Pipeline:
 
 #: A Gauss–Newton step from a branch within these (m, rad) lands on the MAP (:meth:`_map`).
 LINEAR_STEP_M, LINEAR_STEP_RAD = 0.001, math.radians(0.2)
+
+
+def _unreliable_vision_cov(cov: F64, T_cam_tool: F64, choice: _Choice) -> F64:
+    """The covariance of a vision-only pose that cannot be trusted to its own (6, 6)
+    ``cov`` (near the danger cylinder): its error is its offset d from the reference
+    plus the reference's own error, so Σ + Σ_ref + d dᵀ (the second moment of that
+    sum; Σ for what vision still adds). Without a reference covariance, unknown (inf)."""
+    if choice.reference is None or choice.reference_cov is None:
+        return np.full((6, 6), np.inf)
+    d = posterior.difference(T_cam_tool, choice.reference)
+    out = cov + choice.reference_cov + np.outer(d, d)
+    return out if np.isfinite(out).all() else np.full((6, 6), np.inf)
+
+
 #: Two MAPs this close (Mahalanobis², in the better one's covariance) are one pose.
 _MERGED = 0.01
 #: Iterations of a MAP from a start degrees off (near fronto-parallel the valley is long).
@@ -642,3 +667,5 @@ class _Choice:
     merged: bool = False
     #: (3, 2, 2) the vertex whitening in the chosen candidate's labels.
     whitening: F64 | None = None
+    #: (6, 6) the reference's covariance (the prior's, or the prediction's).
+    reference_cov: F64 | None = None

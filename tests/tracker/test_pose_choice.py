@@ -466,6 +466,33 @@ def test_near_fronto_parallel_the_judging_prior_is_never_wrong(fronto):
     assert chosen >= len(fronto) // 2  # the claim is tested, not vacuous
 
 
+def test_across_the_cylinder_a_judged_pose_is_degraded_and_its_covariance_honest():
+    # A pass across the danger cylinder, the prior judging only: where the estimate and
+    # the prior lie on either side (or near it), vision's own covariance is far too
+    # small (NEES in the hundreds); the published one must cover the prior's σ and the
+    # offset between the two, and the pose must not be called ok.
+    Ts, _ = tj.danger_cylinder_pass(30, depth=0.5, s_range=(-0.4, 0.6))
+    frames = _render(Ts, seed=5)
+    sel = replace(SEL, fuse_prior=False)
+    near, inside = 0, 0
+    for i, f in enumerate(frames):
+        res = _rig(sel).process(f.image, 0, i, f.prior)
+        if not res.status.chosen:
+            continue
+        s_est = res.quality["cylinder_distance"]
+        s_ref = res.quality["cylinder_distance_reference"]
+        if not (min(abs(s_est), abs(s_ref)) < sel.min_cylinder_distance or s_est * s_ref < 0):
+            continue
+        near += 1
+        assert res.status == Status.DEGRADED and res.quality["reason"] == "near_singular", i
+        C = res.covariance
+        assert np.linalg.eigvalsh(C - SEL.prior.cov).min() >= -1e-12 * np.abs(C).max(), i
+        e = po.difference(res.T_cam_tool, f.T)
+        inside += bool(e @ np.linalg.solve(C, e) <= CHI2_6_95)
+    assert near >= 4  # the claim is tested, not vacuous
+    assert inside >= 0.8 * near, (inside, near)
+
+
 # ---- 4. continuity: the constant-velocity model
 
 
