@@ -142,7 +142,7 @@ def test_nan_inf_non_rigid_and_huge_poses_are_counted_and_never_a_prior(caplog):
         with caplog.at_level("WARNING", logger="drivers.zenoh_robot"):
             for m in bad:
                 pub.put(m)
-            assert wait_until(lambda: link.health().refused == len(bad), 3.0), link.health()
+            assert wait_until(lambda: link.health().refused == len(bad), 10.0), link.health()
         h = link.health()
         assert h.states == 0 and link.pose_at(time.monotonic_ns()).T is None
         assert len([r for r in caplog.records if "robot pose refused" in r.getMessage()]) == 1

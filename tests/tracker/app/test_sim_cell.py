@@ -28,7 +28,10 @@ def _config(tmp_path, host: str, port: int):
     return p
 
 
-def _run_daemon(cfg_path, seconds: float, during=None):
+def _run_daemon(cfg_path, seconds: float, during=None, min_frames: int = 0):
+    """The daemon for ``seconds``, and on (up to 4× as long) until it has seen
+    ``min_frames``: a loaded machine renders fewer frames per second, and the claims are
+    about every frame, not about the rate."""
     from tracker.app import config
     from tracker.app.service import Daemon
 
@@ -47,7 +50,11 @@ def _run_daemon(cfg_path, seconds: float, during=None):
     th.start()
     if during is not None:
         during(d)
-    time.sleep(seconds)
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end or (
+        len(seen) < min_frames and time.monotonic() < t_end + 3 * seconds
+    ):
+        time.sleep(0.05)
     d.stop()
     th.join(timeout=10)
     assert not th.is_alive()
@@ -66,7 +73,7 @@ def test_with_5_mm_1_deg_kinematic_error_every_frame_is_ok_with_the_right_branch
     mover = threading.Thread(target=wander, args=(sim.host, stop))
     mover.start()
     try:
-        seen, _ = _run_daemon(_config(tmp_path, sim.host, free_port()), 4.0)
+        seen, _ = _run_daemon(_config(tmp_path, sim.host, free_port()), 4.0, min_frames=60)
     finally:
         stop.set()
         mover.join(timeout=10)
