@@ -41,7 +41,7 @@ def _numba():
         mod = None
         why = None
         if os.environ.get("TRACKER_JIT", "1").strip() in ("0", "off", "false", "no"):
-            why = "turned off (TRACKER_JIT=0)"
+            why = "turned off (TRACKER_JIT=0, or [daemon] jit = false)"
         else:
             try:
                 import numba as mod  # optional, and slow to import: only when asked

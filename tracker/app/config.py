@@ -587,6 +587,16 @@ class DaemonConfig:
         metadata=_meta("no pose for this long (or 4 frame intervals) withdraws the liveliness "
                        "token", lo=0.05, hi=60, unit="s"),
     )  # fmt: skip
+    jit: bool = field(
+        default=True,
+        metadata=_meta("compile the hot paths with numba (false: the NumPy path; "
+                       "TRACKER_JIT=0 also turns it off)"),
+    )  # fmt: skip
+    jit_cache_dir: Path | None = field(
+        default=None,
+        metadata=_meta("where the compiled kernels are kept (default: numba's own, or "
+                       "NUMBA_CACHE_DIR)"),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -688,6 +698,9 @@ class Config:
     robot: RobotConfig | None
     view: ViewConfig = ViewConfig()
     stall_s: float = 0.3
+    #: ``[daemon] jit``, ``jit_cache_dir``: numba for the hot paths (tracker.jit).
+    jit: bool = True
+    jit_cache_dir: Path | None = None
     servo: ServoConfig | None = None
     #: ``[servo.target]`` as read (tracker.app.servo_config), or None.
     servo_target: Any = None
@@ -1003,6 +1016,8 @@ def load(path: str | Path) -> Config:
         status_interval_s=f.daemon.status_interval_s,
         log_level=f.daemon.log_level,
         stall_s=f.daemon.stall_s,
+        jit=f.daemon.jit,
+        jit_cache_dir=f.daemon.jit_cache_dir,
         robot=f.robot,
         view=f.view,
         servo=f.servo,

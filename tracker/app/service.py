@@ -17,6 +17,7 @@ driver is a class that follows its protocol in :mod:`drivers.protocols` plus one
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -292,6 +293,24 @@ class FrameReport:
     t_done_ns: int  # every sink has it
 
 
+def warm_kernels(cfg: Config) -> tuple[str, dict]:
+    """Compile or load the numba kernels before the camera opens (no frame waits for a
+    compile): the log line that says which path runs and the time it took, as (message,
+    fields), for after the camera opened (a refused camera stays a one-line error)."""
+    from tracker import jit
+
+    jit.configure(cache_dir=cfg.jit_cache_dir, enable=False if not cfg.jit else None)
+    if not jit.enabled():
+        return "kernels: the NumPy path", {"why": jit.why_not()}
+    t0 = time.perf_counter()
+    took = jit.warm_up()
+    return "kernels ready", {
+        "seconds": round(time.perf_counter() - t0, 3),
+        "modules": {k.rsplit(".", 1)[-1]: round(v, 3) for k, v in took.items()},
+        "cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
+    }
+
+
 class Daemon:
     """One camera stream: capture thread → pipeline → sinks, until stopped or the end.
 
@@ -462,7 +481,9 @@ class Daemon:
             event(log, "info", "stopped during start-up", run_id=self.run_id)
             self._shutdown(None)
             return 0
+        kernels = warm_kernels(self.cfg)
         self._open_camera()
+        event(log, "info", kernels[0], **kernels[1])
         keys = getattr(self.sinks[0], "keys", None)
         event(log, "info", "tracker started", camera=self.cfg.camera.name, keys=keys,
               run_id=self.run_id, stall_s=self.cfg.stall_s)  # fmt: skip

@@ -6,15 +6,22 @@ over the same cluttered background, with noise σ = 2 and the demo lens distorti
 Both resolutions use f = 800 px, so the marks have the same size in pixels and only the
 image size changes. Single thread (cv2.setNumThreads(1)).
 
-Rows: our detector tracking through the sequence, our detector with no track (full-frame
-acquisition every frame), ArUco with subpixel corner refinement, and ArUco with the
-Aruco3 speed-ups. Errors are against the exact projections of the vertices/corners,
-after matching labels (cyclically); "labels%" says how often the detector's own labels
-were the right ones — ArUco's code fixes its corners, a plain triangle's outline can't.
+Rows: our detector tracking through the sequence (numba's path, and the NumPy one),
+our detector with no track (full-frame acquisition every frame), ArUco with subpixel
+corner refinement, and ArUco3 configured as a user would to go fast: it downscales the
+image by ``minMarkerLengthRatioOriginalImg`` (left at 0 it does not, and costs what
+plain ArUco costs). The ratio is the largest of :data:`ARUCO3_RATIOS` (the most
+downscaling, the fastest) that still finds the marker in every frame of the set, and
+is printed. "paced" rows take the frames 5 ms apart, as the daemon gets them (caches
+and branch predictors cold again): back to back flatters every detector.
+Errors are against the exact projections of the vertices/corners, after matching
+labels (cyclically); "labels%" says how often the detector's own labels were the right
+ones — ArUco's code fixes its corners, a plain triangle's outline can't.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,6 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from tracker import jit
 from tracker.camera import CameraModel
 from tracker.detect import TriangleDetector
 from tracker.sim import render as rd
@@ -59,12 +67,45 @@ def _radial(truth: np.ndarray, err: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", err, r)
 
 
-def _aruco_detector(aruco3: bool) -> cv2.aruco.ArucoDetector:
+#: minMarkerLengthRatioOriginalImg tried for ArUco3, largest (most downscaling) first.
+ARUCO3_RATIOS = (0.2, 0.15, 0.12, 0.1, 0.08, 0.07, 0.06, 0.05, 0.04, 0.03, 0.02, 0.01)
+#: The paced rows' frame interval (s).
+PACE_S = 0.005
+
+
+def _aruco_detector(ratio: float | None) -> cv2.aruco.ArucoDetector:
+    """Subpixel ArUco; ``ratio``: ArUco3 downscaling to that minimum marker length (as a
+    fraction of the image's larger side), None for plain ArUco."""
     p = cv2.aruco.DetectorParameters()
     p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    if aruco3:
+    if ratio is not None:
         p.useAruco3Detection = True
+        p.minMarkerLengthRatioOriginalImg = float(ratio)
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
+
+
+def aruco3_ratio(frames: list[np.ndarray]) -> float:
+    """The largest of :data:`ARUCO3_RATIOS` with which ArUco3 finds marker 0 in every
+    frame (the smallest ratio if none does: that row's detect% then says so)."""
+    for r in ARUCO3_RATIOS:
+        det = _aruco_detector(r)
+        if all((ids := det.detectMarkers(f)[1]) is not None and 0 in ids for f in frames):
+            return r
+    return ARUCO3_RATIOS[-1]
+
+
+def _paced(paced: bool) -> Callable[[], None]:
+    """A wait before each frame: until the next PACE_S slot when ``paced``, else none."""
+    if not paced:
+        return lambda: None
+    nxt = [time.perf_counter()]
+
+    def wait() -> None:
+        nxt[0] += PACE_S
+        while (d := nxt[0] - time.perf_counter()) > 0:
+            time.sleep(d)
+
+    return wait
 
 
 def _no_stage(name: str) -> None:
@@ -73,9 +114,9 @@ def _no_stage(name: str) -> None:
 
 def run_resolution(
     width: int, height: int, n: int, seed: int = 0, stage: Callable[[str], None] = _no_stage
-) -> tuple[list[Result], CameraModel, list[np.ndarray]]:
-    """The four rows at one resolution, plus the camera and the triangle frames;
-    ``stage(name)`` is told as rendering and each row start."""
+) -> tuple[list[Result], CameraModel, list[np.ndarray], float]:
+    """The rows at one resolution, plus the camera, the triangle frames and the ArUco3
+    ratio used; ``stage(name)`` is told as rendering and each row start."""
     stage(f"{width}×{height}: rendering {n} frames twice")
     cam = bench_camera(width, height)
     T = tj.smooth_random(
@@ -94,15 +135,21 @@ def run_resolution(
         t_aru.append(rd.project_points(cam, T[i], marker.corners()))
     results = []
 
-    def ours(name: str, track: bool) -> Result:
+    def ours(name: str, track: bool, paced: bool = False, numpy: bool = False) -> Result:
+        with jit.numpy_path() if numpy else contextlib.nullcontext():
+            return _ours(name, track, paced)
+
+    def _ours(name: str, track: bool, paced: bool) -> Result:
         det = TriangleDetector(camera=cam)
         det.detect(tri[0])  # warm-up
         det.reset()
         times, errs, rad = [], [], []
         found = labels = 0
+        wait = _paced(paced)
         for img, truth in zip(tri, t_tri, strict=True):
             if not track:
                 det.reset()
+            wait()
             t0 = time.perf_counter_ns()
             d = det.detect(img)
             times.append((time.perf_counter_ns() - t0) / 1e6)
@@ -116,12 +163,14 @@ def run_resolution(
         ts = np.array(times[1:] if track else times)
         return Result(name, ts, errs, rad, found, n, labels)
 
-    def aruco(name: str, aruco3: bool) -> Result:
-        det = _aruco_detector(aruco3)
+    def aruco(name: str, ratio: float | None, paced: bool = False) -> Result:
+        det = _aruco_detector(ratio)
         det.detectMarkers(aru[0])
         times, errs, rad = [], [], []
         found = labels = 0
+        wait = _paced(paced)
         for img, truth in zip(aru, t_aru, strict=True):
+            wait()
             t0 = time.perf_counter_ns()
             corners, ids, _ = det.detectMarkers(img)
             times.append((time.perf_counter_ns() - t0) / 1e6)
@@ -134,15 +183,21 @@ def run_resolution(
                 rad.append(_radial(truth, e))
         return Result(name, np.array(times), errs, rad, found, n, labels)
 
-    for name, row, option in (
-        ("triangle, tracked", ours, True),
-        ("triangle, full-frame", ours, False),
-        ("ArUco, subpix", aruco, False),
-        ("ArUco, subpix + Aruco3", aruco, True),
-    ):
+    stage(f"{width}×{height}: the ArUco3 ratio")
+    ratio = aruco3_ratio(aru)
+    rows: list[tuple[str, Callable[[], Result]]] = [
+        (TRACKED, lambda: ours(TRACKED, True)),
+        (TRACKED_PACED, lambda: ours(TRACKED_PACED, True, paced=True)),
+        (TRACKED_NUMPY, lambda: ours(TRACKED_NUMPY, True, numpy=True)),
+        (FULL, lambda: ours(FULL, False)),
+        ("ArUco, subpix", lambda: aruco("ArUco, subpix", None)),
+        (ARUCO3, lambda: aruco(ARUCO3, ratio)),
+        (ARUCO3_PACED, lambda: aruco(ARUCO3_PACED, ratio, paced=True)),
+    ]
+    for name, row in rows:
         stage(f"{width}×{height}: {name}")
-        results.append(row(name, option))
-    return results, cam, tri
+        results.append(row())
+    return results, cam, tri, ratio
 
 
 def tracked_median_ms(cam: CameraModel, frames: list[np.ndarray]) -> float:
@@ -181,8 +236,14 @@ def format_table(title: str, results: list[Result]) -> str:
     return "\n".join(lines)
 
 
-#: Progress stages: per resolution, rendering and four rows; then the alternating rounds.
-STAGES = 2 * 5 + 1
+TRACKED, TRACKED_PACED, TRACKED_NUMPY = (
+    "triangle, tracked", "triangle, tracked, paced", "triangle, tracked, NumPy"
+)  # fmt: skip
+FULL = "triangle, full-frame"
+ARUCO3, ARUCO3_PACED = "ArUco3, downscaling", "ArUco3, downscaling, paced"
+
+#: Progress stages: per resolution, rendering, the ratio and seven rows; then the rounds.
+STAGES = 2 * 9 + 1
 
 
 def main(n: int = 200) -> str:
@@ -193,8 +254,12 @@ def main(n: int = 200) -> str:
     med, seqs = {}, {}
     with Progress("bench detect", STAGES, "stages") as progress:
         for w, h in ((640, 480), (1280, 720)):
-            res, cam, tri = run_resolution(w, h, n, stage=progress.stage)
-            title = f"detect, {w}×{h}, {n} frames, noise σ=2, f=800 px, 1 thread"
+            res, cam, tri, ratio = run_resolution(w, h, n, stage=progress.stage)
+            title = (
+                f"detect, {w}×{h}, {n} frames, noise σ=2, f=800 px, 1 thread; kernels: "
+                f"{'numba' if jit.enabled() else 'NumPy (' + str(jit.why_not()) + ')'}; "
+                f"ArUco3 minMarkerLengthRatioOriginalImg {ratio:g}"
+            )
             out.append(format_table(title, res))
             med[(w, h)] = {r.name: float(np.median(r.times_ms)) for r in res}
             seqs[(w, h)] = (cam, tri)
@@ -209,12 +274,13 @@ def main(n: int = 200) -> str:
     small, large = [r[0] for r in rounds], [r[1] for r in rounds]
     a, b = med[(640, 480)], med[(1280, 720)]
     out.append(
-        "tracked vs ArUco3: "
-        f"{a['ArUco, subpix + Aruco3'] / a['triangle, tracked']:.1f}× faster at 640×480, "
-        f"{b['ArUco, subpix + Aruco3'] / b['triangle, tracked']:.1f}× at 1280×720; "
-        f"tracked 1280×720 / 640×480 = {b['triangle, tracked'] / a['triangle, tracked']:.2f}; "
-        f"full-frame vs ArUco3: {a['ArUco, subpix + Aruco3'] / a['triangle, full-frame']:.2f}× "
-        f"and {b['ArUco, subpix + Aruco3'] / b['triangle, full-frame']:.2f}× (>1 = faster)\n"
+        "tracked vs downscaling ArUco3: "
+        f"{a[ARUCO3] / a[TRACKED]:.1f}× faster at 640×480, {b[ARUCO3] / b[TRACKED]:.1f}× at "
+        f"1280×720 (paced: {a[ARUCO3_PACED] / a[TRACKED_PACED]:.1f}×, "
+        f"{b[ARUCO3_PACED] / b[TRACKED_PACED]:.1f}×); "
+        f"tracked 1280×720 / 640×480 = {b[TRACKED] / a[TRACKED]:.2f}; "
+        f"full-frame vs downscaling ArUco3: {a[ARUCO3] / a[FULL]:.2f}× "
+        f"and {b[ARUCO3] / b[FULL]:.2f}× (>1 = faster)\n"
         f"tracked, {ROUNDS} alternating rounds: 640×480 median {np.median(small):.3f} ms, "
         f"1280×720 {np.median(large):.3f} ms, ratio {np.median(ratios):.2f} "
         f"(rounds {min(ratios):.2f}–{max(ratios):.2f})"

@@ -54,7 +54,8 @@ class Daemon:
             self.lines.put(line)
         self.lines.put(None)
 
-    def wait_started(self, timeout: float = 20.0) -> None:
+    def wait_started(self, timeout: float = 20.0) -> list[str]:
+        """The lines up to "tracker started" (AssertionError if it does not come)."""
         deadline = time.monotonic() + timeout
         seen = []
         while (left := deadline - time.monotonic()) > 0:
@@ -66,7 +67,7 @@ class Daemon:
                 break
             seen.append(line)
             if '"tracker started"' in line:
-                return
+                return seen
         raise AssertionError("daemon did not start: " + "".join(seen))
 
     def close(self) -> None:
@@ -84,6 +85,29 @@ def daemon(tmp_path, small_recording):
     d.wait_started()
     yield d.proc, port, d
     d.close()
+
+
+@pytest.mark.parametrize("jit_on", [True, False])
+def test_the_daemon_says_which_kernels_run_before_it_starts(tmp_path, small_recording, jit_on):
+    from tracker import jit
+
+    extra = "" if jit_on else "jit = false\n"
+    cfg = write_config(tmp_path, small_recording, free_port(),
+                       sections={"daemon": "status_interval_s = 0.5\n" + extra})  # fmt: skip
+    d = Daemon(cfg)
+    try:
+        lines = [json.loads(x) for x in d.wait_started() if x.startswith("{")]
+    finally:
+        d.close()
+    msgs = [x["msg"] for x in lines]
+    if jit_on and jit.enabled():
+        k = lines[msgs.index("kernels ready")]
+        assert set(k["modules"]) == {m.rsplit(".", 1)[-1] for m in jit.KERNEL_MODULES}
+        assert k["seconds"] >= 0
+    else:
+        k = lines[msgs.index("kernels: the NumPy path")]
+        assert "TRACKER_JIT=0" in k["why"] or "numba" in k["why"]
+    assert msgs.index(k["msg"]) < msgs.index("tracker started")
 
 
 def test_poses_reach_a_subscriber_with_the_documented_schema(daemon):
