@@ -17,6 +17,10 @@ COPY drivers ./drivers
 COPY config /config
 RUN pip install --no-cache-dir -c constraints.txt '.[robot]' && useradd --create-home tracker
 USER tracker
+# The numba kernels compiled now, as the user that runs them, into its cache: the daemon
+# then loads them at start (~0.1 s a module) instead of compiling (seconds).
+ENV NUMBA_CACHE_DIR=/home/tracker/.cache/numba
+RUN python -c "from tracker import jit; print('kernels:', jit.warm_up() or jit.why_not())"
 
 # Zenoh endpoint of the daemon (set zenoh.listen to tcp/0.0.0.0:7447 in the mounted config
 # to reach it from outside the container without --network host).
