@@ -103,12 +103,7 @@ class CameraModel:
 
     def distort_point(self, x: float, y: float) -> tuple[float, float]:
         """:meth:`distort` of one normalised point, in plain floats (no NumPy call)."""
-        k1, k2, p1, p2, k3 = self._coefficients
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        return xd, yd
+        return distort_point(x, y, self._coefficients)
 
     def normalized_to_pixels(self, xn: ArrayLike) -> F64:
         """Normalised undistorted coordinates (..., 2) → pixels (..., 2), distortion applied."""
@@ -158,12 +153,7 @@ class CameraModel:
 
         Agrees with ``normalized_to_pixels(ideal_to_normalized(points))`` to rounding.
         """
-        fx, fy, cx, cy = self._intrinsics
-        out = []
-        for u, v in points:
-            xd, yd = self.distort_point((u - cx) / fx, (v - cy) / fy)
-            out.append((fx * xd + cx, fy * yd + cy))
-        return out
+        return [ideal_to_pixel(u, v, self._intrinsics, self._coefficients) for u, v in points]
 
     def ideal_to_normalized(
         self, points: Iterable[tuple[float, float]]
@@ -189,3 +179,33 @@ class CameraModel:
         m = np.stack([fx * xn[:, 0] + cx, fy * xn[:, 1] + cy], axis=1)
         m.setflags(write=False)
         return m
+
+
+# ---- one point in plain floats: the detector's per-frame path (compiled as they are by
+# its kernels, tracker.detect.edges_jit, so both of its paths map alike)
+
+
+def distort_point(
+    x: float, y: float, coefficients: tuple[float, float, float, float, float]
+) -> tuple[float, float]:
+    """A normalised point (x, y) distorted by (k1, k2, p1, p2, k3): :meth:`CameraModel.distort`
+    of one point."""
+    k1, k2, p1, p2, k3 = coefficients
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return xd, yd
+
+
+def ideal_to_pixel(
+    u: float,
+    v: float,
+    intrinsics: tuple[float, float, float, float],
+    coefficients: tuple[float, float, float, float, float],
+) -> tuple[float, float]:
+    """An ideal (undistorted) pixel (u, v) → its pixel, for intrinsics (fx, fy, cx, cy)
+    and distortion (k1, k2, p1, p2, k3): :meth:`CameraModel.ideal_to_pixels` of one."""
+    fx, fy, cx, cy = intrinsics
+    xd, yd = distort_point((u - cx) / fx, (v - cy) / fy, coefficients)
+    return fx * xd + cx, fy * yd + cy

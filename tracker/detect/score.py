@@ -17,6 +17,7 @@ streams, 1 for raw ones.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -70,20 +71,12 @@ class MarkScore:
         half-coverage level without moving its crossing — luma alone would move it, the
         mark's luma contrast being small against its level — at the price of leaning on
         chroma; at 0 (the default) the edge pass measures that change instead."""
-        W = self._edge_metric_rows
-        delta = [m - p for m, p in zip(mark.tolist(), plate.tolist(), strict=True)]
-        mid = [m + p for m, p in zip(mark.tolist(), plate.tolist(), strict=True)]
-        W_delta = [sum(w * d for w, d in zip(row, delta, strict=True)) for row in W]
-        W_mid = [sum(w * m for w, m in zip(row, mid, strict=True)) for row in W]
-        mid_mid = sum(a * b for a, b in zip(mid, W_mid, strict=True))
-        lam = 0.0
-        if mid_mid > 0:  # not both black
-            lam = self._invariance * sum(a * b for a, b in zip(mid, W_delta, strict=True)) / mid_mid
-        d = [wd - lam * wm for wd, wm in zip(W_delta, W_mid, strict=True)]
-        n = math.sqrt(sum(x * x for x in d))
-        if not n > 0:
+        ok, x, y, z = edge_projection(
+            self._edge_metric_rows, self._invariance, *mark.tolist(), *plate.tolist()
+        )
+        if not ok:
             return self._matrix
-        return np.array([[x / n for x in d]], dtype=np.float32)
+        return np.array([[x, y, z]], dtype=np.float32)
 
     @staticmethod
     def project(pix: NDArray, matrix: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -102,3 +95,38 @@ class MarkScore:
         if pix.ndim and pix.shape[-1] == 3 and self.color:
             return self.project(pix, self._matrix)
         return pix * self._grey_gain
+
+
+def edge_projection(
+    metric: Sequence[Sequence[float]] | NDArray,
+    invariance: float,
+    mb: float,
+    mg: float,
+    mr: float,
+    pb: float,
+    pg: float,
+    pr: float,
+) -> tuple[bool, float, float, float]:
+    """:meth:`MarkScore.edge_direction` in plain floats: the unit projection (x, y, z) for
+    the mark's (mb, mg, mr) and the plate's (pb, pg, pr) mean BGR levels, in the metric
+    (3, 3) (``metric[i][j]``: rows of a list, or an array) with that invariance; ok
+    False where there is none (mark and plate alike). Compiled as is by the edge pass's
+    kernels (:mod:`tracker.detect.edges_jit`), so both paths project alike."""
+    d0, d1, d2 = mb - pb, mg - pg, mr - pr  # mark − plate
+    s0, s1, s2 = mb + pb, mg + pg, mr + pr  # twice their mean
+    w0, w1, w2 = metric[0], metric[1], metric[2]
+    wd0 = w0[0] * d0 + w0[1] * d1 + w0[2] * d2
+    wd1 = w1[0] * d0 + w1[1] * d1 + w1[2] * d2
+    wd2 = w2[0] * d0 + w2[1] * d1 + w2[2] * d2
+    ws0 = w0[0] * s0 + w0[1] * s1 + w0[2] * s2
+    ws1 = w1[0] * s0 + w1[1] * s1 + w1[2] * s2
+    ws2 = w2[0] * s0 + w2[1] * s1 + w2[2] * s2
+    mid_mid = s0 * ws0 + s1 * ws1 + s2 * ws2
+    lam = 0.0
+    if mid_mid > 0:  # not both black
+        lam = invariance * (s0 * wd0 + s1 * wd1 + s2 * wd2) / mid_mid
+    x, y, z = wd0 - lam * ws0, wd1 - lam * ws1, wd2 - lam * ws2
+    n = math.sqrt(x * x + y * y + z * z)
+    if not n > 0:
+        return False, 0.0, 0.0, 0.0
+    return True, x / n, y / n, z / n
