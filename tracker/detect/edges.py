@@ -15,9 +15,11 @@ rejection fits each edge's points; the fits and the level's own noise, which mov
 the points of an edge together, give the vertices' covariance.
 
 The per-edge set-up is plain float arithmetic (three edges do not pay for NumPy's call
-overhead); NumPy does the pixel reads and the crossings, all edges at once. Pixels and
-lines are in image pixels, except the edge points and so the fitted lines when there is
-a lens model: those are ideal (undistorted) pixels, where edges are straight.
+overhead); NumPy does the pixel reads and the crossings, all edges at once — or, when
+:func:`tracker.jit.enabled`, the kernels of :mod:`tracker.detect.edges_jit` do the
+pass after the same set-up, to the same result. Pixels and lines are in image pixels,
+except the edge points and so the fitted lines when there is a lens model: those are
+ideal (undistorted) pixels, where edges are straight.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker import jit
 from tracker._types import F64
 from tracker.detect.config import WINDOW_PX_RANGE, DetectorConfig
 from tracker.detect.lines import Line, Point, covariance, point_moments, tls_lines
@@ -185,14 +188,16 @@ def fit_edges(
         math.hypot(v[(i + 2) % 3][0] - v[(i + 1) % 3][0], v[(i + 2) % 3][1] - v[(i + 1) % 3][1])
         for i in range(3)
     ]
-    plan = _plan(L, v, sides, W, H, config)
-    if isinstance(plan, Reason):
-        return plan
     area2 = abs(
         (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0])
     )
     # twice the area over the perimeter: the inradius
     mark_depth = min(config.level_offset_px, _MARK_DEPTH_OF_INRADIUS * area2 / sum(sides))
+    if jit.enabled():  # the same pass compiled, from this set-up
+        return _kernels().fit_edges(img, L, v, sides, mark_depth, config, score, ideal_map)
+    plan = _plan(L, v, sides, W, H, config)
+    if isinstance(plan, Reason):
+        return plan
     level_index = _level_pixels(L, v, mark_depth, config.level_offset_px, W, H)
     if level_index is None:
         return Reason.OUTSIDE
@@ -340,6 +345,13 @@ def fit_edges(
     )
 
 
+def _kernels():
+    """The compiled edge pass (imported when first used: it imports numba)."""
+    from tracker.detect import edges_jit
+
+    return edges_jit
+
+
 def _pair_sum_crossing(
     dm: F64, d0: F64, d1: F64, dp: F64, j: NDArray[np.int64], K: int
 ) -> tuple[F64, F64]:
@@ -389,12 +401,31 @@ def settled_px(lines: Sequence[Line], fit: EdgeFit, config: DetectorConfig) -> f
     edge is fitted. So the level, and the line, follow where that line was: a line δ
     off comes out about δ·exp(−o²/2σ²) off (measured: 0.23 δ at defocus σ 2 px, 0.09 δ
     at 1.5 px, 0.008 δ at 1 px, through the level samples)."""
+    return _settled_px(
+        lines,
+        fit.width.tolist(),
+        config.max_edge_width_px,
+        config.level_offset_px,
+        config.window_px,
+    )
+
+
+def _settled_px(
+    lines: Sequence[Line],
+    widths: Sequence[float],
+    max_edge_width_px: float,
+    level_offset_px: float,
+    window_px: int,
+) -> float:
+    """:func:`settled_px` of the three lines and their edges' widths (px), in plain
+    floats (compiled as is by the edge pass's kernels)."""
     pull = 0.0
-    for (a, b, _), width in zip(lines, fit.width.tolist(), strict=True):
-        sigma = 0.5 * min(width, config.max_edge_width_px)
+    for i in range(3):
+        a, b = lines[i][0], lines[i][1]
+        sigma = 0.5 * min(widths[i], max_edge_width_px)
         if sigma > 0:
             # the window's ends are window_px along a scan line within 45° of the normal
-            o = min(config.level_offset_px, config.window_px * max(abs(a), abs(b)))
+            o = min(level_offset_px, window_px * max(abs(a), abs(b)))
             pull = max(pull, _LEVEL_PULL * math.exp(-0.5 * (o / sigma) ** 2))
     if pull >= 1.0:
         return 0.0
@@ -411,37 +442,63 @@ def _plan(
 ) -> list[EdgeScan] | Reason:
     """The scan lines of each edge (side i opposite vertex i, length sides[i] px), or why
     not: an edge with too few clear of its vertices, a window that would leave the image."""
-    w = config.window_px
     plan = []
     for i in range(3):
         a, b, c = L[i]
-        p, q = v[(i + 1) % 3], v[(i + 2) % 3]
-        columns = abs(b) >= abs(a)  # edge more horizontal than vertical: scan columns
-        lo, hi = (p[0], q[0]) if columns else (p[1], q[1])
-        if lo > hi:
-            lo, hi = hi, lo
-        # Keep the window off the neighbouring edges: near a vertex of interior angle
-        # φ they are within w px of this edge for (w + 1) / sin φ px along it.
-        ux, uy = (q[0] - p[0]) / sides[i], (q[1] - p[1]) / sides[i]
-        clear = config.vertex_clearance_px
-        for j in ((i + 1) % 3, (i + 2) % 3):
-            ox, oy = v[j][0] - v[i][0], v[j][1] - v[i][1]
-            sin_phi = abs(ux * oy - uy * ox) / math.hypot(ox, oy)
-            clear = max(clear, (w + 1) / max(sin_phi, _MIN_SIN_CORNER))
-        clear *= (hi - lo) / sides[i]  # along the edge → along the scan axis
-        start, stop = math.ceil(lo + clear), math.floor(hi - clear)
-        if stop - start + 1 < _MIN_SCAN_LINES:
-            return Reason.TOO_SMALL
-        # The window must stay in the image: its ends are at the line's extremes.
-        A, B = (a, b) if columns else (b, a)
-        ends = (-(A * start + c) / B, -(A * stop + c) / B)
-        if round(min(ends)) - w < 0 or round(max(ends)) + w >= (H if columns else W):
-            return Reason.OUTSIDE
-        inward = (1.0 if b > 0 else -1.0) if columns else (1.0 if a > 0 else -1.0)
-        cos = abs(b) if columns else abs(a)
-        mid = 0.5 * (lo + hi)
-        plan.append(EdgeScan(columns, start, stop - start + 1, a, b, c, inward, cos, mid))
+        status, columns, first, count, inward, cos, mid = _plan_edge(
+            i, a, b, c, v, sides[i], W, H, config.window_px, config.vertex_clearance_px
+        )
+        if status != _PLAN_OK:
+            return _PLAN_REASONS[status]
+        plan.append(EdgeScan(columns, first, count, a, b, c, inward, cos, mid))
     return plan
+
+
+_PLAN_OK, _PLAN_TOO_SMALL, _PLAN_OUTSIDE = 0, 1, 2
+_PLAN_REASONS = {_PLAN_TOO_SMALL: Reason.TOO_SMALL, _PLAN_OUTSIDE: Reason.OUTSIDE}
+
+
+def _plan_edge(
+    i: int,
+    a: float,
+    b: float,
+    c: float,
+    v: Sequence[Point],
+    side: float,
+    W: int,
+    H: int,
+    w: int,
+    clearance: float,
+) -> tuple[int, bool, int, int, float, float, float]:
+    """Edge i's scan lines (its line a x + b y + c = 0, length side px, of the triangle
+    v, three (x, y)): status (_PLAN_OK, _PLAN_TOO_SMALL, _PLAN_OUTSIDE), then EdgeScan's
+    columns, first, count, inward, cos, mid. Plain floats, compiled as is by the edge
+    pass's kernels (v an array there), so both paths plan alike."""
+    p, q = v[(i + 1) % 3], v[(i + 2) % 3]
+    columns = abs(b) >= abs(a)  # edge more horizontal than vertical: scan columns
+    lo, hi = (p[0], q[0]) if columns else (p[1], q[1])
+    if lo > hi:
+        lo, hi = hi, lo
+    # Keep the window off the neighbouring edges: near a vertex of interior angle
+    # φ they are within w px of this edge for (w + 1) / sin φ px along it.
+    ux, uy = (q[0] - p[0]) / side, (q[1] - p[1]) / side
+    clear = clearance
+    for j in ((i + 1) % 3, (i + 2) % 3):
+        ox, oy = v[j][0] - v[i][0], v[j][1] - v[i][1]
+        sin_phi = abs(ux * oy - uy * ox) / math.hypot(ox, oy)
+        clear = max(clear, (w + 1) / max(sin_phi, _MIN_SIN_CORNER))
+    clear *= (hi - lo) / side  # along the edge → along the scan axis
+    start, stop = math.ceil(lo + clear), math.floor(hi - clear)
+    if stop - start + 1 < _MIN_SCAN_LINES:
+        return _PLAN_TOO_SMALL, columns, 0, 0, 0.0, 0.0, 0.0
+    # The window must stay in the image: its ends are at the line's extremes.
+    A, B = (a, b) if columns else (b, a)
+    end0, end1 = -(A * start + c) / B, -(A * stop + c) / B
+    if round(min(end0, end1)) - w < 0 or round(max(end0, end1)) + w >= (H if columns else W):
+        return _PLAN_OUTSIDE, columns, 0, 0, 0.0, 0.0, 0.0
+    inward = (1.0 if b > 0 else -1.0) if columns else (1.0 if a > 0 else -1.0)
+    cos = abs(b) if columns else abs(a)
+    return _PLAN_OK, columns, start, stop - start + 1, inward, cos, 0.5 * (lo + hi)
 
 
 def _level_pixels(
@@ -573,33 +630,72 @@ def vertex_covariance(
     and a floor for what stays systematic. Vertex i moves with lines i+1 and i+2
     through the inverse of their normals; the three edges' errors are independent.
     Plain floats: three 2×2 problems."""
+    scale, floor2 = config.vertex_fit_scale, config.vertex_floor_px**2
+    if jit.enabled():
+        return _kernels().vertex_covariance(lines, fit, scale, floor2)
     centroid = fit.centroid.tolist()
-    cx, cy = [c[0] for c in centroid], [c[1] for c in centroid]
-    rms, n, spread = fit.rms.tolist(), fit.n.tolist(), fit.spread.tolist()
     level = [0.0] * 3 if fit.level_sd is None else fit.level_sd.tolist()
     tilt = [0.0] * 3 if fit.tilt_sd is None else fit.tilt_sd.tolist()
-    scale, floor2 = config.vertex_fit_scale, config.vertex_floor_px**2
-    out, worst = [], 0.0
+    out = np.empty((3, 2, 2))
+    worst = _vertex_covariance(
+        lines,
+        [c[0] for c in centroid],
+        [c[1] for c in centroid],
+        fit.rms.tolist(),
+        fit.n.tolist(),
+        fit.spread.tolist(),
+        level,
+        tilt,
+        scale,
+        floor2,
+        out,
+    )
+    return out, math.sqrt(worst)
+
+
+def _vertex_covariance(
+    lines: Sequence[Sequence[float]],
+    cx: Sequence[float],
+    cy: Sequence[float],
+    rms: Sequence[float],
+    n: Sequence[int],
+    spread: Sequence[float],
+    level: Sequence[float],
+    tilt: Sequence[float],
+    scale: float,
+    floor2: float,
+    out: F64,
+) -> float:
+    """:func:`vertex_covariance` of the three lines and their fits' per-edge terms (3,)
+    each, into out (3, 2, 2); the largest variance in it (px²). Plain floats (compiled
+    as is by the edge pass's kernels)."""
+    worst = 0.0
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
-        (a1, b1, c1), (a2, b2, c2) = lines[j], lines[k]
+        a1, b1, c1 = lines[j][0], lines[j][1], lines[j][2]
+        a2, b2, c2 = lines[k][0], lines[k][1], lines[k][2]
         det = a1 * b2 - b1 * a2
         x, y = (b1 * c2 - c1 * b2) / det, (c1 * a2 - a1 * c2) / det  # the vertex
-        var = []
-        for e, (a, b) in ((j, (a1, b1)), (k, (a2, b2))):
+        var0 = var1 = 0.0
+        for side in range(2):
+            e, a, b = (j, a1, b1) if side == 0 else (k, a2, b2)
             u = (x - cx[e]) * -b + (y - cy[e]) * a  # along the line from its centroid
             s2 = max(spread[e] * spread[e], 1e-12)
             fitted = scale * rms[e] * rms[e] / max(n[e], 1) * (1.0 + u * u / s2)
-            var.append(fitted + level[e] ** 2 + (tilt[e] * u) ** 2 + floor2)
+            var = fitted + level[e] ** 2 + (tilt[e] * u) ** 2 + floor2
+            if side == 0:
+                var0 = var
+            else:
+                var1 = var
         # inv(A) = [[b2, -b1], [-a2, a1]] / det for A = [[a1, b1], [a2, b2]]
         p, q, r, t = b2 / det, -b1 / det, -a2 / det, a1 / det
-        sxx = p * p * var[0] + q * q * var[1]
-        syy = r * r * var[0] + t * t * var[1]
-        sxy = p * r * var[0] + q * t * var[1]
+        sxx = p * p * var0 + q * q * var1
+        syy = r * r * var0 + t * t * var1
+        sxy = p * r * var0 + q * t * var1
         h = 0.5 * (sxx - syy)
         worst = max(worst, 0.5 * (sxx + syy) + math.sqrt(h * h + sxy * sxy))
-        out.append(((sxx, sxy), (sxy, syy)))
-    return np.array(out), math.sqrt(worst)
+        out[i, 0, 0], out[i, 0, 1], out[i, 1, 0], out[i, 1, 1] = sxx, sxy, sxy, syy
+    return worst
 
 
 def corners_ok(
@@ -608,6 +704,8 @@ def corners_ok(
     """Whether each corner of the fitted triangle v (three (x, y), image px) is really
     there: mark just inside it, plate just beyond it. An occluder that cuts a corner
     leaves three good lines (two edges and its own) but an empty corner."""
+    if jit.enabled():
+        return _kernels().corners_ok(img, v, fit, score, config)
     H, W = img.shape[:2]
     gx, gy = (v[0][0] + v[1][0] + v[2][0]) / 3.0, (v[0][1] + v[1][1] + v[2][1]) / 3.0
     level, contrast = sum(fit.level.tolist()) / 3.0, sum(fit.contrast.tolist()) / 3.0
