@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker import jit
 from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.detect import acquire
@@ -34,7 +35,7 @@ from tracker.detect.edges import (
     vertex_covariance,
 )
 from tracker.detect.labels import Labeller
-from tracker.detect.lines import lines_from_vertices, vertices_from_lines
+from tracker.detect.lines import Line, Point, lines_from_vertices, vertices_from_lines
 from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 
@@ -231,6 +232,27 @@ class TriangleDetector:
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
                 return Reason.OUTSIDE  # partly outside the image (or about to be), or NaN
+        if jit.enabled():  # the same passes compiled
+            from tracker.detect import edges_jit
+
+            result = edges_jit.refine(img, v, cfg, self._score, self._ideal_map, self.camera)
+        else:
+            result = self._passes(img, v)
+        if isinstance(result, Reason):
+            return result
+        v, v_ideal, L_fit, fit = result
+        normalized = None
+        if self.camera is not None:
+            normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
+        return self._validate(np.array(v), np.array(L_fit), fit, tracked, H, W, normalized)
+
+    def _passes(
+        self, img: NDArray, v: list[Point]
+    ) -> tuple[list[Point], list[Point], list[Line], EdgeFit] | Reason:
+        """The edge passes from the triangle v (three (x, y), image px), then the corner
+        check: the vertices (image px, and ideal px), the fitted lines and what the last
+        pass measured; or why not."""
+        cfg = self.config
         L = lines_from_vertices(v)
         if L is None:
             return Reason.SHAPE
@@ -256,10 +278,7 @@ class TriangleDetector:
                 break
         if not corners_ok(img, v, fit, self._score, cfg):
             return Reason.OCCLUDED  # a corner cut off
-        normalized = None
-        if self.camera is not None:
-            normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
-        return self._validate(np.array(v), np.array(L_fit), fit, tracked, H, W, normalized)
+        return v, v_ideal, L_fit, fit
 
     def _validate(
         self,
