@@ -2,7 +2,8 @@
 
 ``python -m tracker.bench.instructions WHAT N run|skip`` sets up the workload and, with
 ``run``, executes it N times; the script subtracts a ``skip`` run (set-up only) from a
-``run`` run, so the difference is the hot path alone.
+``run`` run, so the difference is the hot path alone. The numba kernels run when they
+can (:mod:`tracker.jit`; ``TRACKER_JIT=0``: the NumPy path).
 
 - ``detect``: N tracked frames of the triangle detector (640×480, noise σ = 2);
 - ``pipeline``: N tracked frames through the whole pipeline (detect, P3P, the branch
@@ -25,6 +26,9 @@ P3P_BATCH = 20000
 
 def prepare(what: str, n: int) -> Callable[[], None]:
     """Set up ``what`` for ``n`` repetitions; returns the function that runs them."""
+    from tracker import jit
+
+    jit.warm_up()  # the kernels compiled or loaded in the set-up, not in the counted part
     if what in ("detect", "pipeline"):
         from tracker.detect import TriangleDetector
         from tracker.pipeline import Pipeline
