@@ -227,7 +227,7 @@ class TriangleDetector:
         """Fit the three edges near the triangle ``vertices`` (3, 2), image px; validate."""
         cfg = self.config
         H, W = img.shape[:2]
-        v = [(float(x), float(y)) for x, y in vertices]
+        v = [(x, y) for x, y in np.asarray(vertices, dtype=np.float64).tolist()]  # plain floats
         m = cfg.border_px + cfg.window_px + 1
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):

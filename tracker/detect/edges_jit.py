@@ -768,7 +768,12 @@ def _refine(
     pix: NDArray[np.uint8],
     W: int,
     H: int,
-    start: F64,
+    x0: float,
+    y0: float,
+    x1: float,
+    y1: float,
+    x2: float,
+    y2: float,
     consts: F64,
     settings: F64,
     metric: F64,
@@ -776,17 +781,22 @@ def _refine(
     intrinsics: tuple[float, float, float, float],
     coefficients: tuple[float, float, float, float, float],
     out: F64,
+    typed: NDArray[np.float32],
+    n: NDArray[np.int64],
+    saturated: NDArray[np.bool_],
     vertices: F64,
 ) -> int:
-    """The edge passes of TriangleDetector._refine from the triangle start (3, 2), image
-    px, then the corner check: a status (_OK, or why not); when _OK, what the last pass
-    measured in out (_ROWS, 3) and the vertices (2, 3, 2): image px, then ideal px.
+    """The edge passes of TriangleDetector._passes from the triangle (x0, y0), (x1, y1),
+    (x2, y2), image px, then the corner check: a status (_OK, or why not); when _OK,
+    what the last pass measured in out (_ROWS, 3) — and, in the EdgeFit's dtypes, its
+    contrast, level and projection in typed (3, 3), its points per edge in n (3,), its
+    clipped edges in saturated (3,) — and the vertices (2, 3, 2): image px, then ideal.
 
     consts, metric, ideal_map: as :func:`_edge_pass` takes them; settings: (_SETTINGS,)
     the config's (the _S_ layout); intrinsics (fx, fy, cx, cy) and coefficients (k1,
     k2, p1, p2, k3): the lens, when there is an ideal_map."""
     w = int(settings[_S_WINDOW])
-    v = [(start[0, 0], start[0, 1]), (start[1, 0], start[1, 1]), (start[2, 0], start[2, 1])]
+    v = [(x0, y0), (x1, y1), (x2, y2)]
     L = _lines_from_vertices(v)
     if L is None:
         return _SHAPE
@@ -835,6 +845,10 @@ def _refine(
     for i in range(3):
         vertices[0, i, 0], vertices[0, i, 1] = v[i][0], v[i][1]
         vertices[1, i, 0], vertices[1, i, 1] = v_ideal[i][0], v_ideal[i][1]
+        typed[0, i], typed[1, i] = out[_R_CONTRAST, i], out[_R_LEVEL, i]
+        typed[2, i] = out[_R_DIRECTION, i]
+        n[i] = int(out[_R_N, i])
+        saturated[i] = out[_R_SATURATED, i] > 0.5
     return _OK
 
 
@@ -930,24 +944,30 @@ def fit_edges(
     return out[_R_LINE : _R_LINE + 3].T.tolist(), _edge_fit(out, score)
 
 
-def _edge_fit(out: F64, score: MarkScore) -> EdgeFit:
-    """The EdgeFit of a pass's output (_ROWS, 3), with the NumPy path's dtypes."""
-    f32 = np.float32 if score.color else np.float64  # the scores' dtype
+def _edge_fit(
+    out: F64,
+    score: MarkScore,
+    typed: NDArray[np.float32] | None = None,
+    n: NDArray[np.int64] | None = None,
+    saturated: NDArray[np.bool_] | None = None,
+) -> EdgeFit:
+    """The EdgeFit of a pass's output (_ROWS, 3), with the NumPy path's dtypes (typed,
+    n, saturated: those rows already in them, as :func:`_refine` gives them)."""
+    (
+        n_f, rms, width, coverage, contrast, level, plate, _, _, spread, sat_f, level_sd,
+        tilt_sd, *_,
+    ) = out  # fmt: skip
+    if typed is None:
+        typed = out[[_R_CONTRAST, _R_LEVEL, _R_DIRECTION]].astype(np.float32)
+        n, saturated = n_f.astype(np.int64), sat_f > 0.5
+    if score.color:  # the scores are float32 there
+        contrast, level, direction = typed[0], typed[1], typed[2:]
+    else:
+        direction = None
     return EdgeFit(
-        out[_R_N].astype(np.int64),
-        out[_R_RMS],
-        out[_R_WIDTH],
-        out[_R_COVERAGE],
-        out[_R_CONTRAST].astype(f32),
-        out[_R_LEVEL].astype(f32),
-        out[_R_PLATE],
-        out[_R_CX : _R_CY + 1].T,
-        out[_R_SPREAD],
-        out[_R_DIRECTION].astype(np.float32).reshape(1, 3) if score.color else None,
-        out[_R_SATURATED] > 0.5,
-        out[_R_LEVEL_SD],
-        out[_R_TILT_SD],
-    )
+        n, rms, width, coverage, contrast, level, plate, out[_R_CX : _R_CY + 1].T, spread,
+        direction, saturated, level_sd, tilt_sd,
+    )  # fmt: skip
 
 
 _NO_LENS = ((1.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0))
@@ -966,7 +986,8 @@ def refine(
     (three (a, b, c)) and what the last pass measured; or why not. ideal_map: the
     camera's, when it has distortion."""
     H, W = img.shape[:2]
-    out = np.empty((_ROWS, 3))
+    out, typed = np.empty((_ROWS, 3)), np.empty((3, 3), np.float32)
+    n, saturated = np.empty(3, np.int64), np.empty(3, np.bool_)
     vertices = np.empty((2, 3, 2))
     consts, settings = _constants(config, score)
     if ideal_map is None:
@@ -974,14 +995,17 @@ def refine(
     else:
         lens_map = _read_only(ideal_map)
         intrinsics, coefficients = camera._intrinsics, camera._coefficients
+    (x0, y0), (x1, y1), (x2, y2) = v
     status = _refine(
-        _pixels(img), W, H, np.array(v, dtype=np.float64), consts, settings,
-        score._edge_metric, lens_map, intrinsics, coefficients, out, vertices,
+        _pixels(img), W, H, float(x0), float(y0), float(x1), float(y1), float(x2), float(y2),
+        consts, settings, score._edge_metric, lens_map, intrinsics, coefficients,
+        out, typed, n, saturated, vertices,
     )  # fmt: skip
     if status != _OK:
         return _REASONS[status]
     pixels, ideal = vertices.tolist()
-    return pixels, ideal, out[_R_LINE : _R_LINE + 3].T.tolist(), _edge_fit(out, score)
+    fit = _edge_fit(out, score, typed, n, saturated)
+    return pixels, ideal, out[_R_LINE : _R_LINE + 3].T.tolist(), fit
 
 
 def vertex_covariance(
@@ -1029,7 +1053,11 @@ def warm_up() -> None:
     v = np.array([(3.0, 3.0), (12.0, 3.0), (7.5, 12.0)])
     consts, settings = np.zeros(_CONSTS), np.ones(_SETTINGS)
     out, vertices = np.zeros((_ROWS, 3)), np.empty((2, 3, 2))
-    _refine(pix, size, size, v, consts, settings, np.eye(3), _NO_MAP, *_NO_LENS, out, vertices)
+    typed, n, saturated = np.empty((3, 3), np.float32), np.empty(3, np.int64), np.empty(3, bool)
+    _refine(
+        pix, size, size, *v.ravel().tolist(), consts, settings, np.eye(3), _NO_MAP, *_NO_LENS,
+        out, typed, n, saturated, vertices,
+    )  # fmt: skip
     pts = [tuple(p) for p in v.tolist()]
     L = _lines.lines_from_vertices(pts)
     geo = np.array([*v.ravel(), *np.ravel(L), 9.0, 9.0, 9.0, 1.0, 1.0])
