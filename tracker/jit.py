@@ -30,7 +30,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: The kernel modules :func:`warm_up` compiles or loads, each with a ``warm_up()`` that
 #: calls its kernels once on inputs of the dtypes and layouts they get at run time.
-KERNEL_MODULES: tuple[str, ...] = ()
+KERNEL_MODULES: tuple[str, ...] = ("tracker.p3p_jit",)
 
 _state: dict[str, Any] = {}
 
@@ -99,6 +99,18 @@ def kernel(fn: F) -> F:
     if nb is None:
         return fn
     return nb.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+def helper(fn: F) -> F:
+    """Make ``fn`` callable from kernels and return it unchanged (numba's
+    ``register_jitable``): a plain Python function still, for the NumPy path that shares
+    it, and compiled into whichever kernel calls it. A no-op when the kernels are off.
+    Call it in the kernel module, before the first kernel that uses ``fn`` compiles."""
+    if _numba() is not None:
+        from numba.extending import register_jitable
+
+        register_jitable(fn)
+    return fn
 
 
 def warm_up(modules: tuple[str, ...] | None = None) -> dict[str, float]:

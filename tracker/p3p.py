@@ -20,6 +20,11 @@ Both are vectorised over N problems; :func:`solve` is the single-problem front e
 :func:`solve_floats` the same on plain lists, for a per-frame caller.
 Degenerate input (collinear or coincident points, coincident rays, non-finite values)
 gives no solution, never NaN and never an exception.
+
+With numba (:mod:`tracker.jit`), the default method runs compiled: the single-problem
+solver of :mod:`tracker._p3p_scalar`, per frame and looped over a batch
+(:mod:`tracker.p3p_jit`). Without it, or within ``jit.numpy_path()``, the code here and
+the scalar solver in plain Python; the tests hold the two to the same solutions.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tracker import _p3p_scalar
+from tracker import _p3p_scalar, jit
 from tracker._types import F64
 
 METHODS = ("lambda", "fischler-bolles")
@@ -53,19 +58,44 @@ def solve(X: ArrayLike, m: ArrayLike, method: str = "default") -> list[tuple[F64
     if X.shape != (3, 3) or m.shape != (3, 2):
         raise ValueError(f"p3p.solve: X must be (3, 3) and m (3, 2), got {X.shape} and {m.shape}")
     if method in ("default", "lambda"):
+        if jit.enabled():
+            R = np.zeros((4, 3, 3))
+            t = np.zeros((4, 3))
+            k = _kernels().solve_one(np.ascontiguousarray(X), np.ascontiguousarray(m), R, t)
+            return [(R[i], t[i]) for i in range(k)]
         sols = _p3p_scalar.solve(X.tolist(), m.tolist())
         return [(np.array(R), np.array(t)) for R, t in sols]
     R, t, valid = solve_batch(X[None], m[None], method=method)
     return [(R[0, k], t[0, k]) for k in range(4) if valid[0, k]]
 
 
-def solve_floats(X: list, m: list) -> list[tuple[tuple, tuple]]:
-    """:func:`solve` (default method) on nested lists, returning plain tuples.
+def solve_floats(X: list, m: list) -> list[tuple]:
+    """:func:`solve` (default method) on nested lists of floats, returning plain sequences.
 
-    X: 3 points (x, y, z), m: 3 normalised (x, y); returns [(R as 3 row tuples, t)].
+    X: 3 points (x, y, z), m: 3 normalised (x, y); returns [(R as 3 rows, t)], each row
+    and t three floats (tuples from the kernel, lists from the Python path).
     For a caller that solves one problem per frame and wants no array round trips.
+    Python floats (or NumPy float64) only: another element type compiles another kernel.
     """
+    if jit.enabled():
+        # One flat tuple: the cheapest argument to build here and for numba to unbox.
+        (a, b, c), (d, e, f) = X, m
+        return (_p3p_jit or _kernels()).solve_frame((*a, *b, *c, *d, *e, *f))
     return _p3p_scalar.solve(X, m)
+
+
+_p3p_jit = None
+
+
+def _kernels():
+    """:mod:`tracker.p3p_jit`, imported at the first call that runs a kernel (it imports
+    numba, which a process on the NumPy path never needs)."""
+    global _p3p_jit
+    if _p3p_jit is None:
+        from tracker import p3p_jit
+
+        _p3p_jit = p3p_jit
+    return _p3p_jit
 
 
 #: Problems per internal chunk: small enough that the temporaries stay in a core's L2
@@ -93,6 +123,8 @@ def solve_batch(X: ArrayLike, m: ArrayLike, method: str = "default") -> tuple[F6
         method = "lambda"
     if method not in METHODS:
         raise ValueError(f"p3p: unknown method {method!r}; choose from {', '.join(METHODS)}")
+    if method == "lambda" and jit.enabled():
+        return _solve_batch_jit(X, m)
     # Internally every quantity is a component array over problems (structure of arrays):
     # y and Xs are (3 points, 3 coordinates, N), depth candidates (3, 4, N).
     # Results are written in component layout, (3, 3, 4, N) etc., and returned as
@@ -106,6 +138,19 @@ def solve_batch(X: ArrayLike, m: ArrayLike, method: str = "default") -> tuple[F6
         j = min(i + CHUNK, n)
         _solve_chunk(X if X.ndim == 2 else X[i:j], m[i:j], method, out, i)
     return R.transpose(3, 2, 0, 1), t.transpose(2, 1, 0), valid.T
+
+
+def _solve_batch_jit(X: F64, m: F64) -> tuple[F64, F64, NDArray]:
+    """:func:`solve_batch`'s default method, compiled: the scalar solver per problem.
+    Solutions fill slots 0 … count − 1 of each problem (one layout for the kernel:
+    X (K, 3, 3), K = 1 for one triangle, C-contiguous float64)."""
+    n = m.shape[0]
+    R = np.zeros((n, 4, 3, 3))
+    t = np.zeros((n, 4, 3))
+    count = np.zeros(n, dtype=np.int64)
+    Xk = np.ascontiguousarray(X[None] if X.ndim == 2 else X)
+    _kernels().solve_many(Xk, np.ascontiguousarray(m), R, t, count)
+    return R, t, np.arange(4) < count[:, None]
 
 
 def _solve_chunk(X: F64, m: F64, method: str, out: tuple, offset: int) -> None:

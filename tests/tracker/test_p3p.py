@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from tracker import p3p, singularity
+from tracker import jit, p3p, singularity
 from tracker.sim.problems import lambda_protocol, triangle_set
 from tracker.transforms import R_from_rotvec, is_rotation, make_T, pose_error
 
@@ -61,9 +61,12 @@ def test_true_pose_among_solutions(method, prob):
 
 @given(problems())
 def test_batch_and_scalar_agree(prob):
+    # The vectorised batch (the NumPy path's) against the scalar solver (compiled when
+    # numba runs): the two constructions, whichever path solve takes.
     X, m, _, _ = prob
     scalar = p3p.solve(X, m)
-    R, t, valid = p3p.solve_batch(X[None], m[None])
+    with jit.numpy_path():
+        R, t, valid = p3p.solve_batch(X[None], m[None])
     batch = [(R[0, k], t[0, k]) for k in range(4) if valid[0, k]]
     assert len(batch) == len(scalar)
     for Rs, ts in scalar:

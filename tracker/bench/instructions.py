@@ -9,7 +9,12 @@
   chosen against the robot prior, the MAP and its covariance, quality) — minus
   ``detect``, what pose estimation costs;
 - ``p3p`` / ``p3p-mark``: N batches of 20 000 ``p3p.solve_batch`` problems (the Lambda
-  Twist protocol / the tool triangle, given once).
+  Twist protocol / the tool triangle, given once);
+- ``p3p-frame``: N ``p3p.solve_floats`` calls, one tool-triangle problem each, on nested
+  lists as the pipeline passes them (the per-frame P3P).
+
+Kernels are compiled or loaded in the set-up (both runs), so the difference is the hot
+path alone; ``TRACKER_JIT=0`` in the environment counts the NumPy path instead.
 """
 
 from __future__ import annotations
@@ -19,12 +24,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-WORKLOADS = ("detect", "pipeline", "p3p", "p3p-mark")
+WORKLOADS = ("detect", "pipeline", "p3p", "p3p-mark", "p3p-frame")
 P3P_BATCH = 20000
 
 
 def prepare(what: str, n: int) -> Callable[[], None]:
     """Set up ``what`` for ``n`` repetitions; returns the function that runs them."""
+    from tracker import jit
+
+    jit.warm_up()
     if what in ("detect", "pipeline"):
         from tracker.detect import TriangleDetector
         from tracker.pipeline import Pipeline
@@ -72,6 +80,18 @@ def prepare(what: str, n: int) -> Callable[[], None]:
                 p3p.solve_batch(S.X_batch, S.m)
 
         return run_p3p
+    if what == "p3p-frame":
+        from tracker import p3p
+        from tracker.sim.problems import triangle_set
+
+        S = triangle_set(max(n, 1))
+        X, ms = S.X[0].tolist(), S.m.tolist()
+
+        def run_frames() -> None:
+            for m in ms[:n]:
+                p3p.solve_floats(X, m)
+
+        return run_frames
     raise ValueError(f"unknown workload {what!r} (one of {', '.join(WORKLOADS)})")
 
 

@@ -7,10 +7,17 @@ Two problem sets, fixed seed:
       640×480 image at f = 800 px.
 Noiseless, so the ground truth is an exact solution; "missed" means no returned solution
 within 1e-6 (Σ|R − R_gt| + Σ|t − t_gt|, the protocol's error).
+
+The default solver runs twice, compiled (numba) and on the NumPy path: per frame as the
+pipeline calls it (``p3p.solve_floats`` on nested lists) and as a batch. Per-call solvers
+are timed in interleaved rounds (each round: a slice of the problems through every
+solver, in rotating order), batches in alternating repeats: this VM's speed drifts 2–3×
+within minutes, and only times taken side by side compare.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tracker import p3p
+from tracker import jit, p3p
 from tracker.sim.problems import Problems, lambda_protocol, triangle_set
 from tracker.transforms import rotation_angle
 
@@ -92,39 +99,84 @@ def _ours(method: str) -> tuple[Callable, Callable]:
     return run, lambda out: out
 
 
+def _per_frame() -> tuple[Callable, Callable]:
+    """The pipeline's call: nested lists in, plain sequences out."""
+    return p3p.solve_floats, lambda out: out
+
+
 def _no_stage(name: str) -> None:
     pass
 
 
+#: Interleaved rounds of the per-call solvers in each problem set.
+CALL_ROUNDS = 10
+
+
+def _solvers() -> dict[str, tuple[Callable, Callable, bool, bool]]:
+    """Per-call solvers: name → (run, convert, on lists, on the NumPy path)."""
+    out = {}
+    if jit.enabled():
+        out["ours lambda per frame (numba)"] = (*_per_frame(), True, False)
+    out["ours lambda per frame (Python)"] = (*_per_frame(), True, True)
+    out["ours fischler-bolles (scalar)"] = (*_ours("fischler-bolles"), False, True)
+    out["cv2 SOLVEPNP_P3P"] = (*_cv2_solver(cv2.SOLVEPNP_P3P), False, False)
+    out["cv2 SOLVEPNP_AP3P"] = (*_cv2_solver(cv2.SOLVEPNP_AP3P), False, False)
+    return out
+
+
+def _batches() -> dict[str, tuple[str, bool]]:
+    """Batch solvers: name → (method, on the NumPy path)."""
+    out = {}
+    if jit.enabled():
+        out["ours lambda batch (numba)"] = ("lambda", False)
+    out["ours lambda batch (NumPy)"] = ("lambda", True)
+    out["ours fischler-bolles (batch)"] = ("fischler-bolles", True)
+    return out
+
+
+def _path(numpy: bool):
+    return jit.numpy_path() if numpy else contextlib.nullcontext()
+
+
 def run_set(P: Problems, repeats: int = 5, stage: Callable[[str], None] = _no_stage) -> list[Row]:
-    """The table's rows for one problem set; ``stage(name)`` is told as each solver starts."""
+    """The table's rows for one problem set; ``stage(name)`` is told as each part starts."""
     n = len(P.m)
     rows = []
-    scalar = {
-        "ours lambda (scalar)": _ours("lambda"),
-        "ours fischler-bolles (scalar)": _ours("fischler-bolles"),
-        "cv2 SOLVEPNP_P3P": _cv2_solver(cv2.SOLVEPNP_P3P),
-        "cv2 SOLVEPNP_AP3P": _cv2_solver(cv2.SOLVEPNP_AP3P),
-    }
-    X = [np.ascontiguousarray(x) for x in P.X]
-    m = [np.ascontiguousarray(x) for x in P.m]
-    for name, (fn, convert) in scalar.items():
-        stage(f"{P.name}: {name}")
-        times = np.empty(n)
-        outs = []
-        for i in range(n):
-            t0 = time.perf_counter_ns()
-            out = fn(X[i], m[i])
-            times[i] = time.perf_counter_ns() - t0
-            outs.append(out)
-        us = (float(np.median(times) / 1e3), float(np.percentile(times, 99) / 1e3))
-        rows.append(_row(name, us, None, _score(P, [convert(o) for o in outs])))
-    for method in ("lambda", "fischler-bolles"):
-        stage(f"{P.name}: ours {method} (batch)")
-        R, t, valid = p3p.solve_batch(P.X_batch, P.m, method=method)
+    solvers = _solvers()
+    arrays = [np.ascontiguousarray(x) for x in P.X], [np.ascontiguousarray(x) for x in P.m]
+    lists = [x.tolist() for x in P.X], [x.tolist() for x in P.m]
+    times = {name: np.empty(n) for name in solvers}
+    outs: dict[str, list] = {name: [None] * n for name in solvers}
+    stage(f"{P.name}: per-call solvers, {CALL_ROUNDS} interleaved rounds")
+    bounds = np.linspace(0, n, CALL_ROUNDS + 1).astype(int)
+    names = list(solvers)
+    for r in range(CALL_ROUNDS):
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            fn, _, on_lists, numpy = solvers[name]
+            X, m = lists if on_lists else arrays
+            t_name, o_name = times[name], outs[name]
+            with _path(numpy):
+                for i in range(bounds[r], bounds[r + 1]):
+                    t0 = time.perf_counter_ns()
+                    o_name[i] = fn(X[i], m[i])
+                    t_name[i] = time.perf_counter_ns() - t0
+    for name, (_, convert, _, _) in solvers.items():
+        us = (float(np.median(times[name]) / 1e3), float(np.percentile(times[name], 99) / 1e3))
+        rows.append(_row(name, us, None, _score(P, [convert(o) for o in outs[name]])))
+    stage(f"{P.name}: batch solvers, {repeats} alternating repeats")
+    batches = _batches()
+    best = dict.fromkeys(batches, np.inf)
+    for _ in range(repeats):
+        for name, (method, numpy) in batches.items():
+            with _path(numpy):
+                t0 = time.perf_counter()
+                p3p.solve_batch(P.X_batch, P.m, method=method)
+                best[name] = min(best[name], time.perf_counter() - t0)
+    for name, (method, numpy) in batches.items():
+        with _path(numpy):
+            R, t, valid = p3p.solve_batch(P.X_batch, P.m, method=method)
         sols = [[(R[i, k], t[i, k]) for k in range(4) if valid[i, k]] for i in range(n)]
-        rate = _batch_rate(P, method, repeats)
-        rows.append(_row(f"ours {method} (batch)", (float("nan"),) * 2, rate, _score(P, sols)))
+        rows.append(_row(name, (float("nan"),) * 2, n / best[name], _score(P, sols)))
     return rows
 
 
@@ -136,15 +188,6 @@ def _row(name: str, us: tuple[float, float], rate: float | None, scored: tuple) 
         float(np.median(trans)), float(np.percentile(trans, 99)),
         missed, invalid, mean_n,
     )  # fmt: skip
-
-
-def _batch_rate(P: Problems, method: str, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        p3p.solve_batch(P.X_batch, P.m, method=method)
-        best = min(best, time.perf_counter() - t0)
-    return len(P.m) / best
 
 
 def format_table(title: str, rows: list[Row]) -> str:
@@ -169,8 +212,9 @@ def format_table(title: str, rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
-#: Progress stages a problem set: making it, six solvers, the interleaved rounds.
-STAGES_PER_SET = 8
+#: Progress stages a problem set: making it, the per-call solvers, the batches, the
+#: interleaved rounds against cv2.
+STAGES_PER_SET = 4
 
 
 def main(n: int = 20000, repeats: int = 5) -> str:
@@ -178,12 +222,12 @@ def main(n: int = 20000, repeats: int = 5) -> str:
 
     cv2.setNumThreads(1)
     out = []
-    cv2_rate = None
-    ratios = []
+    summary = []
     with Progress("bench p3p", 2 * STAGES_PER_SET, "stages") as progress:
         for make in (lambda_protocol, triangle_set):
-            progress.stage(f"making {n} problems ({make.__name__})")
+            progress.stage(f"making {n} problems ({make.__name__}), loading the kernels")
             P = make(n)
+            jit.warm_up()  # compiled or loaded before anything is timed (once: cached)
             rows = run_set(P, repeats, progress.stage)
             out.append(
                 format_table(
@@ -193,41 +237,67 @@ def main(n: int = 20000, repeats: int = 5) -> str:
                     rows,
                 )
             )
-            cv2_rate = 1e6 / next(r.us_median for r in rows if r.solver == "cv2 SOLVEPNP_P3P")
-            ours = next(r.rate_batch for r in rows if r.solver == "ours lambda (batch)")
-            progress.stage(f"{P.name}: interleaved rounds")
-            ratios.append((ours / cv2_rate, *interleaved_ratio(P)))
-    out.append(
-        "batched default solver vs cv2 SOLVEPNP_P3P per-call rate (this machine's speed drifts "
-        "2–3× within minutes, so the interleaved figure — alternating rounds of each, "
-        f"median of {ROUNDS} — is the one to read):\n"
-        + "\n".join(
-            f"  {name}: from the tables {a:.1f}×; interleaved {b:.1f}× (rounds {lo:.1f}–{hi:.1f}×)"
-            for name, (a, b, lo, hi) in zip(("protocol", "triangle"), ratios, strict=True)
-        )
-    )
+            progress.stage(f"{P.name}: {ROUNDS} interleaved rounds against cv2")
+            summary.append((P.name, interleaved_rounds(P)))
+    lines = [
+        f"interleaved rounds (median of {ROUNDS}, range in brackets): the default solver per "
+        "frame (p3p.solve_floats, µs per call), and its batch rate ÷ cv2 SOLVEPNP_P3P's "
+        "per-call rate"
+        + ("" if jit.enabled() else f" — numba off ({jit.why_not()}): NumPy path only")
+    ]
+    for name, res in summary:
+        for key, label, unit in (
+            ("frame numba", "per frame, numba", " µs"),
+            ("frame Python", "per frame, Python", " µs"),
+            ("batch numba", "batch numba ÷ cv2", "×"),
+            ("batch NumPy", "batch NumPy ÷ cv2", "×"),
+        ):
+            if key in res:
+                med, lo, hi = res[key]
+                lines.append(f"  {name:28s} {label:20s} {med:7.2f}{unit} ({lo:.2f}–{hi:.2f})")
+    out.append("\n".join(lines))
     return "\n\n".join(out)
 
 
 ROUNDS = 9
 
 
-def interleaved_ratio(P: Problems, rounds: int = ROUNDS, calls: int = 2000):
-    """Batch rate ÷ cv2 per-call rate, each round timing both back to back.
+def interleaved_rounds(
+    P: Problems, rounds: int = ROUNDS, calls: int = 2000
+) -> dict[str, tuple[float, float, float]]:
+    """Each round, back to back: cv2's median per-call time over ``calls`` problems, the
+    default solver per frame on the same problems (numba and the NumPy path), and one
+    batch over all of P per path.
 
-    Returns (median, min, max) over rounds: cv2's median per-call time over ``calls``
-    problems, then one batch over all of P.
+    Returns {"frame numba" | "frame Python": µs per call, "batch numba" | "batch NumPy":
+    batch rate ÷ cv2 per-call rate} as (median, min, max) over rounds; the numba entries
+    only when the kernels run.
     """
     run = _cv2_solver(cv2.SOLVEPNP_P3P)[0]
-    out = []
-    for _ in range(rounds):
+    calls = min(calls, len(P.m))
+    X, m = [x.tolist() for x in P.X[:calls]], P.m[:calls].tolist()  # as the pipeline passes
+    paths = (("numba", False), ("Python", True)) if jit.enabled() else (("Python", True),)
+    res: dict[str, list[float]] = {}
+
+    def per_call(fn: Callable, args: Callable[[int], tuple]) -> float:
         times = np.empty(calls)
         for i in range(calls):
+            a = args(i)
             t0 = time.perf_counter_ns()
-            run(P.X[i], P.m[i])
+            fn(*a)
             times[i] = time.perf_counter_ns() - t0
-        t0 = time.perf_counter()
-        p3p.solve_batch(P.X_batch, P.m)
-        rate = len(P.m) / (time.perf_counter() - t0)
-        out.append(rate * float(np.median(times)) / 1e9)
-    return float(np.median(out)), min(out), max(out)
+        return float(np.median(times)) / 1e3
+
+    for _ in range(rounds):
+        cv_us = per_call(run, lambda i: (P.X[i], P.m[i]))
+        for label, numpy in paths:
+            with _path(numpy):
+                us = per_call(p3p.solve_floats, lambda i: (X[i], m[i]))
+                res.setdefault(f"frame {label}", []).append(us)
+                t0 = time.perf_counter()
+                p3p.solve_batch(P.X_batch, P.m)
+                rate = len(P.m) / (time.perf_counter() - t0)
+            res.setdefault(f"batch {'numba' if not numpy else 'NumPy'}", []).append(
+                rate * cv_us / 1e6
+            )
+    return {k: (float(np.median(v)), min(v), max(v)) for k, v in res.items()}
