@@ -18,6 +18,15 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+def pytest_sessionstart(session):
+    """The numba kernels compiled (or loaded) once, before any test: a cold compile
+    takes tens of seconds, which no test (nor a daemon it starts in a subprocess, which
+    inherits the cache directory) should pay, or time out on."""
+    from tracker import jit
+
+    jit.warm_up()
+
+
 @pytest.fixture(scope="session")
 def small_recording(tmp_path_factory):
     """A rendered recording: 30 frames, 320×240, robot poses and ground truth."""

@@ -8,9 +8,9 @@ The NumPy implementations stay the reference and the fallback (numba has no whee
 Environment (read once, at the first :func:`enabled`):
 
 - ``TRACKER_JIT=0`` turns the kernels off (the NumPy path everywhere);
-- ``NUMBA_CACHE_DIR`` (numba's own) or :func:`configure`'s ``cache_dir``: where compiled
-  kernels are kept; without either, numba's default (``__pycache__`` beside the module,
-  or the user's cache directory when that is not writable).
+- ``NUMBA_CACHE_DIR`` (numba's own) or :func:`configure`'s ``cache_dir``: the folder
+  under which compiled kernels are kept, in a subfolder named for a hash of the sources
+  (:func:`kernel_cache_dir`); without either, ``~/.cache/marker-tracker``.
 
 A cold compile costs seconds per module; a cached load ~0.1 s. The daemon calls
 :func:`warm_up` before it opens its camera, so no frame waits for a compile.
@@ -19,6 +19,7 @@ A cold compile costs seconds per module; a cached load ~0.1 s. The daemon calls
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import importlib
 import os
 import time
@@ -43,6 +44,8 @@ def _numba():
         if os.environ.get("TRACKER_JIT", "1").strip() in ("0", "off", "false", "no"):
             why = "turned off (TRACKER_JIT=0, or [daemon] jit = false)"
         else:
+            # Before numba is imported: its config reads the variable once, then.
+            os.environ["NUMBA_CACHE_DIR"] = str(kernel_cache_dir())
             try:
                 import numba as mod  # optional, and slow to import: only when asked
             except Exception as e:  # ImportError, or numba's own NumPy-version check
@@ -75,17 +78,51 @@ def why_not() -> str | None:
     return _state["why_not"]
 
 
+def source_digest() -> str:
+    """12 hex digits of a hash of every ``tracker/**/*.py`` (its path and bytes). A kernel
+    compiles functions of other modules into itself, and numba checks only the kernel's
+    own file for changes: a cache keyed by all the sources never serves a kernel built
+    from other code."""
+    if "digest" not in _state:
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha1()
+        for p in sorted(root.rglob("*.py")):
+            h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes())
+        _state["digest"] = h.hexdigest()[:12]
+    return _state["digest"]
+
+
+def kernel_cache_dir(base: str | Path | None = None) -> Path:
+    """Where the kernels are cached: ``kernels-<source_digest()>`` under ``base``, else
+    under ``NUMBA_CACHE_DIR`` (or that itself when it already is such a folder, as a
+    child process inherits it), else under ``$XDG_CACHE_HOME`` or ``~/.cache``,
+    ``marker-tracker``."""
+    name = f"kernels-{source_digest()}"
+    if base is None:
+        if "cache_base" in _state:
+            base = _state["cache_base"]
+        elif env := os.environ.get("NUMBA_CACHE_DIR"):
+            if Path(env).name == name:
+                return Path(env)
+            base = env
+        else:
+            xdg = os.environ.get("XDG_CACHE_HOME")
+            base = (Path(xdg) if xdg else Path.home() / ".cache") / "marker-tracker"
+    return Path(base).expanduser() / name
+
+
 def configure(cache_dir: str | Path | None = None, enable: bool | None = None) -> None:
-    """Set the cache directory and/or turn the kernels on or off; call before the first
-    kernel module is imported (numba fixes a function's cache locator when it is
-    decorated). ``enable=False`` always wins; ``True`` only undoes an earlier False."""
+    """Set the cache directory's base (:func:`kernel_cache_dir`) and/or turn the kernels on or
+    off; call before the first kernel module is imported (numba fixes a function's
+    cache locator when it is decorated). ``enable=False`` always wins; ``True`` only
+    undoes an earlier False."""
     if cache_dir is not None:
-        path = Path(cache_dir).expanduser()
-        path.mkdir(parents=True, exist_ok=True)
-        os.environ["NUMBA_CACHE_DIR"] = str(path)
+        _state["cache_base"] = Path(cache_dir).expanduser()
+        path = str(kernel_cache_dir())
+        os.environ["NUMBA_CACHE_DIR"] = path
         mod = _state.get("numba")
         if mod is not None:
-            mod.config.CACHE_DIR = str(path)
+            mod.config.CACHE_DIR = path
     if enable is not None:
         os.environ["TRACKER_JIT"] = "1" if enable else "0"
         _state.pop("numba", None)
