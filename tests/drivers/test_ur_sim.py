@@ -123,7 +123,8 @@ def test_protective_stop_shows_in_safety_mode_and_bits_until_unlocked(sim):
         assert sim.cmd("sim protective_stop") == "ok"
         assert _wait(lambda: r.getSafetyMode() == 3)
         assert r.getSafetyStatusBits() & (1 << 2)
-        assert not c.isProgramRunning()
+        # The control interface reads its own stream, which can be a cycle behind r's.
+        assert _wait(lambda: not c.isProgramRunning())
         assert not c.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)  # refused by the client
         assert not any(r.getActualTCPSpeed())
         pose = sim.true_pose()
