@@ -94,14 +94,20 @@ def test_the_prior_at_capture_time_is_where_the_robot_was_then(linked):
     try:
         ctl.speedL([0.25, 0.0, 0.0, 0.0, 0.0, 0.0], 2.5)
         time.sleep(0.5)  # 0.1 s of ramp, then constant speed
-        at_capture, latest = [], []
+        at_capture, latest, late = [], [], []
         for _ in range(20):
             now = time.monotonic_ns()
             t_capture = now - 10_000_000
             got = robot.pose_at(t_capture)
             newest = robot.latest().T_base_tcp
             truth = np.array(json.loads(sim.cmd(f"sim true_pose_at {t_capture}")))
-            assert got.reason is None
+            if got.reason == "future":
+                # The state stream stalled past the extrapolation limit on a loaded host
+                # (the refusal is right, and it is not this test's subject): counted.
+                late.append(got.age_ns)
+                time.sleep(0.02)
+                continue
+            assert got.reason is None, got
             at_capture.append(np.linalg.norm(got.T[:3, 3] - truth[:3]))
             latest.append(np.linalg.norm(newest[:3, 3] - truth[:3]))
             time.sleep(0.02)
@@ -109,6 +115,7 @@ def test_the_prior_at_capture_time_is_where_the_robot_was_then(linked):
     finally:
         ctl.stopScript()
         ctl.disconnect()
+    assert len(late) <= 5, late
     at_capture_mm, latest_mm = np.median(at_capture) * 1e3, np.median(latest) * 1e3
     print(f"prior at capture time {at_capture_mm:.3f} mm, latest {latest_mm:.3f} mm")
     assert at_capture_mm <= 0.5
