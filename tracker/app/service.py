@@ -17,7 +17,6 @@ driver is a class that follows its protocol in :mod:`drivers.protocols` plus one
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from collections import deque
@@ -307,7 +306,7 @@ def warm_kernels(cfg: Config) -> tuple[str, dict]:
     return "kernels ready", {
         "seconds": round(time.perf_counter() - t0, 3),
         "modules": {k.rsplit(".", 1)[-1]: round(v, 3) for k, v in took.items()},
-        "cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
+        "cache_dir": str(jit.kernel_cache_dir()),
     }
 
 
