@@ -232,19 +232,24 @@ class TriangleDetector:
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
                 return Reason.OUTSIDE  # partly outside the image (or about to be), or NaN
-        if jit.enabled():  # the same passes compiled
+        vertex_cov = None
+        if jit.enabled():  # the same passes compiled, and the vertex covariance with them
             from tracker.detect import edges_jit
 
             result = edges_jit.refine(img, v, cfg, self._score, self._ideal_map, self.camera)
+            if isinstance(result, Reason):
+                return result
+            v_px, v_ideal, L_fit, fit, vertex_cov = result
         else:
             result = self._passes(img, v)
-        if isinstance(result, Reason):
-            return result
-        v, v_ideal, L_fit, fit = result
+            if isinstance(result, Reason):
+                return result
+            v_px, v_ideal, L_fit, fit = result
+            v_px, L_fit = np.array(v_px), np.array(L_fit)
         normalized = None
         if self.camera is not None:
             normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
-        return self._validate(np.array(v), np.array(L_fit), fit, tracked, H, W, normalized)
+        return self._validate(v_px, L_fit, fit, tracked, H, W, normalized, vertex_cov)
 
     def _passes(
         self, img: NDArray, v: list[Point]
@@ -289,21 +294,25 @@ class TriangleDetector:
         H: int,
         W: int,
         normalized: F64 | None,
+        vertex_cov: tuple[F64, float] | None = None,
     ) -> Detection | Reason:
         """Reject what is not a clean, whole, sharp triangle; label; score.
 
-        v: (3, 2) vertices, image px; L: (3, 3) their lines; normalized: (3, 2) or None.
+        v: (3, 2) vertices, image px; L: (3, 3) their lines; normalized: (3, 2) or None;
+        vertex_cov: :func:`vertex_covariance` of (L, fit) when already computed (the
+        kernel's), in v's order.
         """
         cfg = self.config
         m = cfg.border_px
+        (x0, y0), (x1, y1), (x2, y2) = v.tolist()
+        # Plain floats: a NumPy reduction per bound costs more than the comparisons.
         if (
-            v[:, 0].min() < m
-            or v[:, 1].min() < m
-            or v[:, 0].max() > W - 1 - m
-            or v[:, 1].max() > H - 1 - m
+            min(x0, x1, x2) < m
+            or min(y0, y1, y2) < m
+            or max(x0, x1, x2) > W - 1 - m
+            or max(y0, y1, y2) > H - 1 - m
         ):
             return Reason.OUTSIDE
-        (x0, y0), (x1, y1), (x2, y2) = v.tolist()
         sides = (
             math.hypot(x2 - x1, y2 - y1),
             math.hypot(x0 - x2, y0 - y2),
@@ -335,7 +344,11 @@ class TriangleDetector:
             v, L, fit = v[order], L[order], fit.reordered(order)
             if normalized is not None:
                 normalized = normalized[order]
-        cov, sigma = vertex_covariance(L.tolist(), fit, cfg)
+            if vertex_cov is not None:
+                # Vertex i's variance depends on the pair of lines beside it, not on
+                # their order: a relabelled triangle's is the same, relabelled.
+                vertex_cov = (vertex_cov[0][order], vertex_cov[1])
+        cov, sigma = vertex_covariance(L.tolist(), fit, cfg) if vertex_cov is None else vertex_cov
         if not sigma <= cfg.max_vertex_sigma_px:
             return Reason.EDGE_FIT
         score = (

@@ -629,10 +629,9 @@ def vertex_covariance(
     shared by all the points of the edge, then what a gain fitted along the edge adds,
     and a floor for what stays systematic. Vertex i moves with lines i+1 and i+2
     through the inverse of their normals; the three edges' errors are independent.
-    Plain floats: three 2×2 problems."""
+    Plain floats: three 2×2 problems (the kernel path computes it in its edge passes:
+    edges_jit._refine)."""
     scale, floor2 = config.vertex_fit_scale, config.vertex_floor_px**2
-    if jit.enabled():
-        return _kernels().vertex_covariance(lines, fit, scale, floor2)
     centroid = fit.centroid.tolist()
     level = [0.0] * 3 if fit.level_sd is None else fit.level_sd.tolist()
     tilt = [0.0] * 3 if fit.tilt_sd is None else fit.tilt_sd.tolist()

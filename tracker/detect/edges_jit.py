@@ -760,7 +760,8 @@ def _ideal_to_pixels(
 
 # The settings the passes take (_SETTINGS,), per config.
 _S_WINDOW, _S_PASSES, _S_RESCAN, _S_OFFSET, _S_MAX_WIDTH = 0, 1, 2, 3, 4
-_S_INSET, _S_OUTSET, _S_MARGIN, _SETTINGS = 5, 6, 7, 8
+_S_INSET, _S_OUTSET, _S_MARGIN, _S_VERTEX_SCALE, _S_VERTEX_FLOOR2 = 5, 6, 7, 8, 9
+_SETTINGS = 10
 
 
 @jit.kernel
@@ -785,12 +786,16 @@ def _refine(
     n: NDArray[np.int64],
     saturated: NDArray[np.bool_],
     vertices: F64,
+    cov: F64,
+    worst: F64,
 ) -> int:
     """The edge passes of TriangleDetector._passes from the triangle (x0, y0), (x1, y1),
     (x2, y2), image px, then the corner check: a status (_OK, or why not); when _OK,
     what the last pass measured in out (_ROWS, 3) — and, in the EdgeFit's dtypes, its
     contrast, level and projection in typed (3, 3), its points per edge in n (3,), its
-    clipped edges in saturated (3,) — and the vertices (2, 3, 2): image px, then ideal.
+    clipped edges in saturated (3,) — the vertices (2, 3, 2): image px, then ideal, and
+    their covariance (3, 2, 2) px² with its largest variance in worst (1,)
+    (edges.vertex_covariance, here so that the frame needs no second call).
 
     consts, metric, ideal_map: as :func:`_edge_pass` takes them; settings: (_SETTINGS,)
     the config's (the _S_ layout); intrinsics (fx, fy, cx, cy) and coefficients (k1,
@@ -849,6 +854,10 @@ def _refine(
         typed[2, i] = out[_R_DIRECTION, i]
         n[i] = int(out[_R_N, i])
         saturated[i] = out[_R_SATURATED, i] > 0.5
+    worst[0] = _vertex_covariance(
+        L_fit, out[_R_CX], out[_R_CY], out[_R_RMS], n, out[_R_SPREAD], out[_R_LEVEL_SD],
+        out[_R_TILT_SD], settings[_S_VERTEX_SCALE], settings[_S_VERTEX_FLOOR2], cov,
+    )  # fmt: skip
     return _OK
 
 
@@ -901,6 +910,8 @@ def _constants(config: DetectorConfig, score: MarkScore) -> tuple[F64, F64]:
             config.corner_inset_px,
             config.corner_outset_px,
             config.corner_margin,
+            config.vertex_fit_scale,
+            config.vertex_floor_px**2,
         ],
         dtype=np.float64,
     )
@@ -980,15 +991,16 @@ def refine(
     score: MarkScore,
     ideal_map: F64 | None,
     camera: CameraModel | None,
-) -> tuple[list, list, list, EdgeFit] | Reason:
+) -> tuple[F64, list, F64, EdgeFit, tuple[F64, float]] | Reason:
     """TriangleDetector._passes by the kernel: from the triangle v (three (x, y), image
-    px), the vertices (image px, then ideal px: three (x, y) each), the fitted lines
-    (three (a, b, c)) and what the last pass measured; or why not. ideal_map: the
-    camera's, when it has distortion."""
+    px), the vertices (3, 2) image px, the ideal ones (three (x, y), ideal px), the
+    fitted lines (3, 3) (rows a, b, c), what the last pass measured, and
+    :func:`vertex_covariance`'s (covariance (3, 2, 2) px², largest σ px); or why not.
+    ideal_map: the camera's, when it has distortion."""
     H, W = img.shape[:2]
     out, typed = np.empty((_ROWS, 3)), np.empty((3, 3), np.float32)
     n, saturated = np.empty(3, np.int64), np.empty(3, np.bool_)
-    vertices = np.empty((2, 3, 2))
+    vertices, cov, worst = np.empty((2, 3, 2)), np.empty((3, 2, 2)), np.empty(1)
     consts, settings = _constants(config, score)
     if ideal_map is None:
         lens_map, (intrinsics, coefficients) = _NO_MAP, _NO_LENS
@@ -999,31 +1011,13 @@ def refine(
     status = _refine(
         _pixels(img), W, H, float(x0), float(y0), float(x1), float(y1), float(x2), float(y2),
         consts, settings, score._edge_metric, lens_map, intrinsics, coefficients,
-        out, typed, n, saturated, vertices,
+        out, typed, n, saturated, vertices, cov, worst,
     )  # fmt: skip
     if status != _OK:
         return _REASONS[status]
-    pixels, ideal = vertices.tolist()
     fit = _edge_fit(out, score, typed, n, saturated)
-    return pixels, ideal, out[_R_LINE : _R_LINE + 3].T.tolist(), fit
-
-
-def vertex_covariance(
-    lines: Sequence[Line], fit: EdgeFit, scale: float, floor2: float
-) -> tuple[F64, float]:
-    """:func:`tracker.detect.edges.vertex_covariance` by the kernel (the same function
-    compiled), for vertex_fit_scale and vertex_floor_px²."""
-    zeros = np.zeros(3)
-    out = np.empty((3, 2, 2))
-    centroid = np.ascontiguousarray(fit.centroid.T)  # rows x, y
-    worst = _vertex_covariance(
-        np.ascontiguousarray(lines, dtype=np.float64), centroid[0], centroid[1],
-        fit.rms, fit.n, fit.spread,
-        zeros if fit.level_sd is None else fit.level_sd,
-        zeros if fit.tilt_sd is None else fit.tilt_sd,
-        float(scale), float(floor2), out,  # floats: an int setting would compile anew
-    )  # fmt: skip
-    return out, math.sqrt(worst)
+    lines = out[_R_LINE : _R_LINE + 3].T.copy()
+    return vertices[0], vertices[1].tolist(), lines, fit, (cov, math.sqrt(worst[0]))
 
 
 def corners_ok(
@@ -1056,13 +1050,10 @@ def warm_up() -> None:
     typed, n, saturated = np.empty((3, 3), np.float32), np.empty(3, np.int64), np.empty(3, bool)
     _refine(
         pix, size, size, *v.ravel().tolist(), consts, settings, np.eye(3), _NO_MAP, *_NO_LENS,
-        out, typed, n, saturated, vertices,
+        out, typed, n, saturated, vertices, np.empty((3, 2, 2)), np.empty(1),
     )  # fmt: skip
     pts = [tuple(p) for p in v.tolist()]
     L = _lines.lines_from_vertices(pts)
     geo = np.array([*v.ravel(), *np.ravel(L), 9.0, 9.0, 9.0, 1.0, 1.0])
     _edge_pass(pix, size, size, 1, geo, consts, np.eye(3), _NO_MAP, out)
     _corners(pix, size, size, *v.ravel(), 0.0, 1.0, 0.0, 1.0, 1.0, 0.25, True, 1.0, 0.0, 0.0)
-    n = np.full(3, 10, np.int64)
-    rows = out[:7] + 1.0
-    _vertex_covariance(np.array(L), *rows[:3], n, *rows[3:6], 1.0, 1.0, np.empty((3, 2, 2)))

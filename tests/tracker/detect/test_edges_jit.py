@@ -241,9 +241,9 @@ def test_the_detector_calls_only_what_warm_up_compiled():
         return
     from tracker.detect import edges_jit
 
+    # (_refine's inner calls, e.g. the vertex covariance, are compiled into it)
     kernels = (edges_jit._refine, edges_jit._edge_pass, edges_jit._corners)
-    kernels += (edges_jit._vertex_covariance,)
-    assert [len(k.signatures) for k in kernels] == [1, 1, 1, 1]
+    assert [len(k.signatures) for k in kernels] == [1, 1, 1]
     T = pose(spin=0.4, tilt=0.3)
     img = frame(T)
     img.setflags(write=False)  # a camera's buffer
@@ -256,4 +256,4 @@ def test_the_detector_calls_only_what_warm_up_compiled():
     result = edges.fit_edges(img, lines_from_vertices(true), true, config, score)
     assert not isinstance(result, edges.Reason)
     edges.corners_ok(img, true, result[1], score, config)
-    assert [len(k.signatures) for k in kernels] == [1, 1, 1, 1]  # no compile in the run
+    assert [len(k.signatures) for k in kernels] == [1, 1, 1]  # no compile in the run
