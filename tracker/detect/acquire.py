@@ -70,12 +70,27 @@ def mark_mask(img: NDArray, score: MarkScore, config: DetectorConfig) -> NDArray
     return (1 - m).astype(np.uint8) if config.grey_polarity == "dark" else m
 
 
+def shrink(img: NDArray, s: int) -> NDArray:
+    """The image (H, W[, C]) uint8 averaged over s × s blocks, (H // s, W // s[, C]).
+
+    Halved while s is even: OpenCV's area resize by 2 is vectorised and by other factors
+    not (measured: 4× in two halvings 0.20 ms against 0.69 ms at once, 640×480 BGR). The
+    rounding to uint8 between the steps moves a level by at most 1."""
+    while s % 2 == 0 and s > 1:
+        h, w = img.shape[:2]
+        img = cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        s //= 2
+    if s > 1:
+        h, w = img.shape[:2]
+        img = cv2.resize(img, (w // s, h // s), interpolation=cv2.INTER_AREA)
+    return img
+
+
 def candidate_boxes(img: NDArray, score: MarkScore, config: DetectorConfig) -> list[Box]:
     """Bounding boxes (x0, y0, x1, y1), full-resolution px, of the coarse mask's blobs
     that may be the mark, largest first, at most max_candidates."""
-    H, W = img.shape[:2]
     s = config.acquire_scale
-    small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_AREA)
+    small = shrink(img, s)
     mask = mark_mask(small, score, config)
     n, _, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     min_area = _MIN_BLOB_AREA_FRACTION * (config.min_side_px / s) ** 2 * _EQUILATERAL_AREA
