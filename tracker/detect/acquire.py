@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tracker import jit
 from tracker._types import F64
 from tracker.detect.config import DetectorConfig
 from tracker.detect.lines import (
@@ -123,8 +124,9 @@ def scan_triangle(img: NDArray, box: Box, score: MarkScore, config: DetectorConf
         return None
     blob = lab == 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))
     best = None
+    min_len = float(config.min_side_px * _MIN_RUN_OF_SIDE)
     for transpose in (False, True):
-        res = chains_to_lines(blob.T if transpose else blob, config.min_side_px * _MIN_RUN_OF_SIDE)
+        res = _chains(blob, transpose, min_len)
         if res is None:
             continue
         lines, quality = res
@@ -142,6 +144,18 @@ def scan_triangle(img: NDArray, box: Box, score: MarkScore, config: DetectorConf
     if abs(signed_area(v)) < _MIN_AREA_OF_SIDE2 * config.min_side_px**2:
         return None
     return v
+
+
+def _chains(blob: NDArray[np.bool_], transpose: bool, min_len: float) -> tuple[F64, float] | None:
+    """:func:`chains_to_lines` of the blob (h, w) C-contiguous, or of its transpose; by
+    the kernel when :func:`tracker.jit.enabled` (the same lines to the last bit)."""
+    if not jit.enabled():
+        return chains_to_lines(blob.T if transpose else blob, min_len)
+    from tracker.detect import edges_jit  # numba's import is paid only when used
+
+    lines = np.empty((3, 3))
+    quality = edges_jit.chains_to_lines(blob, transpose, min_len, lines)
+    return None if math.isnan(quality) else (lines, quality)
 
 
 def chains_to_lines(m: NDArray[np.bool_], min_len: float) -> tuple[F64, float] | None:

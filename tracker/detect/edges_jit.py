@@ -44,6 +44,8 @@ from tracker.camera import CameraModel
 from tracker.detect import edges as _edges
 from tracker.detect import lines as _lines
 from tracker.detect import score as _score
+from tracker.detect.acquire import _HALF_PX as _ACQ_HALF_PX
+from tracker.detect.acquire import _MIN_PART as _ACQ_MIN_PART
 from tracker.detect.config import DetectorConfig
 from tracker.detect.edges import (
     _CORNER_STEP,
@@ -126,8 +128,8 @@ def _bgr_score(b: float, g: float, r: float, m0: float, m1: float, m2: float) ->
 
 
 @jit.kernel
-def _pairwise(a: F64, start: int, n: int, as_f32: bool) -> float:
-    """numpy's pairwise sum of a[start : start + n] (float32 arithmetic if as_f32)."""
+def _pairwise_block(a: F64, start: int, n: int, as_f32: bool) -> float:
+    """numpy's pairwise sum of a block a[start : start + n], n ≤ _PW_BLOCK."""
     if n < 8:
         res = 0.0
         for i in range(start, start + n):
@@ -135,32 +137,61 @@ def _pairwise(a: F64, start: int, n: int, as_f32: bool) -> float:
             if as_f32:
                 res = _f32(res)
         return res
-    if n <= _PW_BLOCK:
-        r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
-        r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
-        i = start + 8
-        end = start + n - n % 8
-        while i < end:
-            r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
-            r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
-            if as_f32:
-                r0, r1, r2, r3 = _f32(r0), _f32(r1), _f32(r2), _f32(r3)
-                r4, r5, r6, r7 = _f32(r4), _f32(r5), _f32(r6), _f32(r7)
-            i += 8
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = start + 8
+    end = start + n - n % 8
+    while i < end:
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
         if as_f32:
-            res = _f32(_f32(_f32(r0 + r1) + _f32(r2 + r3)) + _f32(_f32(r4 + r5) + _f32(r6 + r7)))
-        else:
-            res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < start + n:
-            res = res + a[i]
+            r0, r1, r2, r3 = _f32(r0), _f32(r1), _f32(r2), _f32(r3)
+            r4, r5, r6, r7 = _f32(r4), _f32(r5), _f32(r6), _f32(r7)
+        i += 8
+    if as_f32:
+        res = _f32(_f32(_f32(r0 + r1) + _f32(r2 + r3)) + _f32(_f32(r4 + r5) + _f32(r6 + r7)))
+    else:
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < start + n:
+        res = res + a[i]
+        if as_f32:
+            res = _f32(res)
+        i += 1
+    return res
+
+
+@jit.kernel
+def _pairwise(a: F64, start: int, n: int, as_f32: bool) -> float:
+    """numpy's pairwise sum of a[start : start + n] (float32 arithmetic if as_f32).
+
+    NumPy halves a longer run (the first half a multiple of 8) down to blocks of at most
+    _PW_BLOCK and adds the halves' sums; this walks the same tree with a stack, in the
+    same order. Not recursive: numba's cache cannot load a kernel that calls a recursive
+    one compiled for it (measured: a segfault at the second run)."""
+    if n <= _PW_BLOCK:
+        return _pairwise_block(a, start, n, as_f32)
+    lo, size, half = np.empty(64, np.int64), np.empty(64, np.int64), np.empty(64, np.int64)
+    left, right_next = np.empty(64), np.empty(64, np.bool_)
+    top, s, m = -1, start, n
+    while True:
+        while m > _PW_BLOCK:  # down the left halves
+            h = m // 2
+            h -= h % 8
+            top += 1
+            lo[top], size[top], half[top], right_next[top] = s, m, h, True
+            m = h
+        v = _pairwise_block(a, s, m, as_f32)
+        while top >= 0:  # up, adding each right half's sum to its left's
+            if right_next[top]:
+                left[top], right_next[top] = v, False
+                s, m = lo[top] + half[top], size[top] - half[top]
+                break
+            v = left[top] + v
             if as_f32:
-                res = _f32(res)
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    res = _pairwise(a, start, n2, as_f32) + _pairwise(a, start + n2, n - n2, as_f32)
-    return _f32(res) if as_f32 else res
+                v = _f32(v)
+            top -= 1
+        if top < 0:
+            return v
 
 
 @jit.kernel
@@ -861,6 +892,120 @@ def _refine(
     return _OK
 
 
+# ------------------------------------------------------------------ the acquisition's seed scan
+#
+# acquire.chains_to_lines (seed 001 tables 1–2) on a blob mask, with the NumPy path's
+# arithmetic to the last bit: the edge pass's first scan windows are rounded positions
+# along these lines, so a line one ulp off could move a window by a pixel. Prefix moments
+# summed in order (np.cumsum), the breakpoint cost elementwise with a correctly rounded
+# square root (NumPy's ``** 0.5`` on arrays is sqrt), the first minimum (np.argmin),
+# centroids and scatters by NumPy's pairwise summation. (Here, not in a module of its
+# own: numba's cache cannot load a kernel that calls the recursive _pairwise of another
+# module; measured, it segfaults.)
+
+
+@jit.helper
+def _scatter(x: NDArray, y: NDArray, lo: int, hi: int, tmp: NDArray) -> tuple:
+    """lines.central_moments of the points [lo:hi] (NumPy's summation order): centroid
+    and scatter (mx, my, Σdx², Σdy², Σdxdy); tmp: scratch of ≥ 3 (hi − lo)."""
+    n = hi - lo
+    mx = _pairwise(x, lo, n, False) / n
+    my = _pairwise(y, lo, n, False) / n
+    for i in range(n):
+        dx, dy = x[lo + i] - mx, y[lo + i] - my
+        tmp[i], tmp[n + i], tmp[2 * n + i] = dx * dx, dy * dy, dx * dy
+    return (
+        mx,
+        my,
+        _pairwise(tmp, 0, n, False),
+        _pairwise(tmp, n, n, False),
+        _pairwise(tmp, 2 * n, n, False),
+    )
+
+
+@jit.helper
+def _part_cost(n: float, sx: float, sy: float, sxx: float, syy: float, sxy: float) -> float:
+    """n · lines.tls_mean_square(lines.covariance(moments)) as best_split evaluates it on
+    arrays (so sqrt, not pow: NumPy's array ``** 0.5``)."""
+    mx, my = sx / n, sy / n
+    vxx, vyy, vxy = sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my
+    h = 0.5 * (vxx - vyy)
+    return n * (0.5 * (vxx + vyy) - math.sqrt(h * h + vxy * vxy))
+
+
+@jit.helper
+def _best_split(x: NDArray, y: NDArray, n: int, cum: NDArray, tmp: NDArray) -> tuple:
+    """acquire.best_split of the chain (x, y)[:n], n ≥ 2·_ACQ_MIN_PART: the lines (a, b, c)
+    of its head, tail and whole. cum: scratch (6, ≥ n + 1); tmp: scratch of ≥ 3 n."""
+    cum[:, 0] = 0.0
+    # np.cumsum: the first prefix is the first point's own, then one add per point.
+    cum[0, 1], cum[1, 1], cum[2, 1] = 1.0, x[0], y[0]
+    cum[3, 1], cum[4, 1], cum[5, 1] = x[0] * x[0], y[0] * y[0], x[0] * y[0]
+    for i in range(1, n):
+        xi, yi = x[i], y[i]
+        cum[0, i + 1] = cum[0, i] + 1.0
+        cum[1, i + 1] = cum[1, i] + xi
+        cum[2, i + 1] = cum[2, i] + yi
+        cum[3, i + 1] = cum[3, i] + xi * xi
+        cum[4, i + 1] = cum[4, i] + yi * yi
+        cum[5, i + 1] = cum[5, i] + xi * yi
+    best_k, best = -1, 0.0
+    for k in range(_ACQ_MIN_PART, n - _ACQ_MIN_PART + 1):
+        cost = _part_cost(
+            cum[0, k], cum[1, k], cum[2, k], cum[3, k], cum[4, k], cum[5, k]
+        ) + _part_cost(
+            cum[0, n] - cum[0, k], cum[1, n] - cum[1, k], cum[2, n] - cum[2, k],
+            cum[3, n] - cum[3, k], cum[4, n] - cum[4, k], cum[5, n] - cum[5, k],
+        )  # fmt: skip
+        if cost != cost:  # np.argmin: the first NaN
+            best_k = k
+            break
+        if best_k < 0 or cost < best:
+            best_k, best = k, cost
+    k = best_k
+    return (
+        _tls_line(*_scatter(x, y, 0, k, tmp)),
+        _tls_line(*_scatter(x, y, k, n, tmp)),
+        _tls_line(*_scatter(x, y, 0, n, tmp)),
+    )
+
+
+@jit.kernel
+def chains_to_lines(m: NDArray[np.bool_], transpose: bool, min_len: float, lines: NDArray) -> float:
+    """acquire.chains_to_lines of the mask m (h, w) (of m.T when ``transpose``): the
+    three lines into lines (3, 3) (rows a, b, c; in the scanned mask's frame) and the
+    quality (rad); NaN where the NumPy path returns None (lines then untouched)."""
+    h, w = m.shape
+    ncols, nrows = (h, w) if transpose else (w, h)
+    x, U, D = np.empty(ncols), np.empty(ncols), np.empty(ncols)
+    seen = kept = 0
+    for c in range(ncols):
+        top = bottom = -1
+        for r in range(nrows):
+            if m[c, r] if transpose else m[r, c]:
+                if top < 0:
+                    top = r
+                bottom = r
+        if top < 0:
+            continue
+        seen += 1
+        if bottom - top + 1 >= min_len:
+            x[kept], U[kept], D[kept] = float(c), top - _ACQ_HALF_PX, bottom + _ACQ_HALF_PX
+            kept += 1
+    if seen < 2 * _ACQ_MIN_PART or kept < 2 * _ACQ_MIN_PART:
+        return math.nan
+    cum, tmp = np.empty((6, kept + 1)), np.empty(3 * kept)
+    sU = _best_split(x, U, kept, cum, tmp)
+    sD = _best_split(x, D, kept, cum, tmp)
+    aU = math.acos(min(1.0, abs(sU[0][0] * sU[1][0] + sU[0][1] * sU[1][1])))
+    aD = math.acos(min(1.0, abs(sD[0][0] * sD[1][0] + sD[0][1] * sD[1][1])))
+    # Table 2, steps 5–6: fuse the chain whose halves are most alike (np.argmin: U on a tie).
+    fused, other, quality = (sU, sD, aD - aU) if aU <= aD else (sD, sU, aU - aD)
+    for j in range(3):
+        lines[0, j], lines[1, j], lines[2, j] = fused[2][j], other[0][j], other[1][j]
+    return quality
+
+
 # ------------------------------------------------------------------ the callers' side
 
 
@@ -1057,3 +1202,7 @@ def warm_up() -> None:
     geo = np.array([*v.ravel(), *np.ravel(L), 9.0, 9.0, 9.0, 1.0, 1.0])
     _edge_pass(pix, size, size, 1, geo, consts, np.eye(3), _NO_MAP, out)
     _corners(pix, size, size, *v.ravel(), 0.0, 1.0, 0.0, 1.0, 1.0, 0.25, True, 1.0, 0.0, 0.0)
+    yy, xx = np.mgrid[0:24, 0:24]  # a filled triangle, for the seed scan
+    blob = np.ascontiguousarray((yy >= 2) & (yy <= 20) & (xx >= 2) & (xx - 2 <= (yy - 2)))
+    for transpose in (False, True):
+        chains_to_lines(blob, transpose, 1.0, np.empty((3, 3)))
