@@ -31,7 +31,11 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: The kernel modules :func:`warm_up` compiles or loads, each with a ``warm_up()`` that
 #: calls its kernels once on inputs of the dtypes and layouts they get at run time.
-KERNEL_MODULES: tuple[str, ...] = ("tracker.detect.edges_jit", "tracker.p3p_jit")
+KERNEL_MODULES: tuple[str, ...] = (
+    "tracker.detect.edges_jit",
+    "tracker.p3p_jit",
+    "tracker.singularity_jit",
+)
 
 _state: dict[str, Any] = {}
 

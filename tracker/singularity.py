@@ -33,6 +33,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import ArrayLike
 
+from tracker import jit
 from tracker._types import F64
 from tracker.transforms import angle_between
 
@@ -69,10 +70,8 @@ def circumcircle(P: ArrayLike) -> tuple[F64, float, F64]:
 
     Collinear points give an infinite radius (and a non-finite centre).
     """
-    c = _circle3(np.asarray(P, dtype=np.float64).tolist())
-    if c is None:
-        return np.full(3, np.nan), math.inf, np.array([0.0, 0.0, 1.0])
-    return np.array(c[0]), c[1], np.array(c[2])
+    _, c, rho, n = _circle3(np.asarray(P, dtype=np.float64).tolist())
+    return np.array(c), rho, np.array(n)
 
 
 def cylinder_distance(P_cam: ArrayLike) -> float:
@@ -90,49 +89,94 @@ def interaction_matrix(P_cam: ArrayLike, length: float = 1.0) -> F64:
     """
     rows = []
     for X, Y, Z in np.asarray(P_cam, dtype=np.float64).tolist():
-        x, y = X / Z, Y / Z
-        rows.append([-length / Z, 0.0, length * x / Z, x * y, -(1.0 + x * x), y])
-        rows.append([0.0, -length / Z, length * y / Z, 1.0 + y * y, -x * y, -x])
+        rows.extend(_interaction_rows(X, Y, Z, length))
     return np.array(rows)
 
 
 def depth_jacobian_kappa(P_cam: ArrayLike) -> float:
     """|det J| / ∏‖rows‖ of the Jacobian of the distance equations in the depths."""
-    P = np.asarray(P_cam, dtype=np.float64).tolist()
-    lam = [math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) for p in P]
-    if not min(lam) > 0:
-        return 0.0
-    y = [[c / n for c in p] for p, n in zip(P, lam, strict=True)]
-    c12, c13, c23 = (
-        sum(a * b for a, b in zip(y[i], y[j], strict=True)) for i, j in ((0, 1), (0, 2), (1, 2))
-    )
-    l1, l2, l3 = lam
-    J = [[l1 - c12 * l2, l2 - c12 * l1, 0.0], [l1 - c13 * l3, 0.0, l3 - c13 * l1],
-         [0.0, l2 - c23 * l3, l3 - c23 * l2]]  # fmt: skip
-    det = (J[0][0] * (J[1][1] * J[2][2] - J[1][2] * J[2][1])
-           - J[0][1] * (J[1][0] * J[2][2] - J[1][2] * J[2][0])
-           + J[0][2] * (J[1][0] * J[2][1] - J[1][1] * J[2][0]))  # fmt: skip
-    norms = math.prod(math.sqrt(sum(v * v for v in row)) for row in J)
-    return abs(det) / norms if norms > 0 else 0.0
+    return _kappa3(np.asarray(P_cam, dtype=np.float64).tolist())
 
 
 def triangle_shape(m: ArrayLike) -> float:
     """36/√3 · area / perimeter² of a triangle (3, 2): 1 equilateral, 0 collinear."""
     (x0, y0), (x1, y1), (x2, y2) = np.asarray(m, dtype=np.float64).tolist()
+    return _shape3(x0, y0, x1, y1, x2, y2)
+
+
+# The plain-float helpers below are shared with the compiled path (tracker.singularity_jit
+# registers them with numba): scalars and tuples only, no lists, no generators.
+
+
+def _interaction_rows(X, Y, Z, length):
+    """The two rows (ẋ, ẏ) of the interaction matrix of one point (X, Y, Z), camera frame;
+    translation columns times ``length``. Two tuples of 6 floats."""
+    x, y = X / Z, Y / Z
+    return (
+        (-length / Z, 0.0, length * x / Z, x * y, -(1.0 + x * x), y),
+        (0.0, -length / Z, length * y / Z, 1.0 + y * y, -x * y, -x),
+    )
+
+
+def _kappa3(P):
+    """depth_jacobian_kappa of three points P (3 sequences of 3 floats)."""
+    p1, p2, p3 = P
+    l1 = math.sqrt(p1[0] * p1[0] + p1[1] * p1[1] + p1[2] * p1[2])
+    l2 = math.sqrt(p2[0] * p2[0] + p2[1] * p2[1] + p2[2] * p2[2])
+    l3 = math.sqrt(p3[0] * p3[0] + p3[1] * p3[1] + p3[2] * p3[2])
+    # Python's min(), NaN included (a NaN after the first is passed over).
+    lo = l1
+    if l2 < lo:
+        lo = l2
+    if l3 < lo:
+        lo = l3
+    if not lo > 0:
+        return 0.0
+    y1 = (p1[0] / l1, p1[1] / l1, p1[2] / l1)
+    y2 = (p2[0] / l2, p2[1] / l2, p2[2] / l2)
+    y3 = (p3[0] / l3, p3[1] / l3, p3[2] / l3)
+    c12 = y1[0] * y2[0] + y1[1] * y2[1] + y1[2] * y2[2]
+    c13 = y1[0] * y3[0] + y1[1] * y3[1] + y1[2] * y3[2]
+    c23 = y2[0] * y3[0] + y2[1] * y3[1] + y2[2] * y3[2]
+    J = ((l1 - c12 * l2, l2 - c12 * l1, 0.0), (l1 - c13 * l3, 0.0, l3 - c13 * l1),
+         (0.0, l2 - c23 * l3, l3 - c23 * l2))  # fmt: skip
+    det = (J[0][0] * (J[1][1] * J[2][2] - J[1][2] * J[2][1])
+           - J[0][1] * (J[1][0] * J[2][2] - J[1][2] * J[2][0])
+           + J[0][2] * (J[1][0] * J[2][1] - J[1][1] * J[2][0]))  # fmt: skip
+    norms = 1.0
+    for row in J:
+        norms *= math.sqrt(row[0] * row[0] + row[1] * row[1] + row[2] * row[2])
+    return abs(det) / norms if norms > 0 else 0.0
+
+
+def _shape3(x0, y0, x1, y1, x2, y2):
+    """triangle_shape of the image triangle (x0, y0), (x1, y1), (x2, y2)."""
     area = 0.5 * abs((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
     per = math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x0, y2 - y0) + math.hypot(x2 - x1, y2 - y1)
     return float(_SHAPE_NORM * area / (per * per)) if per > 0 else 0.0
 
 
+def _place(R, t, p):
+    """R p + t for a point p (3 floats), R indexed R[i][k] (its first 3 columns), t[i]:
+    a tuple of 3 floats."""
+    return (
+        R[0][0] * p[0] + R[0][1] * p[1] + R[0][2] * p[2] + t[0],
+        R[1][0] * p[0] + R[1][1] * p[1] + R[1][2] * p[2] + t[1],
+        R[2][0] * p[0] + R[2][1] * p[1] + R[2][2] * p[2] + t[2],
+    )
+
+
 def _circle3(P):
-    """Circumcentre, radius and unit normal of three points given as lists (plain floats)."""
+    """(ok, centre, radius, unit normal) of the circle through three points P (3
+    sequences of 3 floats), centre and normal as tuples. Collinear or non-finite points:
+    ok False, centre NaN, radius inf, normal +z (one tuple type either way, for numba)."""
     (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = P
     ax, ay, az = x1 - x0, y1 - y0, z1 - z0
     bx, by, bz = x2 - x0, y2 - y0, z2 - z0
     nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     nn = nx * nx + ny * ny + nz * nz
     if not nn > 0.0 or not math.isfinite(nn):
-        return None
+        return False, (math.nan, math.nan, math.nan), math.inf, (0.0, 0.0, 1.0)
     aa, bb = ax * ax + ay * ay + az * az, bx * bx + by * by + bz * bz
     # c = (n × a |b|² + b × n |a|²) / (2 |n|²)
     cx = ((ny * az - nz * ay) * bb + (by * nz - bz * ny) * aa) / (2 * nn)
@@ -140,28 +184,33 @@ def _circle3(P):
     cz = ((nx * ay - ny * ax) * bb + (bx * ny - by * nx) * aa) / (2 * nn)
     rho = math.sqrt(cx * cx + cy * cy + cz * cz)
     s = 1.0 / math.sqrt(nn)
-    return (x0 + cx, y0 + cy, z0 + cz), rho, (nx * s, ny * s, nz * s)
+    return True, (x0 + cx, y0 + cy, z0 + cz), rho, (nx * s, ny * s, nz * s)
 
 
 def _cylinder3(P, c=None) -> float:
-    """cylinder_distance for three points as lists; ``c`` their _circle3 if known."""
+    """cylinder_distance for three points P (3 sequences of 3 floats); ``c`` their
+    _circle3 if known."""
     c = _circle3(P) if c is None else c
-    if c is None:
+    if not c[0]:
         return 0.0
-    (cx, cy, cz), rho, (nx, ny, nz) = c
+    _, (cx, cy, cz), rho, (nx, ny, nz) = c
     dn = -(cx * nx + cy * ny + cz * nz)
     rx, ry, rz = -cx - dn * nx, -cy - dn * ny, -cz - dn * nz
     return (math.sqrt(rx * rx + ry * ry + rz * rz) - rho) / rho
 
 
 def cylinder_distance_of(X: ArrayLike, T_cam_obj: ArrayLike) -> float:
-    """cylinder_distance of points X (3, 3) placed by T_cam_obj (4, 4) (plain floats)."""
+    """cylinder_distance of points X (3, 3) placed by T_cam_obj (4, 4) (plain floats;
+    compiled with numba when :func:`tracker.jit.enabled`)."""
+    if jit.enabled():
+        return _kernels().cylinder_distance_of(
+            np.ascontiguousarray(X, dtype=np.float64),
+            np.ascontiguousarray(T_cam_obj, dtype=np.float64),
+        )
     T = np.asarray(T_cam_obj, dtype=np.float64).tolist()
-    P = [
-        [sum(T[i][k] * p[k] for k in range(3)) + T[i][3] for i in range(3)]
-        for p in np.asarray(X).tolist()
-    ]
-    return _cylinder3(P)
+    t = (T[0][3], T[1][3], T[2][3])
+    X0, X1, X2 = np.asarray(X, dtype=np.float64).tolist()
+    return _cylinder3((_place(T, t, X0), _place(T, t, X1), _place(T, t, X2)))
 
 
 def analyze(
@@ -173,23 +222,39 @@ def analyze(
     """Quality record of the pose (R, t) (tool → camera) of the tool points X (3, 3).
 
     others: the other P3P solutions of the same problem (not including (R, t)).
-    Plain float arithmetic for three points; NumPy only for the 6×6 SVD.
+    Plain float arithmetic for three points; NumPy only for the 6×6 SVD. With numba
+    (:func:`tracker.jit.enabled`), one kernel (:func:`analyze_pose` with the poses
+    stacked).
     """
+    if jit.enabled():
+        # The pose and the others stacked: two array constructions (cheaper than filling
+        # slices of one), one kernel call.
+        Rs = np.array([R, *(o[0] for o in others)], dtype=np.float64)
+        try:
+            ts = np.array([t, *(o[1] for o in others)], dtype=np.float64).reshape(-1, 3)
+        except ValueError:  # translations of mixed shapes, (3,) and (3, 1)
+            ts = np.array([np.ravel(t), *(np.ravel(o[1]) for o in others)], dtype=np.float64)
+        out = np.empty(8)
+        _kernels().analyze_rt_into(np.ascontiguousarray(X, dtype=np.float64), Rs, ts, out)
+        return _quality(out)
     Xl = np.asarray(X, dtype=np.float64).tolist()
     Rl = np.asarray(R, dtype=np.float64).tolist()
     tl = np.asarray(t, dtype=np.float64).ravel().tolist()
-    P = [[sum(Rl[i][k] * p[k] for k in range(3)) + tl[i] for i in range(3)] for p in Xl]
-    circle = _circle3(P)
-    front = all(p[2] > 0 for p in P)
-    if circle is not None and front:
-        sv = np.linalg.svd(interaction_matrix(P, circle[1]), compute_uv=False).tolist()
+    P = (_place(Rl, tl, Xl[0]), _place(Rl, tl, Xl[1]), _place(Rl, tl, Xl[2]))
+    ok, _, rho, _ = circle = _circle3(P)
+    front = P[0][2] > 0 and P[1][2] > 0 and P[2][2] > 0
+    if ok and front:
+        sv = np.linalg.svd(interaction_matrix(P, rho), compute_uv=False).tolist()
         cond = sv[0] / sv[-1] if sv[-1] > 0 else math.inf
         min_sv = sv[-1] / sv[0]
         s = _cylinder3(P, circle)
     else:
         cond, min_sv, s = math.inf, 0.0, 0.0
-    kappa = depth_jacobian_kappa(P)
-    shape = triangle_shape([[p[0] / p[2], p[1] / p[2]] for p in P]) if front else 0.0
+    kappa = _kappa3(P)
+    shape = 0.0
+    if front:
+        (X0, Y0, Z0), (X1, Y1, Z1), (X2, Y2, Z2) = P
+        shape = _shape3(X0 / Z0, Y0 / Z0, X1 / Z1, Y1 / Z1, X2 / Z2, Y2 / Z2)
     gap_r = gap_t = math.inf
     for Ro, to in others:
         Rol = np.asarray(Ro, dtype=np.float64).tolist()
@@ -206,3 +271,50 @@ def analyze(
         gap_translation=gap_t,
         n_solutions=1 + len(others),
     )
+
+
+def analyze_pose(
+    X: ArrayLike, T_cam_obj: ArrayLike, others: ArrayLike | None = None
+) -> PoseQuality:
+    """:func:`analyze` of the pose T_cam_obj ((4, 4) or its top (3, 4) rows) of points X
+    (3, 3), with the other P3P solutions stacked in ``others`` ((k, 4, 4) or (k, 3, 4),
+    k ≥ 0; None for none): the same record, for a caller that holds 4×4 poses (no
+    splitting into R and t, no list of pairs; the cheapest call into the kernel).
+    """
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    Ts = np.empty((0, 3, 4)) if others is None else np.asarray(others, dtype=np.float64)
+    if jit.enabled():
+        return _analyze_kernel(X, T, Ts)
+    return analyze(X, T[:3, :3], T[:3, 3], [(Tj[:3, :3], Tj[:3, 3]) for Tj in Ts])
+
+
+def _analyze_kernel(X: ArrayLike, T: F64, others: F64) -> PoseQuality:
+    """The compiled analyze on T (3 or 4, 4) and others (k, 3 or 4, 4), float64."""
+    out = np.empty(8)
+    _kernels().analyze_into(
+        np.ascontiguousarray(X, dtype=np.float64),
+        np.ascontiguousarray(T),
+        np.ascontiguousarray(others),
+        out,
+    )
+    return _quality(out)
+
+
+def _quality(out: F64) -> PoseQuality:
+    """The PoseQuality of a kernel's out (8,)."""
+    s, cond, min_sv, kappa, shape, gap_r, gap_t, n = out.tolist()
+    return PoseQuality(s, cond, min_sv, kappa, shape, gap_r, gap_t, int(n))
+
+
+_singularity_jit = None
+
+
+def _kernels():
+    """:mod:`tracker.singularity_jit`, imported at the first call that runs a kernel (it
+    imports numba, which a process on the NumPy path never needs)."""
+    global _singularity_jit
+    if _singularity_jit is None:
+        from tracker import singularity_jit
+
+        _singularity_jit = singularity_jit
+    return _singularity_jit

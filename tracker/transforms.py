@@ -228,8 +228,13 @@ def rotation_angle(R: ArrayLike) -> F64:
 def angle_between(Ra: Sequence, Rb: Sequence) -> float:
     """Angle (rad) of Raᵀ Rb for two 3×3 rotations as nested lists, in plain floats (the
     per-frame path). The trace formula: exact enough for gates and gaps, not for angles
-    below ~1e-7 rad — use :func:`rotation_angle` there."""
-    tr = sum(Ra[k][i] * Rb[k][i] for i in range(3) for k in range(3))
+    below ~1e-7 rad — use :func:`rotation_angle` there. Compiled into a kernel of
+    :mod:`tracker.singularity_jit` as well (so loops, not a generator; Ra, Rb may be
+    arrays with more columns or rows: only the top-left 3×3 is read)."""
+    tr = 0.0
+    for i in range(3):
+        for k in range(3):
+            tr += Ra[k][i] * Rb[k][i]
     return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
