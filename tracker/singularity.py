@@ -22,6 +22,11 @@ Measures, all dimensionless:
   equilateral triangle, 0 for collinear points.
 * ``gap_rotation`` (rad) / ``gap_translation`` (m): to the nearest other P3P solution;
   small gaps mean two solutions are about to merge (and any choice is fragile).
+
+With numba (:func:`tracker.jit.enabled`), :func:`analyze`, :func:`analyze_pose` and
+:func:`cylinder_distance_of` run as kernels of :mod:`tracker.singularity_jit`, which
+compile the plain-float helpers below as they are (and compute the singular values by
+one-sided Jacobi instead of LAPACK); the tests hold both paths to the same record.
 """
 
 from __future__ import annotations
