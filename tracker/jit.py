@@ -34,6 +34,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 KERNEL_MODULES: tuple[str, ...] = (
     "tracker.detect.edges_jit",
     "tracker.p3p_jit",
+    "tracker.singularity_jit",
 )
 
 _state: dict[str, Any] = {}
