@@ -294,12 +294,8 @@ class Pipeline:
             res.selected_by = choice.how
             if self.T_base_cam is not None:
                 res.T_base_tool = self.T_base_cam @ T_cam_tool
-            others = [
-                (c.T_cam_tool[:3, :3], c.T_cam_tool[:3, 3])
-                for c in cands
-                if c is not chosen and c.shift == chosen.shift
-            ]
-            q = singularity.analyze(self.X, T_cam_tool[:3, :3], T_cam_tool[:3, 3], others)
+            others = [c.T_cam_tool for c in cands if c is not chosen and c.shift == chosen.shift]
+            q = singularity.analyze_pose(self.X, T_cam_tool, np.array(others) if others else None)
             # Near the cylinder the estimate itself is least certain, and so is the
             # distance computed from it: ask the reference pose (prior or prediction) too.
             s_ref = singularity.cylinder_distance_of(self.X, choice.reference)
