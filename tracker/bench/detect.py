@@ -7,7 +7,10 @@ Both resolutions use f = 800 px, so the marks have the same size in pixels and o
 image size changes. Single thread (cv2.setNumThreads(1)).
 
 Rows: our detector tracking through the sequence (numba's path, and the NumPy one),
-our detector with no track (full-frame acquisition every frame), ArUco with subpixel
+the same with the pose ("+ pose": ``Pipeline.process``, the detection through P3P, the
+branch choice with the robot's prior, the MAP and the quality record — what the daemon
+does per frame before it encodes), our detector with no track (full-frame acquisition
+every frame), ArUco with subpixel
 corner refinement, and ArUco3 configured as a user would to go fast: it downscales the
 image by ``minMarkerLengthRatioOriginalImg`` (left at 0 it does not, and costs what
 plain ArUco costs). The ratio is the largest of :data:`ARUCO3_RATIOS` (the most
@@ -32,8 +35,12 @@ import numpy as np
 from tracker import jit
 from tracker.camera import CameraModel
 from tracker.detect import TriangleDetector
+from tracker.pipeline import Pipeline, PoseResult
+from tracker.schema import Status
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
+from tracker.sim.robot_model import Rig
+from tracker.sim.scenes import demo_rig
 
 
 def bench_camera(width: int, height: int) -> CameraModel:
@@ -114,9 +121,10 @@ def _no_stage(name: str) -> None:
 
 def run_resolution(
     width: int, height: int, n: int, seed: int = 0, stage: Callable[[str], None] = _no_stage
-) -> tuple[list[Result], CameraModel, list[np.ndarray], float]:
-    """The rows at one resolution, plus the camera, the triangle frames and the ArUco3
-    ratio used; ``stage(name)`` is told as rendering and each row start."""
+) -> tuple[list[Result], CameraModel, list[np.ndarray], float, Rig, np.ndarray]:
+    """The rows at one resolution, plus the camera, the triangle frames, the ArUco3
+    ratio used, and the rig and its TCP reports (N, 4, 4) the "+ pose" rows take as the
+    prior; ``stage(name)`` is told as rendering and each row start."""
     stage(f"{width}×{height}: rendering {n} frames twice")
     cam = bench_camera(width, height)
     T = tj.smooth_random(
@@ -163,6 +171,22 @@ def run_resolution(
         ts = np.array(times[1:] if track else times)
         return Result(name, ts, errs, rad, found, n, labels)
 
+    rig = demo_rig(seed)
+    reports = rig.report(T)
+
+    def with_pose(name: str, paced: bool = False, numpy: bool = False) -> Result:
+        with jit.numpy_path() if numpy else contextlib.nullcontext():
+            times, poses = posed_times_ms(cam, tri, rig, reports, _paced(paced))
+        errs, rad = [], []
+        labels = 0
+        for r, truth in zip(poses, t_tri, strict=True):
+            if r.status in (Status.OK, Status.DEGRADED):
+                e, ok = _match(r.vertices_px, truth)
+                labels += ok
+                errs.append(e)
+                rad.append(_radial(truth, e))
+        return Result(name, times, errs, rad, len(errs), n, labels)
+
     def aruco(name: str, ratio: float | None, paced: bool = False) -> Result:
         det = _aruco_detector(ratio)
         det.detectMarkers(aru[0])
@@ -189,6 +213,9 @@ def run_resolution(
         (TRACKED, lambda: ours(TRACKED, True)),
         (TRACKED_PACED, lambda: ours(TRACKED_PACED, True, paced=True)),
         (TRACKED_NUMPY, lambda: ours(TRACKED_NUMPY, True, numpy=True)),
+        (POSE, lambda: with_pose(POSE)),
+        (POSE_PACED, lambda: with_pose(POSE_PACED, paced=True)),
+        (POSE_NUMPY, lambda: with_pose(POSE_NUMPY, numpy=True)),
         (FULL, lambda: ours(FULL, False)),
         ("ArUco, subpix", lambda: aruco("ArUco, subpix", None)),
         (ARUCO3, lambda: aruco(ARUCO3, ratio)),
@@ -197,7 +224,7 @@ def run_resolution(
     for name, row in rows:
         stage(f"{width}×{height}: {name}")
         results.append(row())
-    return results, cam, tri, ratio
+    return results, cam, tri, ratio, rig, reports
 
 
 def tracked_median_ms(cam: CameraModel, frames: list[np.ndarray]) -> float:
@@ -212,7 +239,33 @@ def tracked_median_ms(cam: CameraModel, frames: list[np.ndarray]) -> float:
     return float(np.median(times)) if times else float("nan")
 
 
+def posed_times_ms(
+    cam: CameraModel,
+    frames: list[np.ndarray],
+    rig: Rig,
+    reports: np.ndarray,
+    wait: Callable[[], None] = lambda: None,
+) -> tuple[np.ndarray, list[PoseResult]]:
+    """Pipeline.process on the frames with the robot's reports (T_base_tcp (N, 4, 4)) as
+    the prior: each frame's time (ms, the first frame's acquisition left out) and result."""
+    pipeline = Pipeline(cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool)
+    times, results = [], []
+    for i, img in enumerate(frames):
+        wait()
+        t0 = time.perf_counter_ns()
+        results.append(pipeline.process(img, i * FRAME_NS, i, reports[i]))
+        times.append((time.perf_counter_ns() - t0) / 1e6)
+    return np.array(times[1:]), results
+
+
 ROUNDS = 7
+
+
+def _posed_median_ms(
+    cam: CameraModel, frames: list[np.ndarray], rig: Rig, reports: np.ndarray
+) -> float:
+    """Median time of Pipeline.process over one pass of the sequence, prior included."""
+    return float(np.median(posed_times_ms(cam, frames, rig, reports)[0]))
 
 
 def format_table(title: str, results: list[Result]) -> str:
@@ -239,11 +292,16 @@ def format_table(title: str, results: list[Result]) -> str:
 TRACKED, TRACKED_PACED, TRACKED_NUMPY = (
     "triangle, tracked", "triangle, tracked, paced", "triangle, tracked, NumPy"
 )  # fmt: skip
+POSE, POSE_PACED, POSE_NUMPY = (
+    "tracked + pose", "tracked + pose, paced", "tracked + pose, NumPy"
+)  # fmt: skip
 FULL = "triangle, full-frame"
+#: The frames' capture interval, ns (the trajectory's 60 fps).
+FRAME_NS = 16_666_667
 ARUCO3, ARUCO3_PACED = "ArUco3, downscaling", "ArUco3, downscaling, paced"
 
-#: Progress stages: per resolution, rendering, the ratio and seven rows; then the rounds.
-STAGES = 2 * 9 + 1
+#: Progress stages: per resolution, rendering, the ratio and ten rows; then the rounds.
+STAGES = 2 * 12 + 1
 
 
 def main(n: int = 200) -> str:
@@ -251,10 +309,10 @@ def main(n: int = 200) -> str:
 
     cv2.setNumThreads(1)
     out = []
-    med, seqs = {}, {}
+    med, seqs, posing = {}, {}, {}
     with Progress("bench detect", STAGES, "stages") as progress:
         for w, h in ((640, 480), (1280, 720)):
-            res, cam, tri, ratio = run_resolution(w, h, n, stage=progress.stage)
+            res, cam, tri, ratio, rig, reports = run_resolution(w, h, n, stage=progress.stage)
             title = (
                 f"detect, {w}×{h}, {n} frames, noise σ=2, f=800 px, 1 thread; kernels: "
                 f"{'numba' if jit.enabled() else 'NumPy (' + str(jit.why_not()) + ')'}; "
@@ -263,26 +321,41 @@ def main(n: int = 200) -> str:
             out.append(format_table(title, res))
             med[(w, h)] = {r.name: float(np.median(r.times_ms)) for r in res}
             seqs[(w, h)] = (cam, tri)
+            posing[(w, h)] = (cam, tri, rig, reports)
         # The tables' resolutions are timed a minute apart, and this VM's speed drifts
         # within minutes: the size ratio is also taken from rounds that alternate the two.
         progress.stage(f"{ROUNDS} alternating rounds, 640×480 and 1280×720")
-        rounds = [
-            (tracked_median_ms(*seqs[(640, 480)]), tracked_median_ms(*seqs[(1280, 720)]))
-            for _ in range(ROUNDS)
-        ]
+        rounds, posed = [], []
+        for _ in range(ROUNDS):
+            rounds.append(tuple(tracked_median_ms(*seqs[s]) for s in seqs))
+            posed.append(tuple(_posed_median_ms(*posing[s]) for s in posing))
     ratios = [b / a for a, b in rounds]
     small, large = [r[0] for r in rounds], [r[1] for r in rounds]
+    posed_ratios = [b / a for a, b in posed]
     a, b = med[(640, 480)], med[(1280, 720)]
     out.append(
-        "tracked vs downscaling ArUco3: "
-        f"{a[ARUCO3] / a[TRACKED]:.1f}× faster at 640×480, {b[ARUCO3] / b[TRACKED]:.1f}× at "
-        f"1280×720 (paced: {a[ARUCO3_PACED] / a[TRACKED_PACED]:.1f}×, "
-        f"{b[ARUCO3_PACED] / b[TRACKED_PACED]:.1f}×); "
-        f"tracked 1280×720 / 640×480 = {b[TRACKED] / a[TRACKED]:.2f}; "
-        f"full-frame vs downscaling ArUco3: {a[ARUCO3] / a[FULL]:.2f}× "
-        f"and {b[ARUCO3] / b[FULL]:.2f}× (>1 = faster)\n"
-        f"tracked, {ROUNDS} alternating rounds: 640×480 median {np.median(small):.3f} ms, "
-        f"1280×720 {np.median(large):.3f} ms, ratio {np.median(ratios):.2f} "
-        f"(rounds {min(ratios):.2f}–{max(ratios):.2f})"
+        "\n".join(
+            (
+                f"tracked vs downscaling ArUco3: {a[ARUCO3] / a[TRACKED]:.1f}× faster at "
+                f"640×480, {b[ARUCO3] / b[TRACKED]:.1f}× at 1280×720 (paced: "
+                f"{a[ARUCO3_PACED] / a[TRACKED_PACED]:.1f}×, "
+                f"{b[ARUCO3_PACED] / b[TRACKED_PACED]:.1f}×); 1280×720 / 640×480 = "
+                f"{b[TRACKED] / a[TRACKED]:.2f}",
+                f"tracked + pose vs downscaling ArUco3: {a[ARUCO3] / a[POSE]:.1f}× faster at "
+                f"640×480, {b[ARUCO3] / b[POSE]:.1f}× at 1280×720 (paced: "
+                f"{a[ARUCO3_PACED] / a[POSE_PACED]:.1f}×, "
+                f"{b[ARUCO3_PACED] / b[POSE_PACED]:.1f}×); 1280×720 / 640×480 = "
+                f"{b[POSE] / a[POSE]:.2f}",
+                f"full-frame vs downscaling ArUco3: {a[ARUCO3] / a[FULL]:.2f}× at 640×480, "
+                f"{b[ARUCO3] / b[FULL]:.2f}× at 1280×720 (>1 = faster)",
+                f"{ROUNDS} alternating rounds: tracked 640×480 median {np.median(small):.3f} "
+                f"ms, 1280×720 {np.median(large):.3f} ms, ratio {np.median(ratios):.2f} "
+                f"(rounds {min(ratios):.2f}–{max(ratios):.2f}); tracked + pose 640×480 "
+                f"{np.median([p[0] for p in posed]):.3f} ms, 1280×720 "
+                f"{np.median([p[1] for p in posed]):.3f} ms, ratio "
+                f"{np.median(posed_ratios):.2f} (rounds {min(posed_ratios):.2f}–"
+                f"{max(posed_ratios):.2f})",
+            )
+        )
     )
     return "\n\n".join(out)
