@@ -138,36 +138,55 @@ def image_jacobian(X: ArrayLike, T: ArrayLike, camera: CameraModel) -> tuple[F64
 def _image_terms(camera: CameraModel, X: list, R: list, p: list) -> tuple[list, list] | None:
     """[(u, v)] of the points X placed by (R, p), and the six Jacobian rows [u0, v0, …];
     None if a point is at or behind the camera."""
-    fx, fy, cx, cy = camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]
-    k1, k2, p1, p2, k3 = camera.D.tolist()
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    K = camera.K
+    cam = (K[0, 0], K[1, 1], K[0, 2], K[1, 2], *camera.D.tolist())
     px, rows = [], []
     for X0, X1, X2 in X:
-        a = r00 * X0 + r01 * X1 + r02 * X2  # R X: what ω turns about the camera's origin
-        b = r10 * X0 + r11 * X1 + r12 * X2
-        c = r20 * X0 + r21 * X1 + r22 * X2
-        Z = c + p[2]
+        Z, u, v, row_u, row_v = _point_terms(cam, R, p, X0, X1, X2)
         if not Z > 0.0:
             return None
-        iz = 1.0 / Z
-        x, y = (a + p[0]) * iz, (b + p[1]) * iz
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)  # d radial / d r²
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        # D = d (xd, yd) / d (x, y), symmetric off the diagonal.
-        d00 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-        d01 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        d11 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
-        px.append((fx * xd + cx, fy * yd + cy))
-        # G = diag(f) D N, N = d (x, y) / d P = [[1, 0, −x], [0, 1, −y]] / Z: the
-        # normalised-image part (the seed's interaction matrix, for the object's motion).
-        for g0, g1 in ((fx * d00 * iz, fx * d01 * iz), (fy * d01 * iz, fy * d11 * iz)):
-            g2 = -(g0 * x + g1 * y)
-            # d P / d δ = [I, −[R X]×]
-            rows.append([g0, g1, g2, g2 * b - g1 * c, g0 * c - g2 * a, g1 * a - g0 * b])
+        px.append((u, v))
+        rows += (row_u, row_v)
     return px, rows
+
+
+_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _point_terms(cam: tuple, R: list, p: list, X0: float, X1: float, X2: float) -> tuple:
+    """(Z, u, v, row_u, row_v) of the tool point X placed by (R, p): its depth (m), pixel
+    and the two Jacobian rows (6-tuples) in δ, for ``cam`` = (fx, fy, cx, cy, k1, k2, p1,
+    p2, k3); Z ≤ 0 (or NaN) with zeros when the point is at or behind the camera. Plain
+    floats and tuples: the kernels (:mod:`tracker.posterior_jit`) compile it as it is."""
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = cam
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    a = r00 * X0 + r01 * X1 + r02 * X2  # R X: what ω turns about the camera's origin
+    b = r10 * X0 + r11 * X1 + r12 * X2
+    c = r20 * X0 + r21 * X1 + r22 * X2
+    Z = c + p[2]
+    if not Z > 0.0:
+        return Z, 0.0, 0.0, _ZERO6, _ZERO6
+    iz = 1.0 / Z
+    x, y = (a + p[0]) * iz, (b + p[1]) * iz
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dradial = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)  # d radial / d r²
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    # D = d (xd, yd) / d (x, y), symmetric off the diagonal.
+    d00 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+    d01 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+    d11 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+    # G = diag(f) D N, N = d (x, y) / d P = [[1, 0, −x], [0, 1, −y]] / Z: the
+    # normalised-image part (the seed's interaction matrix, for the object's motion);
+    # d P / d δ = [I, −[R X]×].
+    g0, g1 = fx * d00 * iz, fx * d01 * iz
+    g2 = -(g0 * x + g1 * y)
+    row_u = (g0, g1, g2, g2 * b - g1 * c, g0 * c - g2 * a, g1 * a - g0 * b)
+    g0, g1 = fy * d01 * iz, fy * d11 * iz
+    g2 = -(g0 * x + g1 * y)
+    row_v = (g0, g1, g2, g2 * b - g1 * c, g0 * c - g2 * a, g1 * a - g0 * b)
+    return Z, fx * xd + cx, fy * yd + cy, row_u, row_v
 
 
 def so3_left_jacobian_inv(phi: ArrayLike) -> F64:
@@ -175,8 +194,8 @@ def so3_left_jacobian_inv(phi: ArrayLike) -> F64:
     return np.array(_jl_inv(*np.asarray(phi, dtype=np.float64).tolist()))
 
 
-def _jl_inv(x: float, y: float, z: float) -> list:
-    """:func:`so3_left_jacobian_inv` as nested lists: (1 − cθ²) I − ½[φ]× + c φφᵀ."""
+def _jl_inv(x: float, y: float, z: float) -> tuple:
+    """:func:`so3_left_jacobian_inv` as nested tuples: (1 − cθ²) I − ½[φ]× + c φφᵀ."""
     t2 = x * x + y * y + z * z
     theta = math.sqrt(t2)
     if theta < 1e-5:  # the series: the closed form's 1/θ² − … cancels to nothing here
@@ -184,26 +203,33 @@ def _jl_inv(x: float, y: float, z: float) -> list:
     else:
         c = 1.0 / t2 - (1.0 + math.cos(theta)) / (2.0 * theta * math.sin(theta))
     d = 1.0 - c * t2
-    return [
-        [d + c * x * x, 0.5 * z + c * x * y, -0.5 * y + c * x * z],
-        [-0.5 * z + c * x * y, d + c * y * y, 0.5 * x + c * y * z],
-        [0.5 * y + c * x * z, -0.5 * x + c * y * z, d + c * z * z],
-    ]
+    return (
+        (d + c * x * x, 0.5 * z + c * x * y, -0.5 * y + c * x * z),
+        (-0.5 * z + c * x * y, d + c * y * y, 0.5 * x + c * y * z),
+        (0.5 * y + c * x * z, -0.5 * x + c * y * z, d + c * z * z),
+    )
 
 
-def _log_so3(M: list) -> list:
-    """Rotation vector (rad) of a rotation given as nested lists."""
-    w = [M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]]
-    s = 0.5 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+def _log_so3(M: list) -> tuple:
+    """Rotation vector (rad) of a rotation given as nested lists or tuples."""
+    w0, w1, w2 = M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]
+    s = 0.5 * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     theta = math.atan2(s, 0.5 * (M[0][0] + M[1][1] + M[2][2] - 1.0))
     if theta > 3.1:  # the axis from the skew part loses its digits towards π
-        return rotvec_from_R(np.array(M)).tolist()
+        return _log_so3_near_pi(M)
     k = 0.5 + theta * theta / 12.0 if theta < 1e-5 else 0.5 * theta / s
-    return [k * w[0], k * w[1], k * w[2]]
+    return (k * w0, k * w1, k * w2)
 
 
-def _exp_so3(x: float, y: float, z: float) -> list:
-    """exp([ω]×) as nested lists (Rodrigues: I + a S + b S², S² = ωωᵀ − θ² I)."""
+def _log_so3_near_pi(M: list) -> tuple:
+    """:func:`_log_so3` beyond 3.1 rad, through the quaternion. Within the kernels it is
+    :func:`tracker.posterior_jit.log_so3_near_pi` (scalar, no array)."""
+    x, y, z = rotvec_from_R(np.array(M)).tolist()
+    return (x, y, z)
+
+
+def _exp_so3(x: float, y: float, z: float) -> tuple:
+    """exp([ω]×) as nested tuples (Rodrigues: I + a S + b S², S² = ωωᵀ − θ² I)."""
     t2 = x * x + y * y + z * z
     theta = math.sqrt(t2)
     if theta < 1e-5:
@@ -211,27 +237,36 @@ def _exp_so3(x: float, y: float, z: float) -> list:
     else:
         a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / t2
     d = 1.0 - b * t2
-    return [
-        [d + b * x * x, -a * z + b * x * y, a * y + b * x * z],
-        [a * z + b * x * y, d + b * y * y, -a * x + b * y * z],
-        [-a * y + b * x * z, a * x + b * y * z, d + b * z * z],
-    ]
+    return (
+        (d + b * x * x, -a * z + b * x * y, a * y + b * x * z),
+        (a * z + b * x * y, d + b * y * y, -a * x + b * y * z),
+        (-a * y + b * x * z, a * x + b * y * z, d + b * z * z),
+    )
 
 
-def _matmul(A: list, B: list) -> list:
-    """A B of 3×3 nested lists, unrolled (a generator per element costs more than the sum)."""
+def _matmul(A: list, B: list) -> tuple:
+    """A B of 3×3 nested lists or tuples, unrolled, as nested tuples."""
+    (a, b, c), (d, e, f), (g, h, i) = A
+    (p, q, r), (s, t, u), (v, w, x) = B
+    return (
+        (a * p + b * s + c * v, a * q + b * t + c * w, a * r + b * u + c * x),
+        (d * p + e * s + f * v, d * q + e * t + f * w, d * r + e * u + f * x),
+        (g * p + h * s + i * v, g * q + h * t + i * w, g * r + h * u + i * x),
+    )
+
+
+def _matmul_t(A: list, B: list) -> tuple:
+    """A Bᵀ of 3×3 nested lists or tuples, as nested tuples."""
     (a, b, c), (d, e, f), (g, h, i) = A
     B0, B1, B2 = B
-    return [
-        [a * B0[j] + b * B1[j] + c * B2[j] for j in range(3)],
-        [d * B0[j] + e * B1[j] + f * B2[j] for j in range(3)],
-        [g * B0[j] + h * B1[j] + i * B2[j] for j in range(3)],
-    ]
-
-
-def _matmul_t(A: list, B: list) -> list:
-    """A Bᵀ of 3×3 nested lists."""
-    return [[r[0] * q[0] + r[1] * q[1] + r[2] * q[2] for q in B] for r in A]
+    return (
+        (a * B0[0] + b * B0[1] + c * B0[2], a * B1[0] + b * B1[1] + c * B1[2],
+         a * B2[0] + b * B2[1] + c * B2[2]),
+        (d * B0[0] + e * B0[1] + f * B0[2], d * B1[0] + e * B1[1] + f * B1[2],
+         d * B2[0] + e * B2[1] + f * B2[2]),
+        (g * B0[0] + h * B0[1] + i * B0[2], g * B1[0] + h * B1[1] + i * B1[2],
+         g * B2[0] + h * B2[1] + i * B2[2]),
+    )  # fmt: skip
 
 
 def prior_jacobian(T: ArrayLike, prior_T: ArrayLike) -> tuple[F64, F64]:
