@@ -31,7 +31,11 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: The kernel modules :func:`warm_up` compiles or loads, each with a ``warm_up()`` that
 #: calls its kernels once on inputs of the dtypes and layouts they get at run time.
-KERNEL_MODULES: tuple[str, ...] = ("tracker.detect.edges_jit", "tracker.p3p_jit")
+KERNEL_MODULES: tuple[str, ...] = (
+    "tracker.detect.edges_jit",
+    "tracker.p3p_jit",
+    "tracker.posterior_jit",
+)
 
 _state: dict[str, Any] = {}
 
@@ -147,6 +151,18 @@ def helper(fn: F) -> F:
         from numba.extending import register_jitable
 
         register_jitable(fn)
+    return fn
+
+
+def helper_for(py_fn: Callable[..., Any], fn: F) -> F:
+    """Within kernels, calls of ``py_fn`` run ``fn`` instead (numba's ``overload``): for a
+    shared function whose Python body numba cannot compile (NumPy on a small array,
+    say), ``fn`` the same maths in scalars. Returns ``fn``; a no-op when the kernels are
+    off (the kernels' pure-Python bodies then call ``py_fn`` itself)."""
+    if _numba() is not None:
+        from numba.extending import overload
+
+        overload(py_fn, strict=False)(lambda *args: fn)
     return fn
 
 

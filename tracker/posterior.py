@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from tracker import jit
 from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.transforms import rotvec_from_R
@@ -102,6 +103,8 @@ class MapResult:
 
 def perturb(T: ArrayLike, delta: ArrayLike) -> F64:
     """T (4, 4) moved by δ (6,) = (δp m, ω rad): p + δp, exp([ω]×) R (module docstring)."""
+    if jit.enabled():
+        return _kernels().perturb(T, delta)
     T = np.asarray(T, dtype=np.float64)
     d = np.asarray(delta, dtype=np.float64).tolist()
     out = np.eye(4)
@@ -113,6 +116,8 @@ def perturb(T: ArrayLike, delta: ArrayLike) -> F64:
 
 def difference(T: ArrayLike, T_ref: ArrayLike) -> F64:
     """δ (6,) with ``perturb(T_ref, δ) == T``: (p − p_ref, log(R R_refᵀ)), m then rad."""
+    if jit.enabled():
+        return _kernels().difference(T, T_ref)
     T = np.asarray(T, dtype=np.float64)
     T_ref = np.asarray(T_ref, dtype=np.float64)
     out = np.empty(6)
@@ -321,6 +326,8 @@ def refine_whitened(
     the shapes :func:`refine` names, finite, and the vertex whitening W (3, 2, 2) from
     :func:`vertex_whitening` in place of the covariances. ValueError only if T0 puts a
     point behind the camera."""
+    if jit.enabled():
+        return _kernels().refine_whitened(X, m_px, W, camera, T0, prior_T, prior, max_iter)
     Xl, ml, Wl = X.tolist(), m_px.tolist(), W.tolist()
     if prior is not None:
         wp, wr = 1.0 / prior.sigma_m, 1.0 / prior.sigma_rad
@@ -459,6 +466,8 @@ class BranchScore:
 def vertex_whitening(vertex_cov_px: ArrayLike) -> F64:
     """W (3, 2, 2) with Wᵢ Σᵢ Wᵢᵀ = I for the vertex covariances Σ (3, 2, 2) px², the
     inverse Cholesky factors; ValueError unless each Σᵢ is symmetric positive definite."""
+    if jit.enabled():
+        return _kernels().vertex_whitening(vertex_cov_px)
     C = np.asarray(vertex_cov_px, dtype=np.float64)
     if C.shape != (3, 2, 2) or not np.all(np.isfinite(C)):
         raise ValueError(f"vertex_cov_px: expected finite (3, 2, 2), got {C.tolist()}")
@@ -479,6 +488,8 @@ def vision_information(X: ArrayLike, W: ArrayLike, camera: CameraModel, T: Array
 def vision_informations(X: ArrayLike, Ws: ArrayLike, camera: CameraModel, Ts: list[F64]) -> F64:
     """:func:`vision_information` (n, 6, 6) of n poses ``Ts`` at once, each with its own
     vertex whitening ``Ws`` (n, 3, 2, 2): one NumPy pass for every candidate of a frame."""
+    if jit.enabled():
+        return _kernels().vision_informations(X, Ws, camera, Ts)
     Xl = np.asarray(X, dtype=np.float64).tolist()
     rows = []
     for T in Ts:
@@ -498,6 +509,8 @@ def posterior_covariance(
     (whitening W (3, 2, 2)) plus the prior's (``prior_info`` (6, 6), the inverse of its
     covariance, about ``prior_T``) through its residual's Jacobian at T — what
     :func:`refine` reports when it ends at T."""
+    if jit.enabled():
+        return _kernels().posterior_covariance(X, W, camera, T, prior_T, prior_info)
     Hv = vision_information(X, W, camera, T)
     phi = _log_so3(_matmul_t(T[:3, :3].tolist(), prior_T[:3, :3].tolist()))
     Jr = np.eye(6)
@@ -521,6 +534,8 @@ def score_branches(
     is singular). The log-det of the residual's own Jacobian (1 + θ²/12 for branches θ
     apart) is left out: below 0.01 for branches less than 20° from the reference.
     ``ref_info``: ref_cov⁻¹, when the caller has it (a fixed prior), symmetric."""
+    if jit.enabled():
+        return _kernels().score_branches(Ts, vision_infos, ref_T, ref_cov, ref_info)
     if not len(Ts):
         return []
     if ref_info is None:
@@ -563,6 +578,8 @@ def covariance_from_information(info: ArrayLike, checked: bool = True) -> F64:
     is singular (a direction the measurements do not see). ``checked=False`` skips the
     test for finite positive variances where the information is JᵀJ of a finite J (the
     inverse of a positive definite matrix, or a LinAlgError)."""
+    if jit.enabled():
+        return _kernels().covariance_from_information(info, checked)
     try:
         cov = np.linalg.inv(info)
     except np.linalg.LinAlgError:
@@ -575,6 +592,8 @@ def covariance_from_information(info: ArrayLike, checked: bool = True) -> F64:
 def sigmas(cov: ArrayLike) -> tuple[float, float]:
     """The largest standard deviation of the position block (m) and of the rotation
     block (rad) of a covariance (6, 6) in the module's convention; inf if not finite."""
+    if jit.enabled():
+        return _kernels().sigmas(cov)
     c = np.asarray(cov, dtype=np.float64).tolist()
     if not all(math.isfinite(x) for row in c for x in row):
         return math.inf, math.inf
@@ -600,3 +619,17 @@ def _largest_eigenvalue(A: list) -> float:
     r = 0.5 * (a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c))
     phi = math.acos(max(-1.0, min(1.0, r))) / 3.0
     return q + 2.0 * p * math.cos(phi)
+
+
+_posterior_jit = None
+
+
+def _kernels():
+    """:mod:`tracker.posterior_jit`, imported at the first call that runs a kernel (it
+    imports numba, which a process on the NumPy path never needs)."""
+    global _posterior_jit
+    if _posterior_jit is None:
+        from tracker import posterior_jit
+
+        _posterior_jit = posterior_jit
+    return _posterior_jit
