@@ -237,6 +237,42 @@ def informations_kernel(X: F64, W: F64, K: F64, D: F64, T: F64, out: F64) -> boo
     return True
 
 
+@jit.helper
+def _score(T: F64, Hv: F64, Rr: tuple, pr: tuple, P: F64, work: F64, step: F64, cov: F64) -> tuple:
+    """(ok, log_evidence, chi2) of the branch T (4, 4) with vision information Hv (6, 6)
+    against the reference (Rr, pr) of information P (6, 6), ``score_branches``' maths;
+    step (6,) and cov (6, 6) written; ok False if H = Hv + P is not positive definite.
+    work: (4, 6, 6) scratch."""
+    L, tmp, H = work[0], work[1], work[2]
+    r, g = work[3, 0], work[3, 1]
+    R, p = _rotation(T)
+    phi = po._log_so3(po._matmul_t(R, Rr))
+    for k in range(3):
+        r[k] = p[k] - pr[k]
+        r[3 + k] = phi[k]
+    for a in range(6):
+        for b in range(6):
+            H[a, b] = Hv[a, b] + P[a, b]
+    if not (_cholesky(H, L, 6) and _cho_inverse(L, 6, cov, tmp)):
+        return False, 0.0, 0.0
+    rg = 0.0
+    for b in range(6):  # g = r P (P symmetric: P r)
+        t = 0.0
+        for a in range(6):
+            t += r[a] * P[a, b]
+        g[b] = t
+        rg += r[b] * t
+    gHg = 0.0
+    for a in range(6):
+        t = 0.0
+        for b in range(6):
+            t += cov[a, b] * g[b]
+        step[a] = -t
+        gHg += g[a] * t
+    c = rg - gHg
+    return True, -0.5 * c - 0.5 * _logdet(L, 6), max(c, 0.0)
+
+
 @jit.kernel
 def score_kernel(
     T: F64,
@@ -252,44 +288,43 @@ def score_kernel(
     against ref_T (4, 4) of information P (6, 6): log_ev (n,), chi2 (n,), step (n, 6),
     cov (n, 6, 6) written. False if an H = Hv + P is not positive definite (the outputs
     then partly written)."""
-    L = np.empty((6, 6))
-    tmp = np.empty((6, 6))
-    H = np.empty((6, 6))
-    r = np.empty(6)
-    g = np.empty(6)
+    work = np.empty((4, 6, 6))
     Rr, pr = _rotation(ref_T)
     for i in range(T.shape[0]):
-        R, p = _rotation(T[i])
-        phi = po._log_so3(po._matmul_t(R, Rr))
-        for k in range(3):
-            r[k] = p[k] - pr[k]
-            r[3 + k] = phi[k]
-        for a in range(6):
-            for b in range(6):
-                H[a, b] = Hv[i, a, b] + P[a, b]
-        if not _cholesky(H, L, 6):
+        ok, log_ev[i], chi2[i] = _score(T[i], Hv[i], Rr, pr, P, work, step[i], cov[i])
+        if not ok:
             return False
-        C = cov[i]
-        if not _cho_inverse(L, 6, C, tmp):
-            return False
-        rg = 0.0
-        for b in range(6):  # g = r P (P symmetric: P r)
-            t = 0.0
-            for a in range(6):
-                t += r[a] * P[a, b]
-            g[b] = t
-            rg += r[b] * t
-        gHg = 0.0
-        for a in range(6):
-            t = 0.0
-            for b in range(6):
-                t += C[a, b] * g[b]
-            step[i, a] = -t
-            gHg += g[a] * t
-        c = rg - gHg
-        log_ev[i] = -0.5 * c - 0.5 * _logdet(L, 6)
-        chi2[i] = max(c, 0.0)
     return True
+
+
+@jit.kernel
+def candidates_kernel(
+    X: F64,
+    W: F64,
+    K: F64,
+    D: F64,
+    T: F64,
+    ref_T: F64,
+    P: F64,
+    Hv: F64,
+    log_ev: F64,
+    chi2: F64,
+    step: F64,
+    cov: F64,
+) -> int:
+    """:func:`informations_kernel` and :func:`score_kernel` in one call: Hv (n, 6, 6) and
+    the scores written; 0, or 1 if a pose puts a point behind the camera, 2 if an H is
+    not positive definite."""
+    cam = _camera(K, D)
+    work = np.empty((4, 6, 6))
+    Rr, pr = _rotation(ref_T)
+    for i in range(T.shape[0]):
+        if not _vision_info(X, W[i], cam, T[i], work[0], Hv[i]):
+            return 1
+        ok, log_ev[i], chi2[i] = _score(T[i], Hv[i], Rr, pr, P, work, step[i], cov[i])
+        if not ok:
+            return 2
+    return 0
 
 
 @jit.kernel
@@ -612,8 +647,37 @@ def score_candidates(
     ref_cov: F64,
     ref_info: F64 | None = None,
 ) -> list[po.BranchScore]:
-    """:func:`vision_informations` then :func:`score_branches` (the folded measure)."""
-    return score_branches(Ts, vision_informations(X, Ws, camera, Ts), ref_T, ref_cov, ref_info)
+    """:func:`vision_informations` then :func:`score_branches`, in one kernel
+    (:func:`candidates_kernel`): what the pipeline's choice would call, were it to take
+    both at once. ValueError as :func:`vision_informations`."""
+    n = len(Ts)
+    if not n:
+        return []
+    if ref_info is None:
+        P = np.empty((6, 6))
+        if not spd_inverse_kernel(_c(ref_cov, dtype=np.float64), P):
+            infos = vision_informations(X, Ws, camera, Ts)
+            return _numpy(po.score_branches, Ts, infos, ref_T, ref_cov, ref_info)
+    else:
+        P = _c(ref_info, dtype=np.float64)
+    T = _c(Ts, dtype=np.float64)
+    W = _c(Ws, dtype=np.float64)
+    if W.shape != (n, 3, 2, 2):
+        W = _c(np.broadcast_to(W, (n, 3, 2, 2)))
+    Hv, log_ev, chi2 = np.empty((n, 6, 6)), np.empty(n), np.empty(n)
+    step, cov = np.empty((n, 6)), np.empty((n, 6, 6))
+    status = candidates_kernel(
+        _c(X, dtype=np.float64), W, camera.K, camera.D, T, _c(ref_T, dtype=np.float64), P,
+        Hv, log_ev, chi2, step, cov,
+    )  # fmt: skip
+    if status == 1:
+        raise ValueError("vision_information: T puts a tool point at or behind the camera")
+    if status == 2:
+        return _numpy(po.score_branches, Ts, Hv, ref_T, ref_cov, ref_info)
+    return [
+        po.BranchScore(log_evidence=le, chi2=c, vision_info=vi, step=st, cov=C)
+        for le, c, vi, st, C in zip(log_ev.tolist(), chi2.tolist(), Hv, step, cov, strict=True)
+    ]
 
 
 def posterior_covariance(
@@ -714,6 +778,7 @@ def warm_up() -> None:
     infos = vision_informations(X, W[None], cam, [T])
     score_branches([T], infos, T, np.eye(6) * 1e-4)
     score_branches([T], infos, T, np.eye(6) * 1e-4, np.eye(6) * 1e4)
+    score_candidates(X, W[None], cam, [T], T, np.eye(6) * 1e-4, np.eye(6) * 1e4)
     posterior_covariance(X, W, cam, T, T, np.eye(6) * 1e4)
     perturb(T, np.zeros(6))
     difference(T, T)

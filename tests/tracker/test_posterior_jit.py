@@ -127,17 +127,21 @@ def _pinhole():
     return CameraModel(K=CAM.K, D=np.zeros(5), width=CAM.width, height=CAM.height)
 
 
-def _check_scores(Ts, infos, ref_T, ref_cov, ref_info):
-    a = pj.score_branches(Ts, infos, ref_T, ref_cov, ref_info)
+def _check_scores(Ts, infos, ref_T, ref_cov, ref_info, folded=None):
+    """score_branches on both paths, and (folded = (X, Ws, camera)) score_candidates."""
     b = _numpy(po.score_branches, Ts, infos, ref_T, ref_cov, ref_info)
-    assert len(a) == len(b) == len(Ts)
-    for sa, sb in zip(a, b, strict=True):
-        assert isinstance(sa, po.BranchScore)
-        assert _close(sa.log_evidence, sb.log_evidence), (sa.log_evidence, sb.log_evidence)
-        assert _close(sa.chi2, sb.chi2), (sa.chi2, sb.chi2)
-        assert _close(sa.step, sb.step)
-        assert _cov_close(sa.cov, sb.cov)
-        assert np.array_equal(sa.vision_info, sb.vision_info)
+    runs = [pj.score_branches(Ts, infos, ref_T, ref_cov, ref_info)]
+    if folded is not None:
+        runs.append(pj.score_candidates(*folded, Ts, ref_T, ref_cov, ref_info))
+    for a in runs:
+        assert len(a) == len(b) == len(Ts)
+        for sa, sb in zip(a, b, strict=True):
+            assert isinstance(sa, po.BranchScore)
+            assert _close(sa.log_evidence, sb.log_evidence), (sa.log_evidence, sb.log_evidence)
+            assert _close(sa.chi2, sb.chi2), (sa.chi2, sb.chi2)
+            assert _close(sa.step, sb.step)
+            assert _cov_close(sa.cov, sb.cov)
+            assert _cov_close(sa.vision_info, sb.vision_info)
 
 
 def _check_map(a: po.MapResult, b: po.MapResult):
@@ -159,10 +163,11 @@ def _whole_problem(p: dict, cam) -> None:
     ref = _numpy(po.vision_informations, X, [W] * len(Ts), cam, Ts)
     assert all(_cov_close(a, b) for a, b in zip(infos, ref, strict=True))
     prior_T = p["prior_T"]
-    _check_scores(Ts, ref, prior_T, PRIOR.cov, PRIOR_INFO)
+    folded = (X, [W] * len(Ts), cam)
+    _check_scores(Ts, ref, prior_T, PRIOR.cov, PRIOR_INFO, folded)
     # continuity: a reference covariance that is not the prior's, inverted by the kernel
     ref_cov = PRIOR.cov * 4.0 + 1e-7 * np.outer(np.arange(6.0), np.arange(6.0))
-    _check_scores(Ts, ref, Ts[0], ref_cov, None)
+    _check_scores(Ts, ref, Ts[0], ref_cov, None, folded)
     for T in Ts:
         assert _cov_close(
             pj.posterior_covariance(X, W, cam, T, prior_T, PRIOR_INFO),
