@@ -34,6 +34,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 KERNEL_MODULES: tuple[str, ...] = (
     "tracker.detect.edges_jit",
     "tracker.p3p_jit",
+    "tracker.posterior_jit",
     "tracker.singularity_jit",
 )
 
@@ -151,6 +152,18 @@ def helper(fn: F) -> F:
         from numba.extending import register_jitable
 
         register_jitable(fn)
+    return fn
+
+
+def helper_for(py_fn: Callable[..., Any], fn: F) -> F:
+    """Within kernels, calls of ``py_fn`` run ``fn`` instead (numba's ``overload``): for a
+    shared function whose Python body numba cannot compile (NumPy on a small array,
+    say), ``fn`` the same maths in scalars. Returns ``fn``; a no-op when the kernels are
+    off (the kernels' pure-Python bodies then call ``py_fn`` itself)."""
+    if _numba() is not None:
+        from numba.extending import overload
+
+        overload(py_fn, strict=False)(lambda *args: fn)
     return fn
 
 
