@@ -24,7 +24,28 @@ def pytest_sessionstart(session):
     inherits the cache directory) should pay, or time out on."""
     from tracker import jit
 
+    if jit.enabled():
+        _compile_apart(jit)
     jit.warm_up()
+
+
+def _compile_apart(jit) -> None:
+    """Compile the kernel modules not yet in the cache in child processes, as many at
+    once as there are cores (one module compiles on one core: 15–35 s each, cold), so
+    that the session's own warm-up only loads them."""
+    import subprocess
+    import sys
+
+    cache = jit.kernel_cache_dir()
+    cold = [m for m in jit.KERNEL_MODULES if not any(cache.glob(f"*/{m.rsplit('.', 1)[1]}.*.nbi"))]
+    running: list[subprocess.Popen] = []
+    for m in cold:
+        if len(running) >= max(1, os.cpu_count() or 1):
+            running.pop(0).wait()
+        code = f"from tracker import jit; jit.warm_up(({m!r},))"
+        running.append(subprocess.Popen([sys.executable, "-c", code]))
+    for p in running:
+        p.wait()
 
 
 @pytest.fixture(scope="session")
