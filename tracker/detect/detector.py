@@ -232,23 +232,21 @@ class TriangleDetector:
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
                 return Reason.OUTSIDE  # partly outside the image (or about to be), or NaN
-        vertex_cov = None
-        if jit.enabled():  # the same passes compiled, and the vertex covariance with them
+        if jit.enabled():  # the same passes compiled, the vertex covariance with them
             from tracker.detect import edges_jit
 
             result = edges_jit.refine(img, v, cfg, self._score, self._ideal_map, self.camera)
             if isinstance(result, Reason):
                 return result
-            v_px, v_ideal, L_fit, fit, vertex_cov = result
+            v_px, normalized, L_fit, fit, vertex_cov = result
         else:
             result = self._passes(img, v)
             if isinstance(result, Reason):
                 return result
             v_px, v_ideal, L_fit, fit = result
-            v_px, L_fit = np.array(v_px), np.array(L_fit)
-        normalized = None
-        if self.camera is not None:
-            normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
+            v_px, L_fit, vertex_cov, normalized = np.array(v_px), np.array(L_fit), None, None
+            if self.camera is not None:
+                normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
         return self._validate(v_px, L_fit, fit, tracked, H, W, normalized, vertex_cov)
 
     def _passes(
@@ -360,6 +358,6 @@ class TriangleDetector:
             vertices=v, residuals=fit.rms, n_points=fit.n, edge_width=fit.width,
             contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
             label_margin=float(margin), lines=L, normalized=normalized,
-            saturated=bool(fit.saturated is not None and fit.saturated.any()),
+            saturated=fit.saturated is not None and any(fit.saturated.tolist()),
             vertex_cov=cov, vertex_sigma=sigma,
         )  # fmt: skip

@@ -824,13 +824,14 @@ def _refine(
     (x2, y2), image px, then the corner check: a status (_OK, or why not); when _OK,
     what the last pass measured in out (_ROWS, 3) — and, in the EdgeFit's dtypes, its
     contrast, level and projection in typed (3, 3), its points per edge in n (3,), its
-    clipped edges in saturated (3,) — the vertices (2, 3, 2): image px, then ideal, and
+    clipped edges in saturated (3,) — the vertices (3, 3, 2): image px, ideal px, and
+    normalised (those by the intrinsics (fx, fy, cx, cy), the camera's if any), and
     their covariance (3, 2, 2) px² with its largest variance in worst (1,)
     (edges.vertex_covariance, here so that the frame needs no second call).
 
     consts, metric, ideal_map: as :func:`_edge_pass` takes them; settings: (_SETTINGS,)
-    the config's (the _S_ layout); intrinsics (fx, fy, cx, cy) and coefficients (k1,
-    k2, p1, p2, k3): the lens, when there is an ideal_map."""
+    the config's (the _S_ layout); intrinsics (fx, fy, cx, cy): the camera's; with
+    coefficients (k1, k2, p1, p2, k3), the lens, when there is an ideal_map."""
     w = int(settings[_S_WINDOW])
     v = [(x0, y0), (x1, y1), (x2, y2)]
     L = _lines_from_vertices(v)
@@ -881,6 +882,9 @@ def _refine(
     for i in range(3):
         vertices[0, i, 0], vertices[0, i, 1] = v[i][0], v[i][1]
         vertices[1, i, 0], vertices[1, i, 1] = v_ideal[i][0], v_ideal[i][1]
+        # CameraModel.ideal_to_normalized (intrinsics are the camera's whenever it has one)
+        vertices[2, i, 0] = (v_ideal[i][0] - intrinsics[2]) / intrinsics[0]
+        vertices[2, i, 1] = (v_ideal[i][1] - intrinsics[3]) / intrinsics[1]
         typed[0, i], typed[1, i] = out[_R_CONTRAST, i], out[_R_LEVEL, i]
         typed[2, i] = out[_R_DIRECTION, i]
         n[i] = int(out[_R_N, i])
@@ -1136,22 +1140,23 @@ def refine(
     score: MarkScore,
     ideal_map: F64 | None,
     camera: CameraModel | None,
-) -> tuple[F64, list, F64, EdgeFit, tuple[F64, float]] | Reason:
+) -> tuple[F64, F64 | None, F64, EdgeFit, tuple[F64, float]] | Reason:
     """TriangleDetector._passes by the kernel: from the triangle v (three (x, y), image
-    px), the vertices (3, 2) image px, the ideal ones (three (x, y), ideal px), the
-    fitted lines (3, 3) (rows a, b, c), what the last pass measured, and
+    px), the vertices (3, 2) image px, their normalised coordinates (3, 2) (None without
+    a camera), the fitted lines (3, 3) (rows a, b, c), what the last pass measured, and
     :func:`vertex_covariance`'s (covariance (3, 2, 2) px², largest σ px); or why not.
     ideal_map: the camera's, when it has distortion."""
     H, W = img.shape[:2]
     out, typed = np.empty((_ROWS, 3)), np.empty((3, 3), np.float32)
     n, saturated = np.empty(3, np.int64), np.empty(3, np.bool_)
-    vertices, cov, worst = np.empty((2, 3, 2)), np.empty((3, 2, 2)), np.empty(1)
+    vertices, cov, worst = np.empty((3, 3, 2)), np.empty((3, 2, 2)), np.empty(1)
     consts, settings = _constants(config, score)
+    intrinsics, coefficients = (_NO_LENS[0] if camera is None else camera._intrinsics), _NO_LENS[1]
     if ideal_map is None:
-        lens_map, (intrinsics, coefficients) = _NO_MAP, _NO_LENS
+        lens_map = _NO_MAP
     else:
         lens_map = _read_only(ideal_map)
-        intrinsics, coefficients = camera._intrinsics, camera._coefficients
+        coefficients = camera._coefficients
     (x0, y0), (x1, y1), (x2, y2) = v
     status = _refine(
         _pixels(img), W, H, float(x0), float(y0), float(x1), float(y1), float(x2), float(y2),
@@ -1162,7 +1167,8 @@ def refine(
         return _REASONS[status]
     fit = _edge_fit(out, score, typed, n, saturated)
     lines = out[_R_LINE : _R_LINE + 3].T.copy()
-    return vertices[0], vertices[1].tolist(), lines, fit, (cov, math.sqrt(worst[0]))
+    normalized = None if camera is None else vertices[2]
+    return vertices[0], normalized, lines, fit, (cov, math.sqrt(worst[0]))
 
 
 def corners_ok(
@@ -1191,7 +1197,7 @@ def warm_up() -> None:
     pix = _read_only(np.zeros((size * size, 3), np.uint8))
     v = np.array([(3.0, 3.0), (12.0, 3.0), (7.5, 12.0)])
     consts, settings = np.zeros(_CONSTS), np.ones(_SETTINGS)
-    out, vertices = np.zeros((_ROWS, 3)), np.empty((2, 3, 2))
+    out, vertices = np.zeros((_ROWS, 3)), np.empty((3, 3, 2))
     typed, n, saturated = np.empty((3, 3), np.float32), np.empty(3, np.int64), np.empty(3, bool)
     _refine(
         pix, size, size, *v.ravel().tolist(), consts, settings, np.eye(3), _NO_MAP, *_NO_LENS,
