@@ -39,3 +39,42 @@ def test_the_numpy_path_switch_holds_only_within():
         assert not jit.enabled()
     assert jit.enabled() == before
     assert Path(jit.__file__).name == "jit.py"
+
+
+FALLBACK = """
+import sys
+import numpy as np
+from tracker import jit
+from tracker.pipeline import Pipeline
+from tracker.schema import Status
+from tracker.sim import render as rd, trajectory as tj
+from tracker.sim.scenes import demo_camera, demo_rig
+
+cam, rig = demo_camera(640, 480), demo_rig()
+T = tj.smooth_random(12, 60.0, seed=4, depth=(0.4, 0.6), lateral=0.1, max_tilt=0.9)
+pipeline = Pipeline(cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool)
+reports = rig.report(T)
+ok = 0
+for i, t in enumerate(T):
+    if i == 6:
+        pipeline.detector.reset()  # an acquisition in the middle too
+    img = rd.render(rd.Scene(cam, T_cam_tool=t, effects=rd.Effects(noise_sigma=2, seed=i)))
+    r = pipeline.process(img, i * 16_666_667, i, reports[i])
+    ok += r.status == Status.OK and np.linalg.norm(r.T_cam_tool[:3, 3] - t[:3, 3]) < 2e-3
+print(ok, jit.enabled(), "numba" in sys.modules)
+"""
+
+
+def test_with_the_kernels_turned_off_numba_is_never_imported_and_poses_come_out():
+    """TRACKER_JIT=0, as where numba has no wheel: the whole frame path (acquisition,
+    tracking, P3P, the choice with the prior, the MAP, the quality record) on NumPy alone."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TRACKER_JIT": "0"}
+    p = subprocess.run(
+        [sys.executable, "-c", FALLBACK], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split() == ["12", "False", "False"], p.stdout
