@@ -309,7 +309,7 @@ class Pipeline:
                 "cylinder_distance_reference": s_ref,
                 # The P3P pose reprojects the vertices exactly, so the edge points'
                 # distance to the reprojected triangle is their distance to the lines.
-                "reprojection_rms_px": float(np.sqrt(np.mean(det.residuals**2))),
+                "reprojection_rms_px": _rms(det.residuals.tolist()),
                 "detector_score": det.score,
                 "selected_by": choice.how,
                 "sigma_position_m": _finite_or_none(sigma_p),
@@ -645,6 +645,10 @@ _MAX_LOG_RATIO = 700.0
 def _mahalanobis2(T: F64, T_ref: F64, cov: F64) -> float:
     d = posterior.difference(T, T_ref)
     return float(d @ np.linalg.solve(cov, d))
+
+
+def _rms(values: list[float]) -> float:
+    return math.sqrt(sum(v * v for v in values) / len(values))
 
 
 def _finite_or_none(x: float) -> float | None:

@@ -187,18 +187,20 @@ class TriangleDetector:
             return None  # not the image this camera model describes
         return img
 
-    def _predict(self, t_ns: int | None) -> F64:
-        """The vertices (3, 2) expected in the frame at t_ns: constant velocity from the
-        last two detections, over the ratio of frame intervals when times are known."""
-        v = self._last.vertices
+    def _predict(self, t_ns: int | None) -> list[Point]:
+        """The vertices (three (x, y), px) expected in the frame at t_ns: constant velocity
+        from the last two detections, over the ratio of frame intervals when times are
+        known. Plain floats (the per-frame path)."""
+        v = self._last.vertices.tolist()
         if self._prev_vertices is None:
-            return v
+            return [(x, y) for x, y in v]
         f = 1.0
         if t_ns is not None and self._last_t is not None and self._prev_t is not None:
             dt_prev = self._last_t - self._prev_t
             if dt_prev > 0:
                 f = min(self.config.max_extrapolation, max(0.0, (t_ns - self._last_t) / dt_prev))
-        return v + f * (v - self._prev_vertices)
+        prev = self._prev_vertices.tolist()
+        return [(x + f * (x - p), y + f * (y - q)) for (x, y), (p, q) in zip(v, prev, strict=True)]
 
     def _acquire(self, img: NDArray) -> Detection | Reason:
         """Full-frame search: the best refined candidate, unless another is nearly as
@@ -223,11 +225,17 @@ class TriangleDetector:
             return Reason.TWO_MARKS  # two equally good triangles: refuse to guess
         return found[0]
 
-    def _refine(self, img: NDArray, vertices: F64, tracked: bool) -> Detection | Reason:
-        """Fit the three edges near the triangle ``vertices`` (3, 2), image px; validate."""
+    def _refine(
+        self, img: NDArray, vertices: F64 | list[Point], tracked: bool
+    ) -> Detection | Reason:
+        """Fit the three edges near the triangle ``vertices`` (3, 2) (an array, or three
+        (x, y) of floats), image px; validate."""
         cfg = self.config
         H, W = img.shape[:2]
-        v = [(x, y) for x, y in np.asarray(vertices, dtype=np.float64).tolist()]  # plain floats
+        if isinstance(vertices, list):
+            v = vertices
+        else:
+            v = [(x, y) for x, y in np.asarray(vertices, dtype=np.float64).tolist()]
         m = cfg.border_px + cfg.window_px + 1
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
