@@ -50,6 +50,9 @@ class Frame:
     t_source_ns: the source's own timestamp (device clock, or the recording's t_ns).
     T_base_tcp: the robot's reported TCP pose at capture (4×4), when the source has it.
     T_cam_tool_true: ground truth (rendered recordings only).
+    time_source: how ``t_ns`` was found (tracker.timing): ``"device_mid_exposure"`` (the
+    device's stamp of the exposure's middle), ``"device"`` (its start), ``"read"`` (when
+    the host got the frame, or a replay made it available: late by the transfer).
     """
 
     seq: int
@@ -58,6 +61,7 @@ class Frame:
     t_source_ns: int | None = None
     T_base_tcp: NDArray[np.float64] | None = None
     T_cam_tool_true: NDArray[np.float64] | None = None
+    time_source: str = "read"
 
 
 @dataclass
@@ -70,6 +74,10 @@ class CameraHealth:
     skipped: int = 0  # frames a read_latest() jumped over on purpose
     reconnects: int = 0
     last_error: str | None = None
+    #: The source's frame interval from its own timestamps (median, and 95th − 5th
+    #: percentile), ms; None where the source has no timestamps of its own.
+    interval_ms: float | None = None
+    interval_jitter_ms: float | None = None
 
 
 @runtime_checkable

@@ -177,3 +177,79 @@ class DevicePoses:
         """Forget poses and the clock estimate (the device restarted)."""
         self.clock.reset()
         self.history.clear()
+
+
+# ---- a camera's frames: capture time and frame intervals
+
+#: A device's buffer timestamp is believed only when it is at most this long before the
+#: host read the frame (ns): an older one is not this frame's (a stalled clock, a file
+#: position read as a time), and one after the read is impossible.
+MAX_DEVICE_LEAD_NS = 1_000_000_000
+
+#: How a frame's capture time was found (drivers.protocols.Frame.time_source).
+TIME_READ, TIME_DEVICE, TIME_MID_EXPOSURE = "read", "device", "device_mid_exposure"
+
+
+def capture_time(
+    read_ns: int, device_ns: int | None, exposure_ns: int | None = None
+) -> tuple[int, str]:
+    """The capture time (host ``time.monotonic_ns()``) of a frame the host had at
+    ``read_ns``, and how it was found.
+
+    ``device_ns``: the source's buffer timestamp on the same clock, the start of the
+    exposure (V4L2/uvcvideo's CLOCK_MONOTONIC stamp), or None. ``exposure_ns``: the
+    exposure time when it is known (manual exposure). The middle of the exposure is when
+    the image was taken (:data:`TIME_MID_EXPOSURE`); without the exposure, its start
+    (:data:`TIME_DEVICE`); without a plausible device stamp (see
+    :data:`MAX_DEVICE_LEAD_NS`), the read time (:data:`TIME_READ`), late by the
+    transfer and the queue."""
+    if device_ns is None or not 0 <= read_ns - device_ns <= MAX_DEVICE_LEAD_NS:
+        return int(read_ns), TIME_READ
+    if exposure_ns is not None and exposure_ns > 0 and device_ns + exposure_ns // 2 <= read_ns:
+        return int(device_ns + exposure_ns // 2), TIME_MID_EXPOSURE
+    return int(device_ns), TIME_DEVICE
+
+
+class FrameIntervals:
+    """Intervals between a source's own frame timestamps: the median over the last
+    ``window`` (the rate the source really runs at, whatever was asked) and the frames a
+    gap lost (an interval of k ≥ 1.5 median intervals holds round(k) − 1 missing frames).
+    Gaps are counted only once ``min_intervals`` intervals set the median."""
+
+    def __init__(self, window: int = 120, min_intervals: int = 10) -> None:
+        if window < min_intervals or min_intervals < 2:
+            raise ValueError(f"FrameIntervals: window {window}, min_intervals {min_intervals}")
+        self._dt: deque[int] = deque(maxlen=window)
+        self._min = min_intervals
+        self._last: int | None = None
+        self._median: int | None = None
+
+    def add(self, t_ns: int) -> int:
+        """One frame's timestamp (ns, any clock); the frames lost just before it. A stamp
+        not after the previous one (a restarted source) starts over."""
+        last, self._last = self._last, int(t_ns)
+        if last is None or t_ns <= last:
+            self._dt.clear()
+            self._median = None
+            return 0
+        dt = t_ns - last
+        lost = 0
+        if self._median is not None and dt >= 1.5 * self._median:
+            lost = round(dt / self._median) - 1
+        else:  # a gap is not an interval of the source's rate
+            self._dt.append(dt)
+            if len(self._dt) >= self._min:
+                self._median = int(np.median(self._dt))
+        return lost
+
+    @property
+    def median_ns(self) -> int | None:
+        """The median interval (ns), once ``min_intervals`` were seen; else None."""
+        return self._median
+
+    def jitter_ns(self) -> int | None:
+        """The spread of the intervals (ns): 95th − 5th percentile; None before the median."""
+        if self._median is None:
+            return None
+        p5, p95 = np.percentile(self._dt, [5, 95])
+        return int(p95 - p5)

@@ -1,4 +1,5 @@
 import itertools
+import time
 
 import cv2
 import numpy as np
@@ -89,3 +90,68 @@ def test_a_live_stream_that_drops_raises_disconnected_and_reopens():
     finally:
         cam.close()
         server.stop()
+
+
+@pytest.fixture(scope="module")
+def sequence(small_recording, tmp_path_factory):
+    """The recording as an image sequence (frames/%06d.png), each frame's index
+    written into its top-left pixels so that order can be checked."""
+    rec = Recording(small_recording)
+    d = tmp_path_factory.mktemp("seq")
+    for k, (_, img) in enumerate(rec):
+        img = img.copy()
+        img[:4, :4] = k
+        cv2.imwrite(str(d / f"{k:06d}.png"), img)
+    return str(d / "%06d.png"), len(rec)
+
+
+def test_an_image_sequence_comes_in_order_with_its_read_times_and_ends(sequence):
+    pattern, n = sequence
+    cam = OpenCVCamera(pattern, fps=200.0)
+    cam.open()
+    frames = []
+    with pytest.raises(EndOfStream):
+        while True:
+            f = cam.read_next(2.0)
+            if f is not None:
+                frames.append(f)
+    cam.close()
+    index = [int(f.image[0, 0, 0]) for f in frames]
+    assert index == sorted(index) and len(frames) >= n - 2
+    # A file has no capture clock: every frame says it was timed when read.
+    assert {f.time_source for f in frames} == {"read"}
+    assert all(f.t_source_ns is None for f in frames)
+    assert all(b.t_ns > a.t_ns for a, b in itertools.pairwise(frames))
+    assert cam.health().interval_ms is None  # no device stamps, no interval
+
+
+def test_a_slow_reader_gets_the_newest_frame_and_the_skipped_are_counted(sequence):
+    pattern, n = sequence
+    cam = OpenCVCamera(pattern, fps=100.0)  # a frame every 10 ms
+    cam.open()
+    got = []
+    try:
+        with pytest.raises(EndOfStream):
+            while True:
+                f = cam.read_latest(2.0)
+                if f is not None:
+                    got.append(int(f.image[0, 0, 0]))
+                    time.sleep(0.035)  # the reader takes 3.5 frame periods
+    finally:
+        cam.close()
+    h = cam.health()
+    assert len(got) < n // 2 and got == sorted(got) and len(set(got)) == len(got)
+    assert h.delivered == len(got) and h.delivered + h.skipped == n
+    assert max(b - a for a, b in itertools.pairwise(got)) >= 3  # jumped to the newest
+
+
+def test_settings_the_source_did_not_take_are_read_back_and_warned(video, caplog):
+    path, _ = video
+    cam = OpenCVCamera(str(path), width=640, height=480, fps=120.0)
+    with caplog.at_level("WARNING", logger="drivers.opencv_camera"):
+        cam.open()
+    cam.close()
+    assert cam.settings["width"] == (640, 320) and cam.settings["height"] == (480, 240)
+    warned = [r for r in caplog.records if r.getMessage() == "camera changed the settings asked"]
+    assert len(warned) == 1
+    assert warned[0].fields["width"] == "640 → 320" and warned[0].fields["fps"] == "120.0 → 60.0"

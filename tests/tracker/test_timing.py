@@ -5,7 +5,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tracker.timing import ClockMap, PoseHistory
+from tracker.timing import (
+    MAX_DEVICE_LEAD_NS,
+    TIME_DEVICE,
+    TIME_MID_EXPOSURE,
+    TIME_READ,
+    ClockMap,
+    FrameIntervals,
+    PoseHistory,
+    capture_time,
+)
 from tracker.transforms import R_from_rotvec, make_T, pose_error
 
 
@@ -72,3 +81,38 @@ def test_clock_map_window_forgets_old_reports():
     assert c.to_host_ns(0.0) == 9
     with pytest.raises(ValueError):
         c.observe(float("nan"), 0)
+
+
+def test_a_frame_is_timed_by_its_exposure_when_the_device_stamp_is_believable():
+    read = 10_000_000_000
+    start = read - 8_000_000  # the exposure began 8 ms before the host had the frame
+    assert capture_time(read, start, 2_000_000) == (start + 1_000_000, TIME_MID_EXPOSURE)
+    assert capture_time(read, start) == (start, TIME_DEVICE)  # exposure unknown: its start
+    # No stamp, one after the read, one far older than any frame in flight: the read time.
+    assert capture_time(read, None, 2_000_000) == (read, TIME_READ)
+    assert capture_time(read, read + 1, 2_000_000) == (read, TIME_READ)
+    assert capture_time(read, read - MAX_DEVICE_LEAD_NS - 1) == (read, TIME_READ)
+    # An exposure that would put the middle after the read is not this frame's.
+    assert capture_time(read, read - 1_000, 4_000_000) == (read - 1_000, TIME_DEVICE)
+
+
+def test_frame_intervals_give_the_real_rate_and_count_the_frames_a_gap_lost():
+    fi = FrameIntervals(window=50, min_intervals=10)
+    rng = np.random.default_rng(1)
+    t, lost = 5_000_000_000, []
+    period = 16_683_350  # 59.94 fps
+    for k in range(60):
+        # frames 30–32 never arrive (a 4-period gap); the rest ±0.2 ms of jitter
+        t += period * (4 if k == 30 else 1) + int(rng.normal(0, 200_000))
+        lost.append(fi.add(t))
+    assert sum(lost) == 3 and lost[30] == 3
+    assert abs(fi.median_ns - period) < 300_000
+    assert 0 < fi.jitter_ns() < 2_000_000
+    # A stamp that goes back (the source restarted) starts over, counting nothing.
+    assert fi.add(t - 1) == 0 and fi.median_ns is None and fi.jitter_ns() is None
+
+
+def test_frame_intervals_count_no_gap_before_they_know_the_rate():
+    fi = FrameIntervals(window=20, min_intervals=5)
+    assert [fi.add(t) for t in (0, 10, 100, 110, 120, 130, 140)] == [0] * 7
+    assert fi.median_ns == 10 and fi.add(180) == 3

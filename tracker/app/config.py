@@ -346,6 +346,17 @@ class OpenCVConfig:
     fourcc: str = field(
         default="", metadata=_meta("pixel format, e.g. MJPG", check=_fourcc_problem)
     )
+    #: Manual exposure (V4L2); None leaves the camera's automatic exposure. Known, it
+    #: also puts each frame's time at the middle of its exposure.
+    exposure_us: float | None = field(
+        default=None, metadata=_meta("manual exposure time", lo=1, hi=1_000_000, unit="µs")
+    )
+    gain: float | None = field(
+        default=None, metadata=_meta("manual gain, in the device's units", lo=0, hi=100_000)
+    )
+    buffer_size: int = field(
+        default=1, metadata=_meta("frames the V4L2 driver queues (1: the newest only)", lo=1, hi=32)
+    )
 
 
 #: FOURCCs of uncompressed frames (V4L2's and OpenCV's names).

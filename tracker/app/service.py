@@ -115,7 +115,10 @@ def _opencv_camera(cfg: Config) -> CameraSetup:
     from drivers.opencv_camera import OpenCVCamera
 
     o = cfg.camera.opencv
-    cam = OpenCVCamera(o.device, o.width, o.height, o.fps, o.fourcc)
+    cam = OpenCVCamera(
+        o.device, o.width, o.height, o.fps, o.fourcc,
+        exposure_us=o.exposure_us, gain=o.gain, buffer_size=o.buffer_size,
+    )  # fmt: skip
     return CameraSetup(cam, load_calibration(cfg), cfg.T_base_cam, cfg.T_tcp_tool)
 
 
@@ -666,6 +669,8 @@ class Daemon:
             "drops": s.drops,
             "camera_dropped": cam_h.dropped,
             "camera_skipped": cam_h.skipped,
+            "camera_interval_ms": _rounded(cam_h.interval_ms, 3),
+            "camera_jitter_ms": _rounded(cam_h.interval_jitter_ms, 3),
             "reconnects": cam_h.reconnects,
             "bad_frames": s.bad_frames,
             "bad_priors": self.pipeline.bad_priors,
@@ -729,3 +734,7 @@ def run_until_signal(
         event(log, "info", "stopped by signal", signal=signals.received[0],
               signals=len(signals.received))  # fmt: skip
     return rc
+
+
+def _rounded(x: float | None, digits: int) -> float | None:
+    return None if x is None else round(x, digits)
