@@ -307,13 +307,25 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+#: PNG as the writer encodes it: deflate level 1, Huffman codes only, the "sub" filter on
+#: every row. Lossless like any PNG; measured on rendered noisy frames, 2.2× faster to
+#: encode than level 1 with zlib's defaults and adaptive filters (640×480 BGR: 11.7
+#: against 25.6 ms; 1280×720: 37.6 against 74 ms) and no larger (569 against 595 kB).
+PNG_PARAMS = (
+    cv2.IMWRITE_PNG_COMPRESSION, 1,
+    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+)  # fmt: skip
+
+
 class RecordingWriter:
-    """Writes a recording from a background thread so a live camera is never held up.
+    """Writes a recording from background threads so a live camera is never held up.
 
     ``write()`` queues a frame and returns at once; when the queue is full the frame is
-    dropped and counted (``dropped``) rather than blocking the caller. ``close()``
-    drains the queue. PNG compression level 1: lossless and several times faster to
-    encode than the default.
+    dropped and counted (``dropped``) rather than blocking the caller. ``encoders``
+    threads encode and write the PNGs side by side (OpenCV releases the interpreter
+    while it encodes, so they use as many cores), and ``frames.jsonl`` gets each
+    frame's line in the order the frames were queued. ``close()`` drains the queue.
     """
 
     def __init__(
@@ -326,7 +338,8 @@ class RecordingWriter:
         T_tcp_tool: NDArray | None = None,
         source: str = "render",
         queue_size: int = 256,
-        png_compression: int = 1,
+        encoders: int = 2,
+        queue_mb: float = 512.0,
     ) -> None:
         self.path = Path(path)
         (self.path / "frames").mkdir(parents=True, exist_ok=True)
@@ -345,15 +358,27 @@ class RecordingWriter:
             }
         _atomic_write(self.path / "recording.json", json.dumps(meta, indent=1) + "\n")
         self._lines = open(self.path / "frames.jsonl", "w", encoding="utf-8")  # noqa: SIM115
+        if encoders < 1:
+            raise ValueError(f"RecordingWriter: encoders must be ≥ 1, got {encoders}")
         self._q: queue.Queue = queue.Queue(maxsize=queue_size)
-        self._params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+        # Frames wait as raw images: bounded in bytes too (256 frames of 1280×720 BGR
+        # would be 700 MB).
+        self._queue_bytes, self._max_queue_bytes = 0, int(queue_mb * 1e6)
         self._seq = 0
         self._last_t: int | None = None
+        self._queued = 0  # tickets: the order frames were queued in
+        self._done: dict[int, dict[str, Any]] = {}  # lines written out of order, by ticket
+        self._next_line = 0
+        self._lock = threading.Lock()
         self.written = 0
         self.dropped = 0
         self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="recording-writer", daemon=True)
-        self._thread.start()
+        self._threads = [
+            threading.Thread(target=self._run, name=f"recording-writer-{k}", daemon=True)
+            for k in range(encoders)
+        ]
+        for t in self._threads:
+            t.start()
 
     def write(
         self,
@@ -378,7 +403,12 @@ class RecordingWriter:
         seq = self._seq if seq is None else int(seq)
         if (seq < self._seq) or (self._last_t is not None and t_ns <= self._last_t):
             raise ValueError(f"recording: seq and t_ns must increase (seq {seq}, t_ns {t_ns})")
-        item = (seq, int(t_ns), image, _mat(T_base_tcp), _mat(T_cam_tool_true))
+        item = (self._queued, seq, int(t_ns), image, _mat(T_base_tcp), _mat(T_cam_tool_true))
+        with self._lock:  # (an offline writer waits on the frame count alone)
+            if not block and self._queue_bytes + image.nbytes > self._max_queue_bytes:
+                self.dropped += 1
+                return False
+            self._queue_bytes += image.nbytes
         try:
             if block:
                 while self.error is None:
@@ -392,9 +422,12 @@ class RecordingWriter:
             else:
                 self._q.put_nowait(item)
         except queue.Full:
+            with self._lock:
+                self._queue_bytes -= image.nbytes
             self.dropped += 1
             return False
         self._seq, self._last_t = seq + 1, int(t_ns)
+        self._queued += 1
         return True
 
     def _run(self) -> None:
@@ -404,30 +437,58 @@ class RecordingWriter:
                 return
             if self.error is not None:
                 continue
-            seq, t_ns, image, T_tcp, T_true = item
+            ticket, seq, t_ns, image, T_tcp, T_true = item
             try:
-                name = f"frames/{seq:06d}.png"
-                final = self.path / name
-                tmp = final.with_name(f".{final.name}.tmp.png")
-                if not cv2.imwrite(str(tmp), image, self._params):
-                    raise OSError(f"cannot write {tmp}{_why_not_written(self.path)}")
-                os.replace(tmp, final)
-                rec: dict[str, Any] = {"seq": seq, "t_ns": t_ns, "image": name}
-                if T_tcp is not None:
-                    rec["T_base_tcp"] = T_tcp
-                if T_true is not None:
-                    rec["T_cam_tool_true"] = T_true
-                self._lines.write(json.dumps(rec, separators=(",", ":")) + "\n")
-                self._lines.flush()
-                self.written += 1
+                self._encode(ticket, seq, t_ns, image, T_tcp, T_true)
             except BaseException as e:  # reported through .error and close()
                 self.error = e
+            finally:
+                with self._lock:
+                    self._queue_bytes -= image.nbytes
+
+    def _encode(
+        self,
+        ticket: int,
+        seq: int,
+        t_ns: int,
+        image: NDArray,
+        T_tcp: list | None,
+        T_true: list | None,
+    ) -> None:
+        """One frame's PNG (written under a temporary name, then renamed), then its line."""
+        name = f"frames/{seq:06d}.png"
+        final = self.path / name
+        tmp = final.with_name(f".{final.name}.tmp.png")
+        if not cv2.imwrite(str(tmp), image, PNG_PARAMS):
+            raise OSError(f"cannot write {tmp}{_why_not_written(self.path)}")
+        os.replace(tmp, final)
+        rec: dict[str, Any] = {"seq": seq, "t_ns": t_ns, "image": name}
+        if T_tcp is not None:
+            rec["T_base_tcp"] = T_tcp
+        if T_true is not None:
+            rec["T_cam_tool_true"] = T_true
+        self._commit(ticket, rec)
+
+    def _commit(self, ticket: int, rec: dict[str, Any]) -> None:
+        """The frame's line, once every frame queued before it has its own: the index
+        stays in order, and a frame written but not indexed is not part of the recording
+        (a failed writer leaves a valid prefix)."""
+        with self._lock:
+            self._done[ticket] = rec
+            while self.error is None and self._next_line in self._done:
+                line = self._done.pop(self._next_line)
+                self._lines.write(json.dumps(line, separators=(",", ":")) + "\n")
+                self._next_line += 1
+                self.written += 1
+            self._lines.flush()
 
     def close(self) -> None:
         """Write everything queued, then close; re-raises a write error."""
-        if self._thread.is_alive():
+        alive = [t for t in self._threads if t.is_alive()]
+        for _ in alive:
             self._q.put(None)
-            self._thread.join()
+        for t in alive:
+            t.join()
         if not self._lines.closed:
             self._lines.close()
         if self.error is not None:

@@ -41,6 +41,34 @@ def test_round_trip(tmp_path):
     assert meta["format"] == "tracker-recording/1" and "created" in meta
 
 
+def test_several_encoders_keep_the_index_in_the_order_frames_came(tmp_path):
+    # Big noisy frames between small flat ones: the encoders finish out of order.
+    rng = np.random.default_rng(3)
+    cam = demo_camera(320, 240)
+    images = [
+        rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+        if k % 3 == 0
+        else np.full((240, 320, 3), k, np.uint8)
+        for k in range(24)
+    ]
+    with RecordingWriter(tmp_path / "e", cam, encoders=3) as w:
+        for k, img in enumerate(images):
+            assert w.write(img, 1000 + k, seq=2 * k, block=True)  # seq with gaps, as a camera's
+    rec = Recording(tmp_path / "e")
+    assert [fr.seq for fr, _ in rec] == [2 * k for k in range(24)] and w.written == 24
+    assert all(np.array_equal(img, images[k]) for k, (_, img) in enumerate(rec))  # lossless
+
+
+def test_the_queue_is_bounded_in_bytes_and_a_frame_past_it_is_dropped(tmp_path):
+    big = np.zeros((720, 1280, 3), np.uint8)  # 2.76 MB
+    w = RecordingWriter(tmp_path / "b", CAM, encoders=1, queue_mb=6.0)
+    kept = [w.write(big, 10 + k) for k in range(40)]  # far faster than it can encode
+    w.close()
+    assert w.dropped == kept.count(False) > 0 and w.written == kept.count(True) >= 2
+    assert w._queue_bytes == 0  # every queued frame's bytes returned
+    assert len(Recording(tmp_path / "b")) == w.written
+
+
 def test_grey_images_round_trip(tmp_path):
     with RecordingWriter(tmp_path / "g", CAM) as w:
         w.write(np.full((48, 64), 7, np.uint8), 10)

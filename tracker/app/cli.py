@@ -40,7 +40,8 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "soak":
         from tracker.bench import soak as bench_soak
 
-        print(bench_soak.main(fps=args.fps, seconds=args.seconds, interval=args.interval))
+        fps = args.fps or 200.0
+        print(bench_soak.main(fps=fps, seconds=args.seconds or 3.0, interval=args.interval))
     elif args.what == "servo":
         from tracker.bench import servo as bench_servo
 
@@ -48,11 +49,15 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "pipeline":
         from tracker.bench import pipeline as bench_pipeline
 
-        print(bench_pipeline.main(fps=args.fps, seconds=args.seconds))
+        print(bench_pipeline.main(fps=args.fps or 200.0, seconds=args.seconds or 3.0))
     elif args.what == "pose":
         from tracker.bench import pose as bench_pose
 
         print(bench_pose.main(frames=args.frames or 300, seed=args.seed))
+    elif args.what == "record":
+        from tracker.bench import record as bench_record
+
+        print(bench_record.main(fps=args.fps or 60.0, seconds=args.seconds or 5.0))
     return 0
 
 
@@ -257,11 +262,25 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print a table")
     bench.add_argument(
         "what",
-        choices=["p3p", "detect", "robust", "pipeline", "soak", "extrinsics", "servo", "pose"],
+        choices=[
+            "p3p",
+            "detect",
+            "robust",
+            "pipeline",
+            "soak",
+            "extrinsics",
+            "servo",
+            "pose",
+            "record",
+        ],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
-    bench.add_argument("--fps", type=float, default=200.0, help="pipeline: replay rate")
-    bench.add_argument("--seconds", type=float, default=3.0, help="pipeline, soak: duration")
+    bench.add_argument(
+        "--fps", type=float, help="pipeline, soak: replay rate (200); record: frame rate (60)"
+    )
+    bench.add_argument(
+        "--seconds", type=float, help="pipeline, soak: duration (3); record: per row (5)"
+    )
     bench.add_argument("--interval", type=float, default=30.0, help="soak: s between samples")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
