@@ -767,9 +767,9 @@ def _numpy(fn, *args):
 def warm_up() -> None:
     """Compile or load every kernel, on the dtypes and layouts the wrappers pass."""
     from tracker.marks import TOOL_TRIANGLE
-    from tracker.sim.scenes import demo_camera
 
-    cam = demo_camera()
+    K = np.array([[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]])
+    cam = CameraModel(K=K, D=np.array([-0.08, 0.02, 0.0, 0.0, 0.0]), width=640, height=480)
     X = np.array(TOOL_TRIANGLE, dtype=np.float64)
     T = np.eye(4)
     T[2, 3] = 0.5

@@ -31,6 +31,8 @@ ENCODERS = (1, 2)
 #: The writer's queue here (MB): a second or less of frames, so that the rows show the
 #: rate it sustains rather than how much RAM can hide (``tracker record`` queues 512 MB).
 QUEUE_MB = 100.0
+#: Progress stages: per resolution, rendering and a row per encoder count.
+STAGES = len(RESOLUTIONS) * (1 + len(ENCODERS))
 
 
 def _frames(width: int, height: int) -> list[np.ndarray]:
@@ -84,9 +86,8 @@ def _record(frames: list[np.ndarray], fps: float, seconds: float, encoders: int)
 def main(fps: float = 60.0, seconds: float = 5.0) -> str:
     from tracker.app.progress import Progress
 
-    stages = len(RESOLUTIONS) * (1 + len(ENCODERS))
     rows = []
-    with Progress("bench record", stages, "stages") as progress:
+    with Progress("bench record", STAGES, "stages") as progress:
         for width, height in RESOLUTIONS:
             progress.stage(f"{width}×{height}: rendering {FRAMES} frames")
             frames = _frames(width, height)

@@ -2,7 +2,7 @@
 
 import pytest
 
-from tracker.bench import detect, p3p, robust
+from tracker.bench import detect, p3p, record, robust
 
 # what → (small options, stages)
 RUNS = {
@@ -10,6 +10,7 @@ RUNS = {
     "detect": (["--n", 3], detect.STAGES),
     "robust": (["--n", 3], robust.STAGES),
     "pipeline": (["--fps", 50, "--seconds", 0.5], 4),
+    "record": (["--seconds", 0.3], record.STAGES),
 }
 
 
