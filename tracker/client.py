@@ -20,6 +20,19 @@ daemon restarts (its ``seq`` starts again). Needs eclipse-zenoh. Poses are
 into :class:`Pose`; a message that does not validate (NaN, a wrong shape, a non-rigid
 matrix, …) is skipped and counted in the stream's ``invalid``, never raised. A thin
 facade: the transport lives in :mod:`drivers.zenoh_io`.
+
+The serial link's frames (``[serial]``, ``docs/serial-protocol.md``) decode with
+:class:`StreamDecoder` (bytes as they arrive from the port, in any pieces; garbage and
+corrupted frames skipped and counted in ``counts``) or :func:`decode_frame` (one frame)
+into :class:`SerialPose` (the same names in :mod:`tracker.serial_frame`, which needs no
+Zenoh)::
+
+    import serial
+    from tracker.client import StreamDecoder
+    port, dec = serial.Serial("/dev/ttyUSB0", 115200, timeout=0.1), StreamDecoder()
+    while True:
+        for pose in dec.feed(port.read(4096)):
+            print(pose.seq, pose.status, pose.position)
 """
 
 from drivers.zenoh_io import (
@@ -30,13 +43,17 @@ from drivers.zenoh_io import (
     session_config,
 )
 from tracker.schema import Pose, Status
+from tracker.serial_frame import SerialPose, StreamDecoder, decode_frame
 
 __all__ = [
     "POSES_TIMEOUT_S",
     "Pose",
     "PoseStream",
+    "SerialPose",
     "Status",
+    "StreamDecoder",
     "TrackerClient",
     "TrackerUnavailable",
+    "decode_frame",
     "session_config",
 ]

@@ -622,6 +622,58 @@ class ViewConfig:
         return host, int(port)
 
 
+class TriggerMode(_Choice):
+    """What a trigger pulse is on its serial port (drivers.serial_trigger)."""
+
+    BYTES = "bytes"  # each byte received
+    CTS = "cts"  # a rising edge of CTS, polled
+    DSR = "dsr"  # a rising edge of DSR, polled
+
+
+def _port_problem(v: str) -> str | None:
+    ok = v.startswith("/") and len(v) > 1 and not any(c.isspace() for c in v)
+    return None if ok else f'a device path like "/dev/ttyUSB0", got {_short(v)}'
+
+
+#: Bits on the line per frame of the serial sink: 96 bytes of start + 8 data + stop bits.
+SERIAL_FRAME_BITS = 96 * 10
+
+
+@dataclass(frozen=True, kw_only=True)
+class SerialConfig:
+    """``[serial]``: each pose as a binary frame on a serial port (docs/serial-protocol.md)."""
+
+    enabled: bool = field(default=True, metadata=_meta("write the poses to the port"))
+    port: str = field(metadata=_meta("the device, e.g. /dev/ttyUSB0", check=_port_problem))
+    baud: int = field(default=115200, metadata=_meta("line speed", lo=300, hi=4_000_000,
+                                                     unit="baud"))  # fmt: skip
+    rate_hz: float = field(
+        default=100.0,
+        metadata=_meta("the most poses written per second (the newest wins)", lo=0.1, hi=2000,
+                       unit="Hz"),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, kw_only=True)
+class TriggerConfig:
+    """``[trigger]``: external trigger pulses on a serial port, attached to the frames."""
+
+    enabled: bool = field(default=True, metadata=_meta("read the trigger pulses"))
+    port: str = field(metadata=_meta("the device, e.g. /dev/ttyUSB1", check=_port_problem))
+    baud: int = field(default=115200, metadata=_meta("line speed", lo=300, hi=4_000_000,
+                                                     unit="baud"))  # fmt: skip
+    mode: TriggerMode = field(default=TriggerMode.BYTES, metadata=_meta("bytes, cts or dsr"))
+    window_s: float = field(
+        default=0.02,
+        metadata=_meta("a frame's pulse is at most this long before its capture", lo=1e-4, hi=1,
+                       unit="s"),
+    )  # fmt: skip
+    poll_hz: float = field(
+        default=2000.0,
+        metadata=_meta("cts/dsr: how often the line is read", lo=100, hi=10000, unit="Hz"),
+    )
+
+
 @dataclass(frozen=True)
 class ServoConfig:
     """``[servo]``: streaming corrections to the arm (`tracker servo`). ``law`` and
@@ -674,6 +726,10 @@ class ConfigFile:
     daemon: DaemonConfig = field(default=DaemonConfig(), metadata=_meta("the daemon"))
     view: ViewConfig = field(default=ViewConfig(), metadata=_meta("the live view page"))
     servo: ServoConfig | None = field(default=None, metadata=_meta("streaming to the arm"))
+    serial: SerialConfig | None = field(default=None, metadata=_meta("poses on a serial port"))
+    trigger: TriggerConfig | None = field(
+        default=None, metadata=_meta("trigger pulses from a serial port")
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -704,6 +760,9 @@ class Config:
     servo: ServoConfig | None = None
     #: ``[servo.target]`` as read (tracker.app.servo_config), or None.
     servo_target: Any = None
+    #: ``[serial]`` and ``[trigger]`` when given and enabled, else None.
+    serial: SerialConfig | None = None
+    trigger: TriggerConfig | None = None
 
 
 #: Keys that were renamed: the unknown-key error names the new one.
@@ -855,6 +914,18 @@ def _check(cfg: Config) -> None:
     _check_servo(cfg)
     if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
         raise _bad(cfg, "zenoh.connect", "missing (client mode needs a router to connect to)")
+    _check_serial(cfg)
+
+
+def _check_serial(cfg: Config) -> None:
+    """The serial line carries the configured rate; the trigger has a port of its own."""
+    se, tr = cfg.serial, cfg.trigger
+    if se is not None and (need := se.rate_hz * SERIAL_FRAME_BITS) > se.baud:
+        raise _bad(cfg, "serial.rate_hz", f"{se.rate_hz:g} poses/s of 96 bytes need "
+                   f"{need:.0f} baud, serial.baud is {se.baud}")  # fmt: skip
+    if se is not None and tr is not None and os.path.realpath(se.port) == os.path.realpath(tr.port):
+        raise _bad(cfg, "trigger.port", f"{tr.port} is serial.port too: give the trigger a "
+                   "port of its own")  # fmt: skip
 
 
 def _check_camera_and_marker(cfg: Config) -> None:
@@ -1022,6 +1093,8 @@ def load(path: str | Path) -> Config:
         view=f.view,
         servo=f.servo,
         servo_target=servo_target,
+        serial=f.serial if f.serial is not None and f.serial.enabled else None,
+        trigger=f.trigger if f.trigger is not None and f.trigger.enabled else None,
     )
     _check(cfg)
     return cfg

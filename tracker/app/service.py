@@ -46,6 +46,7 @@ from tracker.camera import CameraModel, image_size_problem
 from tracker.errors import InputError
 from tracker.pipeline import Pipeline, PoseResult
 from tracker.schema import Status, encode, listed, new_run_id, pose_message, status_header
+from tracker.trigger import quality_fields
 
 log = logging.getLogger("tracker.daemon")
 
@@ -249,7 +250,8 @@ def check_first_frame(cfg: Config, model: CameraModel, camera) -> object | None:
 
 
 def build_sinks(cfg: Config, calibration: dict) -> list:
-    """The pose sinks (``drivers.protocols.PoseSink``): Zenoh, always."""
+    """The pose sinks (``drivers.protocols.PoseSink``): Zenoh, always; the serial port
+    when ``[serial]`` is on (it opens the port in its own thread: never an error here)."""
     from drivers.zenoh_io import TrackerPublisher, session_config
 
     z = cfg.zenoh
@@ -263,7 +265,23 @@ def build_sinks(cfg: Config, calibration: dict) -> list:
     except Exception as e:  # zenoh.ZError: endpoint in use, not an address here, ...
         key, what = zenoh_open_problem(z, str(e) or e.__class__.__name__)
         raise InputError(f"{cfg.path}: {key}: {what}") from None
-    return [zenoh_sink]
+    sinks = [zenoh_sink]
+    if cfg.serial is not None:
+        from drivers.serial_sink import SerialSink
+
+        sinks.append(SerialSink(cfg.serial.port, cfg.serial.baud, cfg.serial.rate_hz))
+    return sinks
+
+
+def build_trigger(cfg: Config):
+    """The trigger input (``drivers.serial_trigger.SerialTrigger``) when ``[trigger]`` is
+    on, else None; it opens its port in its own thread."""
+    if cfg.trigger is None:
+        return None
+    from drivers.serial_trigger import SerialTrigger
+
+    t = cfg.trigger
+    return SerialTrigger(t.port, t.baud, str(t.mode), t.window_s, t.poll_hz)
 
 
 @dataclass
@@ -357,6 +375,8 @@ class Daemon:
             zenoh_sink = self.sink("zenoh")
             self.robot = ZenohRobotLink(zenoh_sink.session, cfg.prior_key, cfg.prior_max_age_s)
             self.robot.connect()
+        #: External trigger pulses ([trigger]), attached to each frame's quality.
+        self.trigger = build_trigger(cfg)
         self.stats = Stats()
         #: Called with a FrameReport after each frame reached the sinks.
         self.observers: list[Callable[[FrameReport], None]] = []
@@ -549,6 +569,8 @@ class Daemon:
     def _close_links(self) -> None:
         if self.robot is not None:
             self._step("robot close", self.robot.close)
+        if self.trigger is not None:
+            self._step("trigger close", self.trigger.close)
         self._close_sinks()
 
     def _close_sinks(self) -> None:
@@ -571,6 +593,12 @@ class Daemon:
             res = self.pipeline.process(frame.image, frame.t_ns, frame.seq, prior)
             t_enc = time.monotonic_ns()
             msg = pose_message(res, self.cfg.camera.name, t_enc, self.run_id)
+            if self.trigger is not None:
+                # A fresh dict: the result's own quality stays as the pipeline made it.
+                msg["quality"] = {
+                    **msg["quality"],
+                    **quality_fields(self.trigger.match(frame.t_ns)),
+                }
             payload = encode(msg)
         except Exception as e:  # a bad frame must not stop the daemon
             s.bad_frames += 1
@@ -678,6 +706,9 @@ class Daemon:
         }
         if self.robot is not None:
             status["robot"] = self._robot_status()
+        for part in (*self.sinks, self.trigger):  # the serial sink's and trigger's counters
+            if part is not None and hasattr(part, "status"):
+                status[part.name] = part.status()
         return status
 
     def _status(self, last: dict, final: bool = False) -> None:
