@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from serial_helpers import KINDS, RUN_ID, message
 
 from tracker.detect.reasons import Reason
-from tracker.pipeline import PoseResult
-from tracker.schema import Pose, Status, pose_message
+from tracker.schema import Pose, Status
 from tracker.serial_frame import (
     FLAG_BY_PRIOR,
     FLAG_COVARIANCE,
@@ -28,37 +28,8 @@ from tracker.serial_frame import (
     decode_frame,
     encode_pose,
 )
-from tracker.transforms import R_from_rotvec, make_T
 
 DOC = Path(__file__).parents[2] / "docs" / "serial-protocol.md"
-RUN_ID = "3f9c0a7be21d4c58"
-
-
-def message(status: Status, base: bool, seq: int = 7, rv=(0.3, -0.2, 0.9), t=(0.1, -0.05, 0.6)):
-    """A tracker.pose/1 message as the daemon makes it, of every kind."""
-    T_cam_tool = make_T(R_from_rotvec(rv), t)
-    T_base_cam = make_T(R_from_rotvec([0.0, 3.0, 0.2]), [0.4, 0.2, 1.1])
-    res = PoseResult(seq=seq, t_capture_ns=3_301_368_214_884 + seq, status=status)
-    if status.chosen:
-        res.T_cam_tool = T_cam_tool
-        res.T_base_tool = T_base_cam @ T_cam_tool if base else None
-        A = np.diag([1e-4, 2e-4, 3e-4, 1e-3, 2e-3, 3e-3]) + 1e-5
-        res.covariance = A @ A.T
-        res.quality = {"selected_by": "prior", "saturated": status == Status.DEGRADED}
-        if status == Status.DEGRADED:
-            res.quality["reason"] = "uncertain"
-    elif status == Status.AMBIGUOUS:
-        res.all_candidates = [T_cam_tool]
-        res.quality = {"reason": "no_prior", "n_candidates": 2}
-    else:
-        res.quality = {"reason": "no_blob"}
-    msg = pose_message(res, "cam", res.t_capture_ns + 2_345_678, RUN_ID)
-    if status == Status.AMBIGUOUS:
-        msg["candidates"] = [T_cam_tool.tolist()]
-    return msg
-
-
-KINDS = [(s, b) for s in Status for b in (True, False) if s.chosen or b]
 
 
 @pytest.mark.parametrize(("status", "base"), KINDS)
