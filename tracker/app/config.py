@@ -365,13 +365,39 @@ def compressed_stream(camera: CameraConfig) -> bool:
     return not (device and o.fourcc.upper() in _RAW_FOURCCS)
 
 
+#: DepthAI's board sockets (CAM_A: the colour sensor of an OAK-D, CAM_B/C: its mono pair).
+DEPTHAI_SOCKETS = tuple(f"CAM_{c}" for c in "ABCDEFGHIJ")
+
+
+def _socket_problem(v: str) -> str | None:
+    return None if v in DEPTHAI_SOCKETS else f"one of CAM_A–CAM_J, got {_short(v)}"
+
+
+def _oak_problem(v: str) -> str | None:
+    ok = not any(c.isspace() for c in v)
+    return None if ok else f"an OAK's id, name or IP address (empty: the first found), got {v!r}"
+
+
 @dataclass(frozen=True, kw_only=True)
 class DepthAIConfig:
-    socket: str = field(default="CAM_A", metadata=_meta("the sensor's board socket"))
+    socket: str = field(
+        default="CAM_A", metadata=_meta("the sensor's board socket", check=_socket_problem)
+    )
     width: int = field(default=1280, metadata=_meta("image width", lo=16, hi=8192, unit="px"))
     height: int = field(default=800, metadata=_meta("image height", lo=16, hi=8192, unit="px"))
     fps: float = field(default=120.0, metadata=_meta("frame rate", lo=1, hi=1000, unit="fps"))
-    mono: bool = field(default=False, metadata=_meta("a mono sensor"))
+    mono: bool = field(default=False, metadata=_meta("grey (GRAY8) frames, else BGR"))
+    exposure_us: int | None = field(
+        default=None,
+        metadata=_meta("manual exposure (default: auto)", lo=1, hi=1_000_000, unit="µs"),
+    )
+    iso: int | None = field(
+        default=None, metadata=_meta("with exposure_us: the sensitivity (default 100)", lo=100,
+                                     hi=1600),
+    )  # fmt: skip
+    device: str = field(
+        default="", metadata=_meta("an OAK's id, name or IP (empty: the first)", check=_oak_problem)
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -391,7 +417,11 @@ class CameraConfig:
     name: str = field(metadata=_meta("the camera's name in the keys", check=_name_problem))
     driver: CameraDriver = field(metadata=_meta("replay, opencv, depthai or sim"))
     calibration: Path | None = field(
-        default=None, metadata=_meta("camera_info YAML (replay: the recording's)", check=_is_file)
+        default=None,
+        metadata=_meta(
+            "camera_info YAML (default for replay: the recording's; depthai: the device's)",
+            check=_is_file,
+        ),
     )
     replay: ReplayConfig | None = field(default=None, metadata=_meta("the replay settings"))
     opencv: OpenCVConfig | None = field(default=None, metadata=_meta("the opencv settings"))
@@ -864,10 +894,12 @@ def _check_camera_and_marker(cfg: Config) -> None:
             raise _bad(cfg, "camera.replay", "missing (driver is replay)")
         if not (cam.replay.path / "recording.json").is_file():
             raise _bad(cfg, "camera.replay.path", f"{cam.replay.path}: no recording there")
-    elif cam.calibration is None:
+    elif cam.calibration is None and cam.driver != CameraDriver.DEPTHAI:  # the device has one
         raise _bad(
             cfg, "camera.calibration", f"missing (a camera_info YAML is needed for {cam.driver})"
         )
+    if cam.driver == CameraDriver.DEPTHAI:
+        _check_depthai(cfg)
     try:
         front_orientation(m.points, m.front)
     except ValueError as e:
@@ -876,6 +908,19 @@ def _check_camera_and_marker(cfg: Config) -> None:
         ) from None
     if m.mode == MarkerMode.COLOR and (p := bgr_problem(m.color_bgr, chromatic=True)):
         raise _bad(cfg, "marker.color_bgr", f'{p}: use mode = "grey"')
+
+
+def _check_depthai(cfg: Config) -> None:
+    d = cfg.camera.depthai
+    if d.iso is not None and d.exposure_us is None:
+        raise _bad(cfg, "camera.depthai.iso", "given without exposure_us (auto exposure sets both)")
+    frame_us = 1e6 / d.fps
+    if d.exposure_us is not None and d.exposure_us > frame_us:
+        raise _bad(cfg, "camera.depthai.exposure_us", f"{d.exposure_us} µs is longer than a "
+                   f"frame at {d.fps:g} fps ({frame_us:.0f} µs)")  # fmt: skip
+    if d.mono and cfg.marker.mode == MarkerMode.COLOR:
+        raise _bad(cfg, "camera.depthai.mono", 'grey frames, but marker.mode is "color" '
+                   '(set marker.mode = "grey")')  # fmt: skip
 
 
 def _check_servo(cfg: Config) -> None:

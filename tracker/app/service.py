@@ -119,6 +119,35 @@ def _opencv_camera(cfg: Config) -> CameraSetup:
     return CameraSetup(cam, load_calibration(cfg), cfg.T_base_cam, cfg.T_tcp_tool)
 
 
+def _depthai_camera(cfg: Config) -> CameraSetup:
+    from drivers.depthai_camera import DepthAICamera, OakSettings
+    from drivers.protocols import CameraError
+
+    d = cfg.camera.depthai
+    settings = OakSettings(socket=d.socket, width=d.width, height=d.height, fps=d.fps,
+                           mono=d.mono, exposure_us=d.exposure_us, iso=d.iso,
+                           device=d.device)  # fmt: skip
+    cam = DepthAICamera(settings)
+    if cfg.camera.calibration:
+        model = load_calibration(cfg)
+        if (model.width, model.height) != (d.width, d.height):
+            raise InputError(
+                f"{cfg.path}: camera.calibration: {model.width}×{model.height}, but "
+                f"camera.depthai asks for {d.width}×{d.height} frames"
+            )
+    else:  # the device's own, at the requested size (the device stays open for the stream)
+        try:
+            model = cam.camera_model(name=cfg.camera.name)
+        except CameraError as e:
+            cam.close()
+            raise InputError(f"{cfg.path}: camera.depthai.device: {_first_line(e)}") from None
+    return CameraSetup(cam, model, cfg.T_base_cam, cfg.T_tcp_tool)
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).strip() or e.__class__.__name__).splitlines()[0]
+
+
 def _sim_camera(cfg: Config) -> CameraSetup:
     from drivers.sim_camera import SimCamera
     from tracker.sim.render import ToolMark
@@ -133,10 +162,11 @@ def _sim_camera(cfg: Config) -> CameraSetup:
     return CameraSetup(cam, model, cfg.T_base_cam, cfg.T_tcp_tool)
 
 
-#: camera.driver → factory. DepthAI lands here with its driver.
+#: camera.driver → factory.
 CAMERA_DRIVERS: dict[CameraDriver, Callable[[Config], CameraSetup]] = {
     CameraDriver.REPLAY: _replay_camera,
     CameraDriver.OPENCV: _opencv_camera,
+    CameraDriver.DEPTHAI: _depthai_camera,
     CameraDriver.SIM: _sim_camera,
 }
 
@@ -199,6 +229,7 @@ def build_camera(cfg: Config) -> CameraSetup:
 CAMERA_SOURCE_KEYS: dict[CameraDriver, str] = {
     CameraDriver.REPLAY: "camera.replay.path",
     CameraDriver.OPENCV: "camera.opencv.device",
+    CameraDriver.DEPTHAI: "camera.depthai.device",
     CameraDriver.SIM: "camera.sim.robot_host",
 }
 
