@@ -353,6 +353,44 @@ def test_the_service_tables_bad_configs_name_the_key(tmp_path, rec, case):
     assert msg.startswith(f"{cfg}: {key}: ") and what in msg, msg
 
 
+# An OAK: no calibration file (the device has one), no extrinsics needed to load.
+DEPTHAI = {
+    "camera": 'name = "c"\ndriver = "depthai"',
+    "camera.replay": None,
+    "extrinsics": 'source = "none"',
+}
+DEPTHAI_BAD = {
+    "an unknown socket": ('socket = "CAM_Z"', "socket", "one of CAM_A–CAM_J, got 'CAM_Z'"),
+    "iso out of range": ("exposure_us = 1000\niso = 50", "iso", "expected 100–1600, got 50"),
+    "iso without an exposure": ("iso = 400", "iso", "given without exposure_us"),
+    "an exposure longer than a frame": (
+        "fps = 120\nexposure_us = 10000",
+        "exposure_us",
+        "10000 µs is longer than a frame at 120 fps (8333 µs)",
+    ),
+    "mono frames for a colour mark": ("mono = true", "mono", 'marker.mode is "color"'),
+    "a device id with a space": ('device = "14442C10 D1"', "device", "an OAK's id"),
+}
+
+
+@pytest.mark.parametrize("case", list(DEPTHAI_BAD))
+def test_bad_depthai_keys_are_named(tmp_path, rec, case):
+    table, key, what = DEPTHAI_BAD[case]
+    cfg = write(tmp_path, rec, {**DEPTHAI, "camera.depthai": table})
+    msg = error(cfg)
+    assert msg.startswith(f"{cfg}: camera.depthai.{key}: ") and what in msg, msg
+
+
+def test_a_depthai_camera_needs_no_calibration_file(tmp_path, rec):
+    table = 'socket = "CAM_B"\nmono = true\nfps = 60\nexposure_us = 4000\niso = 800'
+    grey = 'points = [[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]]\nmode = "grey"'
+    c = load(write(tmp_path, rec, {**DEPTHAI, "camera.depthai": table, "marker": grey}))
+    assert c.camera.calibration is None
+    assert c.camera.depthai == DepthAIConfig(
+        socket="CAM_B", mono=True, fps=60.0, exposure_us=4000, iso=800
+    )
+
+
 @pytest.mark.parametrize("case", list(MORE_BAD))
 def test_bad_values_name_the_key(tmp_path, rec, case):
     sections, key, what = MORE_BAD[case]
@@ -417,7 +455,9 @@ def test_every_shipped_config_loads(tmp_path):
     for f in sorted((ROOT / "config").glob("*.toml")):
         if f.name != "default.toml":  # the others need no recording
             c = load(f)
-            assert c.camera.calibration == ROOT / "config" / "camera-demo.yaml", f
+            # An OAK has its calibration on the device; the others name the demo's.
+            cal = None if c.camera.driver == "depthai" else ROOT / "config" / "camera-demo.yaml"
+            assert c.camera.calibration == cal, f
     # default.toml replays ../var/demo: load a copy beside a stand-in for the recording.
     shutil.copytree(ROOT / "config", tmp_path / "config")
     fake_recording(tmp_path / "var" / "demo")

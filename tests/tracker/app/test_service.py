@@ -214,9 +214,21 @@ def test_unusable_zenoh_endpoint_and_unreadable_config_exit_2(tmp_path, small_re
     assert p.returncode == 2 and str(tmp_path) in p.stderr
 
 
-def test_the_shipped_depthai_config_refuses_to_start_without_its_driver():
-    p = run_cli("run", "--config", ROOT / "config" / "example-depthai.toml", timeout=30)
-    assert p.returncode == 2 and "camera.driver" in p.stderr, p.stderr
+def test_the_shipped_depthai_config_without_an_oak_is_one_line_and_exit_2_within_seconds():
+    # No device here: the driver's search (DEPTHAI_SEARCH_TIMEOUT, 500 ms by default) fails
+    # while reading the device's calibration, before anything else starts.
+    env = {k: v for k, v in os.environ.items() if k != "DEPTHAI_SEARCH_TIMEOUT"}
+    t0 = time.monotonic()
+    p = subprocess.run(
+        [sys.executable, "-m", "tracker.app.cli", "run", "--config",
+         str(ROOT / "config" / "example-depthai.toml")],
+        capture_output=True, text=True, timeout=30, env=env,
+    )  # fmt: skip
+    took = time.monotonic() - t0
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "camera.depthai.device: depthai: no OAK device found" in lines[0]
+    assert took < 8.0, took  # interpreter start and imports included
 
 
 # The shipped example-ur.toml names a robot on a cell network: never run it here.
