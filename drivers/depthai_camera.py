@@ -60,7 +60,7 @@ MAX_FIT_ERROR_PX = 0.05
 SOCKETS = tuple(f"CAM_{c}" for c in "ABCDEFGHIJ")
 
 
-def _dai():
+def load_depthai():
     """The depthai module, imported with this driver's defaults (its search timeout, its
     log level) unless the environment sets them."""
     os.environ.setdefault("DEPTHAI_SEARCH_TIMEOUT", str(SEARCH_TIMEOUT_MS))
@@ -140,7 +140,7 @@ class OakSettings:
 
 
 def _queue_get(queue, timeout: float, closed: type[CameraError], what: str):
-    dai = _dai()
+    dai = load_depthai()
     try:
         return queue.get(timeout=datetime.timedelta(seconds=max(0.0, timeout)))
     except (dai.MessageQueue.QueueException, RuntimeError) as e:
@@ -148,7 +148,7 @@ def _queue_get(queue, timeout: float, closed: type[CameraError], what: str):
 
 
 def _queue_all(queue, closed: type[CameraError], what: str) -> list:
-    dai = _dai()
+    dai = load_depthai()
     try:
         return list(queue.tryGetAll())
     except (dai.MessageQueue.QueueException, RuntimeError) as e:
@@ -161,7 +161,7 @@ def calibration_from(handler, socket: str, width: int, height: int) -> DeviceCal
     CameraError when the device has none for that socket, or when the size's aspect ratio
     is not the calibrated one (which crop the camera's output then takes of the sensor
     depends on its modes: not known without the device, so not guessed)."""
-    dai = _dai()
+    dai = load_depthai()
     sock = getattr(dai.CameraBoardSocket, socket)
     try:
         _, cw, ch = handler.getDefaultIntrinsics(sock)
@@ -197,7 +197,7 @@ class _Oak:
     def _connect(self) -> None:
         if self._device is not None and not self._device.isClosed():
             return
-        dai = _dai()
+        dai = load_depthai()
         try:
             self._device = dai.Device(self.s.device) if self.s.device else dai.Device()
         except RuntimeError as e:
@@ -211,7 +211,7 @@ class _Oak:
 
     def open(self) -> None:
         self._connect()
-        dai = _dai()
+        dai = load_depthai()
         s = self.s
         try:
             p = dai.Pipeline(self._device)
@@ -282,7 +282,7 @@ class ReplayVideoSource:
         self.close()
         if not os.path.isfile(self.path):
             raise CameraDisconnected(f"depthai: {self.path}: no such file")
-        dai = _dai()
+        dai = load_depthai()
         p = dai.Pipeline(createImplicitDevice=False)
         r = p.create(dai.node.ReplayVideo)
         r.setReplayVideoFile(self.path)
@@ -432,7 +432,7 @@ class DepthAICamera:
         if self._open:
             self.close()
         if self._middle is None:
-            self._middle = _dai().CameraExposureOffset.MIDDLE
+            self._middle = load_depthai().CameraExposureOffset.MIDDLE
         try:
             self.source.open()
         except CameraError as e:

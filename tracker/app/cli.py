@@ -218,6 +218,12 @@ def _mark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cameras(args: argparse.Namespace) -> int:
+    from tracker.app import cameras
+
+    return cameras.main(as_json=args.json, open_devices=not args.no_open)
+
+
 def _sim_robot(args: argparse.Namespace) -> int:
     from tracker.app import sim_robot
 
@@ -365,6 +371,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", help="TOML config whose [marker] to draw (default: the default mark)"
     )
     markp.set_defaults(func=_mark)
+
+    camp = sub.add_parser("cameras", help="list the V4L2 and OAK cameras connected here")
+    camp.add_argument("--json", action="store_true", help="as JSON instead of text")
+    camp.add_argument(
+        "--no-open", action="store_true", help="OAK: do not boot a device to list its sensors"
+    )
+    camp.set_defaults(func=_cameras)
 
     simr = sub.add_parser("sim-robot", help="a simulated UR controller that ur-rtde drives")
     simr.add_argument("--host", default="127.0.0.1", help="IPv4 address to bind (ports fixed)")
