@@ -29,6 +29,9 @@ from __future__ import annotations
 import contextlib
 import datetime
 import os
+import threading
+import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -260,8 +263,13 @@ class _Oak:
 class ReplayVideoSource:
     """The seam on a video file through DepthAI's host-only ``ReplayVideo`` node (no
     device): what an OAK recorded with ``RecordVideo``, or any mp4. Its end is
-    :class:`EndOfStream` (``loop``: it starts again). ``calibration`` is the ``handler``
-    given (a ``dai.CalibrationHandler``), if any."""
+    :class:`EndOfStream` once every frame was read (``loop``: it starts again).
+    ``calibration`` is that of ``handler`` (a ``dai.CalibrationHandler``), if given.
+
+    DepthAI closes a pipeline's queues when its last node ends, dropping what they still
+    hold: frames are taken off the queue as they arrive (its callback, on DepthAI's
+    thread) into a buffer of :data:`QUEUE_SIZE` that outlives the pipeline.
+    """
 
     def __init__(
         self,
@@ -276,7 +284,8 @@ class ReplayVideoSource:
         self.path, self.mono, self.fps, self.loop = str(path), mono, fps, loop
         self.socket, self.handler = socket, handler
         self._pipeline = None
-        self._queue = None
+        self._cond = threading.Condition()
+        self._buf: deque = deque(maxlen=QUEUE_SIZE)  # the oldest goes, as in DepthAI's queue
 
     def open(self) -> None:
         self.close()
@@ -290,19 +299,43 @@ class ReplayVideoSource:
         r.setLoop(self.loop)
         if self.fps:
             r.setFps(self.fps)
-        self._queue = r.out.createOutputQueue(maxSize=QUEUE_SIZE, blocking=False)
+        queue = r.out.createOutputQueue(maxSize=QUEUE_SIZE, blocking=False)
+        with self._cond:
+            self._buf.clear()
+        queue.addCallback(self._arrived)
         p.start()
         self._pipeline = p
 
+    def _arrived(self, *args) -> None:
+        with self._cond:
+            self._buf.append(args[-1])  # (message) or (queue name, message)
+            self._cond.notify_all()
+
+    def _ended(self) -> bool:
+        return self._pipeline is None or not self._pipeline.isRunning()
+
     def get(self, timeout: float):
-        if self._queue is None:
-            raise CameraDisconnected("depthai: not open")
-        return _queue_get(self._queue, timeout, EndOfStream, f"{self.path}: ended")
+        deadline = time.monotonic() + max(0.0, timeout)
+        with self._cond:
+            while not self._buf:
+                if self._ended():
+                    if self._pipeline is None:
+                        raise CameraDisconnected("depthai: not open")
+                    raise EndOfStream(f"depthai: {self.path}: end of file")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                # Short waits: the end of the pipeline comes with no notification.
+                self._cond.wait(min(left, 0.02))
+            return self._buf.popleft()
 
     def get_all(self) -> list:
-        if self._queue is None:
+        with self._cond:
+            out = list(self._buf)
+            self._buf.clear()
+        if not out and self._pipeline is None:
             raise CameraDisconnected("depthai: not open")
-        return _queue_all(self._queue, EndOfStream, f"{self.path}: ended")
+        return out
 
     def calibration(self, width: int, height: int) -> DeviceCalibration:
         if self.handler is None:
@@ -310,7 +343,7 @@ class ReplayVideoSource:
         return calibration_from(self.handler, self.socket, width, height)
 
     def close(self) -> None:
-        p, self._pipeline, self._queue = self._pipeline, None, None
+        p, self._pipeline = self._pipeline, None
         if p is not None:
             p.stop()
 
