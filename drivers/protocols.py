@@ -1,7 +1,6 @@
 """The small typed protocols every driver implements, and the records they exchange.
 
-- :class:`Camera`: frames with capture timestamps (OpenCV/V4L2 and replay today;
-  DepthAI next).
+- :class:`Camera`: frames with capture timestamps (OpenCV/V4L2, DepthAI, replay, sim).
 - :class:`RobotLink`: the arm's state with timestamps and modes, its TCP pose at any
   recent time (the prior), health — :class:`drivers.ur_robot.URRobot` over ur-rtde.
 - :class:`Robot`: the arm's command side — a process that streams a control loop's
