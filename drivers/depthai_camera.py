@@ -47,6 +47,7 @@ from drivers.protocols import (
     Frame,
 )
 from tracker.camera import CameraModel
+from tracker.timing import TIME_MID_EXPOSURE
 
 #: How long DepthAI looks for a device (ms) unless DEPTHAI_SEARCH_TIMEOUT says: with
 #: 500 its search gives up after ~1.8 s here (DepthAI's own default is 10 s).
@@ -369,6 +370,7 @@ def frame_of(msg, seq: int, middle) -> Frame:
         t_ns=timedelta_ns(msg.getTimestamp(middle)),
         image=image_of(msg),
         t_source_ns=timedelta_ns(msg.getTimestampDevice(middle)),
+        time_source=TIME_MID_EXPOSURE,
     )
 
 

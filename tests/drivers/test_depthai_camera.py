@@ -127,6 +127,7 @@ def test_timestamps_are_mid_exposure_on_the_monotonic_clock_in_ns():
     # Mid-exposure (start + 1000 µs, DepthAI rounds to µs), as int ns of the same clock.
     assert f.t_ns == (1_234_567_000 + 1000) * 1000 and isinstance(f.t_ns, int)
     assert f.t_source_ns == (1_234_567_000 + 1000 - 1000) * 1000
+    assert f.time_source == "device_mid_exposure"
     assert f.seq == 7 and f.image.shape == (4, 6) and f.image.dtype == np.uint8
     assert timedelta_ns(datetime.timedelta(days=1, microseconds=3)) == 86_400 * 10**9 + 3000
 

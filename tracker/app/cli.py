@@ -58,6 +58,10 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import record as bench_record
 
         print(bench_record.main(fps=args.fps or 60.0, seconds=args.seconds or 5.0))
+    elif args.what == "serial":
+        from tracker.bench import serial as bench_serial
+
+        print(bench_serial.main(n=args.n or 5000))
     return 0
 
 
@@ -278,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
             "servo",
             "pose",
             "record",
+            "serial",
         ],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )

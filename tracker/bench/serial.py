@@ -1,4 +1,4 @@
-"""`python -m tracker.bench.serial`: the serial sink's cost on the frame path.
+"""`tracker bench serial`: the serial sink's cost on the frame path.
 
 On a pseudo-terminal pair (the device: its master, read by a thread, or never read: a
 stalled device), with a pose message of each kind: ``publish_pose`` (what the frame path
