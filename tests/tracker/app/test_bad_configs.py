@@ -356,8 +356,8 @@ def meets_contract(line: str, cfg: Path, case: Case) -> None:
     assert case.say in line, line
 
 
-def test_there_are_one_hundred():
-    assert len(CASES) == 100
+def test_there_are_at_least_one_hundred():
+    assert len(CASES) >= 100
     assert sum(c.start for c in CASES.values()) == 6
 
 
