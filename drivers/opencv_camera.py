@@ -176,13 +176,13 @@ class OpenCVCamera:
             if name not in at_open:
                 cap.set(prop, v)
         self._set_exposure(cap)
-        self._read_back(cap, asked)
         # A source that opens can still have nothing to give (an empty file, a metadata
         # node of a UVC camera): the first frame is read here, so that shows at open.
         ok, img = cap.read()
         if not ok or img is None:
             cap.release()
             self._fail(f"{what}: opened, but gave no frame")
+        self._read_back(cap, asked)
         self._intervals = FrameIntervals()
         with self._cond:
             self._put(img, time.monotonic_ns(), self._device_ns(cap))
@@ -230,7 +230,8 @@ class OpenCVCamera:
             cap.set(cv2.CAP_PROP_GAIN, self.gain)
 
     def _read_back(self, cap: cv2.VideoCapture, asked: dict) -> None:
-        """What the source gave for each setting asked; one warning naming the changed."""
+        """What the source gave for each setting asked; for a live source, one warning
+        naming those it changed."""
         got: dict[str, object] = {
             "fourcc": _fourcc_text(cap.get(cv2.CAP_PROP_FOURCC)),
             "width": int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
@@ -247,6 +248,8 @@ class OpenCVCamera:
         if self.gain is not None and self._v4l2:
             want["gain"], got["gain"] = self.gain, cap.get(cv2.CAP_PROP_GAIN)
         self.settings = {k: (v, got[k]) for k, v in want.items()}
+        if self._is_file:  # a file plays at the rate asked, in its own size: nothing to say
+            return
         changed = {k: f"{a} → {g}" for k, (a, g) in self.settings.items() if not _same(a, g)}
         if changed:
             log.warning(

@@ -145,13 +145,28 @@ def test_a_slow_reader_gets_the_newest_frame_and_the_skipped_are_counted(sequenc
     assert max(b - a for a, b in itertools.pairwise(got)) >= 3  # jumped to the newest
 
 
-def test_settings_the_source_did_not_take_are_read_back_and_warned(video, caplog):
+def test_settings_a_live_source_did_not_take_are_read_back_and_warned(caplog):
+    from helpers import MJPEGServer
+
+    server = MJPEGServer(frames=40, size=(64, 48))
+    cam = OpenCVCamera(server.url, width=640, height=480)
+    try:
+        with caplog.at_level("WARNING", logger="drivers.opencv_camera"):
+            cam.open()
+    finally:
+        cam.close()
+        server.stop()
+    assert cam.settings["width"] == (640, 64) and cam.settings["height"] == (480, 48)
+    warned = [r for r in caplog.records if r.getMessage() == "camera changed the settings asked"]
+    assert len(warned) == 1
+    assert warned[0].fields["width"] == "640 → 64" and warned[0].fields["height"] == "480 → 48"
+
+
+def test_a_file_plays_in_its_own_size_without_a_warning(video, caplog):
     path, _ = video
     cam = OpenCVCamera(str(path), width=640, height=480, fps=120.0)
     with caplog.at_level("WARNING", logger="drivers.opencv_camera"):
         cam.open()
     cam.close()
-    assert cam.settings["width"] == (640, 320) and cam.settings["height"] == (480, 240)
-    warned = [r for r in caplog.records if r.getMessage() == "camera changed the settings asked"]
-    assert len(warned) == 1
-    assert warned[0].fields["width"] == "640 → 320" and warned[0].fields["fps"] == "120.0 → 60.0"
+    assert cam.settings["width"] == (640, 320)  # read back all the same
+    assert not [r for r in caplog.records if r.name == "drivers.opencv_camera"]
