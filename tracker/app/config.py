@@ -45,6 +45,17 @@ from tracker.marks import (
     points_problem,
 )
 from tracker.pipeline import SelectionConfig
+from tracker.ros2 import (
+    POSE_STAMPED,
+    POSE_WITH_COVARIANCE_STAMPED,
+    Qos,
+    Reliability,
+    Ros2Settings,
+    distro_problem,
+    frame_id_problem,
+    name_problem,
+    node_name_problem,
+)
 from tracker.schema import DEFAULT_ENDPOINT, DEFAULT_PREFIX
 from tracker.servo.law import LawConfig
 from tracker.servo.loop import Mode as ServoMode
@@ -715,6 +726,106 @@ class TriggerConfig:
     )
 
 
+class Ros2Distro(_Choice):
+    """The ROS 2 distro of the rmw_zenoh side (Humble is read, to be refused clearly)."""
+
+    JAZZY = "jazzy"
+    KILTED = "kilted"
+    LYRICAL = "lyrical"
+    ROLLING = "rolling"
+    HUMBLE = "humble"
+
+
+class Ros2Reliability(_Choice):
+    RELIABLE = "reliable"
+    BEST_EFFORT = "best_effort"
+
+
+class Ros2PoseType(_Choice):
+    POSE_WITH_COVARIANCE = "pose_with_covariance"  # geometry_msgs/msg/PoseWithCovarianceStamped
+    POSE = "pose"  # geometry_msgs/msg/PoseStamped
+
+
+#: ``{camera}`` in a ``[ros2]`` name or frame stands for the camera's name.
+CAMERA_PLACEHOLDER = "{camera}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ros2Config:
+    """``[ros2]``: the pose and tf as ROS 2 topics over rmw_zenoh, no ROS needed here
+    (docs/ros2.md). ``{camera}`` in a name or frame is the camera's name (- as _)."""
+
+    enabled: bool = field(default=True, metadata=_meta("publish to ROS 2"))
+    distro: Ros2Distro = field(
+        default=Ros2Distro.JAZZY,
+        metadata=_meta("the ROS side: jazzy (rmw_zenoh 0.2.5 or later), kilted, lyrical or "
+                       "rolling (humble is refused: its keys carry no type hash)"),
+    )  # fmt: skip
+    domain_id: int = field(default=0, metadata=_meta("the ROS side's ROS_DOMAIN_ID", lo=0,
+                                                     hi=232))  # fmt: skip
+    mode: ZenohMode = field(
+        default=ZenohMode.CLIENT,
+        metadata=_meta("client (to the ROS host's rmw_zenohd) or peer"),
+    )
+    connect: tuple[str, ...] = field(
+        default=("tcp/127.0.0.1:7447",),
+        metadata=_meta("the ROS host's router, rmw_zenohd (it listens on port 7447)",
+                       check=_endpoints(listen=False)),
+    )  # fmt: skip
+    listen: tuple[str, ...] = field(
+        default=(), metadata=_meta("endpoints to listen on (peer mode)",
+                                   check=_endpoints(listen=True))
+    )  # fmt: skip
+    namespace: str = field(default="/", metadata=_meta("the node's namespace (/: none)"))
+    node_name: str = field(default="tracker_{camera}", metadata=_meta("the node's name"))
+    pose_topic: str = field(
+        default="tracker/{camera}/pose",
+        metadata=_meta("the pose's topic, relative to the namespace or absolute"),
+    )
+    pose_type: Ros2PoseType = field(
+        default=Ros2PoseType.POSE_WITH_COVARIANCE,
+        metadata=_meta("pose_with_covariance (PoseWithCovarianceStamped) or pose (PoseStamped)"),
+    )
+    reliability: Ros2Reliability = field(
+        default=Ros2Reliability.RELIABLE,
+        metadata=_meta("the pose topic's: reliable or best_effort"),
+    )
+    depth: int = field(default=10, metadata=_meta("the pose topic's history depth", lo=1,
+                                                  hi=10000))  # fmt: skip
+    base_frame: str = field(default="base", metadata=_meta("the robot base's tf frame"))
+    camera_frame: str = field(
+        default="{camera}_optical_frame", metadata=_meta("the camera's tf frame (optical axes)")
+    )
+    tool_frame: str = field(default="tracker_tool", metadata=_meta("the mark's tool tf frame"))
+    tf: bool = field(default=True, metadata=_meta("base (or camera) → tool on /tf, per pose"))
+    tf_static: bool = field(
+        default=True, metadata=_meta("base → camera on /tf_static (when T_base_cam is known)")
+    )
+
+    def resolved(self, camera: str) -> Ros2Config:
+        """With ``{camera}`` replaced by ``camera`` (its - as _ in ROS names)."""
+        ros_name = camera.replace("-", "_")
+        sub = {k: getattr(self, k).replace(CAMERA_PLACEHOLDER, ros_name)
+               for k in ("namespace", "node_name", "pose_topic")}  # fmt: skip
+        sub |= {k: getattr(self, k).replace(CAMERA_PLACEHOLDER, camera)
+                for k in ("base_frame", "camera_frame", "tool_frame")}  # fmt: skip
+        return replace(self, **sub)
+
+    def settings(self) -> Ros2Settings:
+        """What the sink publishes (of a :meth:`resolved` config)."""
+        pose_type = (POSE_STAMPED if self.pose_type == Ros2PoseType.POSE
+                     else POSE_WITH_COVARIANCE_STAMPED)  # fmt: skip
+        rel = (Reliability.BEST_EFFORT if self.reliability == Ros2Reliability.BEST_EFFORT
+               else Reliability.RELIABLE)  # fmt: skip
+        return Ros2Settings(
+            distro=str(self.distro), domain_id=self.domain_id, namespace=self.namespace,
+            node_name=self.node_name, pose_topic=self.pose_topic, pose_type=pose_type,
+            pose_qos=Qos(rel, depth=self.depth), base_frame=self.base_frame,
+            camera_frame=self.camera_frame, tool_frame=self.tool_frame, tf=self.tf,
+            tf_static=self.tf_static,
+        )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class ServoConfig:
     """``[servo]``: streaming corrections to the arm (`tracker servo`). ``law`` and
@@ -771,6 +882,7 @@ class ConfigFile:
     trigger: TriggerConfig | None = field(
         default=None, metadata=_meta("trigger pulses from a serial port")
     )
+    ros2: Ros2Config | None = field(default=None, metadata=_meta("ROS 2 topics over rmw_zenoh"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -804,6 +916,8 @@ class Config:
     #: ``[serial]`` and ``[trigger]`` when given and enabled, else None.
     serial: SerialConfig | None = None
     trigger: TriggerConfig | None = None
+    #: ``[ros2]`` when given and enabled, ``{camera}`` resolved, else None.
+    ros2: Ros2Config | None = None
 
 
 #: Keys that were renamed: the unknown-key error names the new one.
@@ -956,6 +1070,36 @@ def _check(cfg: Config) -> None:
     if cfg.zenoh.mode == ZenohMode.CLIENT and not cfg.zenoh.connect:
         raise _bad(cfg, "zenoh.connect", "missing (client mode needs a router to connect to)")
     _check_serial(cfg)
+    _check_ros2(cfg)
+
+
+def _check_ros2(cfg: Config) -> None:
+    """The ROS side is one this sink can speak to; names ROS accepts; a session of its
+    own (rmw_zenohd's port 7447 is also zenoh.listen's default)."""
+    r = cfg.ros2
+    if r is None:
+        return
+    if (p := distro_problem(str(r.distro))) is not None:
+        raise _bad(cfg, "ros2.distro", p)
+    if r.mode == ZenohMode.ROUTER:
+        raise _bad(cfg, "ros2.mode", "client (to the ROS host's rmw_zenohd) or peer, not router")
+    if r.mode == ZenohMode.CLIENT and not r.connect:
+        raise _bad(cfg, "ros2.connect", "missing (client mode needs the ROS host's router)")
+    if not r.namespace.startswith("/") or (p := name_problem(r.namespace, "namespace")):
+        raise _bad(cfg, "ros2.namespace", p or f"{r.namespace!r}: absolute (starts with /)")
+    checks = (("node_name", node_name_problem(r.node_name)),
+              ("pose_topic", name_problem(r.pose_topic, "topic")),
+              *((k, frame_id_problem(getattr(r, k)))
+                for k in ("base_frame", "camera_frame", "tool_frame")))  # fmt: skip
+    for key, p in checks:
+        if p is not None:
+            raise _bad(cfg, f"ros2.{key}", p)
+    for e in r.connect + r.listen:
+        if e in cfg.zenoh.listen:
+            key = "ros2.connect" if e in r.connect else "ros2.listen"
+            raise _bad(cfg, key, f"{e} is zenoh.listen too (the tracker's own session): move "
+                       "zenoh.listen (e.g. to tcp/127.0.0.1:7448) when rmw_zenohd runs on this "
+                       "host")  # fmt: skip
 
 
 def _check_serial(cfg: Config) -> None:
@@ -1151,6 +1295,7 @@ def load(path: str | Path) -> Config:
         servo_target=servo_target,
         serial=f.serial if f.serial is not None and f.serial.enabled else None,
         trigger=f.trigger if f.trigger is not None and f.trigger.enabled else None,
+        ros2=f.ros2.resolved(cam.name) if f.ros2 is not None and f.ros2.enabled else None,
     )
     _check(cfg)
     return cfg

@@ -300,11 +300,41 @@ def build_sinks(cfg: Config, calibration: dict) -> list:
         key, what = zenoh_open_problem(z, str(e) or e.__class__.__name__)
         raise InputError(f"{cfg.path}: {key}: {what}") from None
     sinks = [zenoh_sink]
-    if cfg.serial is not None:
-        from drivers.serial_sink import SerialSink
+    try:
+        if cfg.serial is not None:
+            from drivers.serial_sink import SerialSink
 
-        sinks.append(SerialSink(cfg.serial.port, cfg.serial.baud, cfg.serial.rate_hz))
+            sinks.append(SerialSink(cfg.serial.port, cfg.serial.baud, cfg.serial.rate_hz))
+        if cfg.ros2 is not None:
+            sinks.append(build_ros2_sink(cfg, calibration))
+    except BaseException:
+        for s in sinks:
+            s.close()
+        raise
     return sinks
+
+
+def build_ros2_sink(cfg: Config, calibration: dict):
+    """The ROS 2 sink (``drivers.ros2_sink.Ros2Sink``) on a Zenoh session of its own;
+    InputError naming the ``[ros2]`` key when it cannot start (no rosbags, a bad endpoint)."""
+    try:
+        from drivers.ros2_sink import Ros2Sink
+    except ImportError as e:  # the ros2 extra is not installed
+        raise InputError(f"{cfg.path}: ros2: needs the ros2 extra (pip install "
+                         f"'marker-tracker[ros2]'): {e}") from None  # fmt: skip
+    from drivers.zenoh_io import session_config
+
+    r = cfg.ros2
+    T_base_cam = calibration.get("T_base_cam")
+    try:
+        return Ros2Sink(
+            session_config(r.mode, r.listen, r.connect),
+            r.settings(),
+            None if T_base_cam is None else np.array(T_base_cam, dtype=np.float64),
+        )
+    except Exception as e:  # zenoh.ZError: a listen endpoint in use, ...
+        key, what = zenoh_open_problem(r, str(e) or e.__class__.__name__)
+        raise InputError(f"{cfg.path}: {key.replace('zenoh.', 'ros2.')}: {what}") from None
 
 
 def build_trigger(cfg: Config):
