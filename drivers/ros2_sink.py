@@ -188,7 +188,7 @@ class _Endpoint:
                     heartbeat=None, sporadic_heartbeat=HEARTBEAT_S),
             )  # fmt: skip
         else:
-            self.pub = session.declare_publisher(self.key, **opts, express=True)
+            self.pub = session.declare_publisher(self.key, **opts)  # batched, as rmw_zenoh
         self.token = session.liveliness().declare_token(self.token_key)
 
     def put(self, payload: bytes) -> None:

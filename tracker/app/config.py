@@ -1085,8 +1085,10 @@ def _check_ros2(cfg: Config) -> None:
         raise _bad(cfg, "ros2.mode", "client (to the ROS host's rmw_zenohd) or peer, not router")
     if r.mode == ZenohMode.CLIENT and not r.connect:
         raise _bad(cfg, "ros2.connect", "missing (client mode needs the ROS host's router)")
-    if not r.namespace.startswith("/") or (p := name_problem(r.namespace, "namespace")):
-        raise _bad(cfg, "ros2.namespace", p or f"{r.namespace!r}: absolute (starts with /)")
+    if not r.namespace.startswith("/"):
+        raise _bad(cfg, "ros2.namespace", f"{r.namespace!r}: absolute (starts with /)")
+    if (p := name_problem(r.namespace, "namespace")) is not None:
+        raise _bad(cfg, "ros2.namespace", p)
     checks = (("node_name", node_name_problem(r.node_name)),
               ("pose_topic", name_problem(r.pose_topic, "topic")),
               *((k, frame_id_problem(getattr(r, k)))

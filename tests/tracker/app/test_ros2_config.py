@@ -123,7 +123,7 @@ def test_the_daemon_puts_its_poses_where_a_ros_node_reads_them(tmp_path, small_r
     tf = f"0/tf/{TF_MESSAGE.replace('/msg/', '::msg::dds_::')}_/"
     try:
         assert wait_until(lambda: any(k.startswith(pose) and n >= 10 for k, n in got.items()),
-                          10.0), got  # fmt: skip
+                          30.0), got  # fmt: skip
         assert any(k.startswith(tf) for k in got), got
         status = d._status_fields(time.monotonic(), {"frames": 0, "t": 0.0, "detected": 0})
         assert status["ros2"]["published"] >= 10 and status["ros2"]["routers"] == 1
