@@ -26,15 +26,17 @@ keep this host's clock with the ROS host's.
 The frame path only appends the message to a short queue (a lock, an append, a notify);
 a writer thread encodes and puts. When it falls behind the oldest waiting pose goes,
 counted in ``dropped``. Puts are congestion-control DROP (a slow network loses samples,
-it never stalls the writer). The session opens in the background: with no router up yet
-the sink starts anyway and reaches ROS once the router answers (``routers`` in
-:meth:`status`).
+it never stalls the writer). With no router up yet (client mode) the sink starts anyway:
+its writer opens the session once the router answers (retrying every 0.25 s doubling to
+2 s), counting the poses before that in ``offline``; ``ready`` and ``routers`` in
+:meth:`status` say where it is.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import re
 import threading
 import time
 from collections import deque
@@ -83,6 +85,8 @@ STORES = {
 }
 #: Poses waiting for the writer before the oldest is dropped.
 QUEUE = 8
+#: Retry opening a session whose router did not answer: first wait and cap (s).
+OPEN_BACKOFF_S = (0.25, 2.0)
 #: How often rmw_zenoh's reliable transient-local publishers send their sporadic
 #: heartbeat (s), so a subscriber can recover a missed /tf_static sample.
 HEARTBEAT_S = 0.5
@@ -92,11 +96,13 @@ HEARTBEAT_S = 0.5
 class Ros2SinkHealth(SinkHealth):
     """:class:`SinkHealth` (``published``: pose samples put) and the ROS side: ``tf``
     (``/tf`` samples put), ``skipped`` (frames without a pose), ``dropped`` (poses the
-    writer was too far behind for)."""
+    writer was too far behind for), ``offline`` (poses before the session opened: no
+    router answered yet)."""
 
     tf: int = 0
     skipped: int = 0
     dropped: int = 0
+    offline: int = 0
 
 
 class Ros2Codec:
@@ -165,6 +171,11 @@ class Ros2Codec:
         return self.store.deserialize_cdr(data, msgtype)
 
 
+def _short_error(e: Exception) -> str:
+    """Zenoh's message without its build's source path."""
+    return re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", str(e)).strip()
+
+
 class _Endpoint:
     """One ROS publisher: its key, Zenoh publisher, token, GID and sequence counter."""
 
@@ -215,32 +226,50 @@ class Ros2Sink:
     ) -> None:
         self.settings = s = settings
         self.codec = Ros2Codec(s.distro)
-        # Start without the router (it may come up later): the session retries by itself.
-        config.insert_json5("connect/exit_on_failure", "false")
-        self.session = zenoh.open(config)
+        self._config, self._T_base_cam = config, T_base_cam
         self._health = Ros2SinkHealth()
         self._cond = threading.Condition()
         self._queue: deque[dict] = deque()
         self._closed = False
         self._endpoints: list[_Endpoint] = []
         self._node_token = None
+        self.node: Node | None = None
+        #: The Zenoh session once open (None while no router answers yet).
+        self.session: zenoh.Session | None = None
         try:
-            self._declare(T_base_cam)
-        except BaseException:
-            self._undeclare()
-            self.session.close()
-            raise
+            self._open()
+        except zenoh.ZError as e:
+            # A client whose router is not up yet: the writer opens it once it answers.
+            # Anything else (a listen endpoint in use) is the caller's to report.
+            if "Unable to connect" not in str(e):
+                raise
+            self._health.last_error = f"no router yet: {_short_error(e)}"
         self._thread = threading.Thread(target=self._run, name="ros2-sink", daemon=True)
         self._thread.start()
 
-    def _declare(self, T_base_cam: np.ndarray | None) -> None:
+    @property
+    def ready(self) -> bool:
+        """The session is open and the publishers and tokens are declared."""
+        return self.session is not None
+
+    def _open(self) -> None:
+        session = zenoh.open(self._config)
+        try:
+            self._declare(session, self._T_base_cam)
+        except BaseException:
+            self._undeclare()
+            session.close()
+            raise
+        self.session = session
+
+    def _declare(self, session: zenoh.Session, T_base_cam: np.ndarray | None) -> None:
         s, h = self.settings, self.codec.hashes
-        self.node = Node(s.domain_id, str(self.session.info.zid()), 0, s.namespace, s.node_name)
-        self._node_token = self.session.liveliness().declare_token(self.node.token())
+        self.node = Node(s.domain_id, str(session.info.zid()), 0, s.namespace, s.node_name)
+        self._node_token = session.liveliness().declare_token(self.node.token())
         fq = fully_qualified(s.namespace, s.pose_topic)
 
         def endpoint(topic: str, msgtype: str, qos: Qos) -> _Endpoint:
-            ep = _Endpoint(self.session, self.node, len(self._endpoints) + 1, topic, msgtype,
+            ep = _Endpoint(session, self.node, len(self._endpoints) + 1, topic, msgtype,
                            h[msgtype], qos)  # fmt: skip
             self._endpoints.append(ep)
             return ep
@@ -256,7 +285,11 @@ class Ros2Sink:
     # ------------------------------------------------------------------ frame path
 
     def publish_pose(self, message: dict, payload: bytes) -> None:
-        """Hand ``message`` to the writer; never blocks (the JSON ``payload`` is unused)."""
+        """Hand ``message`` to the writer; never blocks (the JSON ``payload`` is unused).
+        Before the session is open the pose is only counted (``offline``)."""
+        if self.session is None:
+            self._health.offline += 1
+            return
         with self._cond:
             if len(self._queue) >= QUEUE:
                 self._queue.popleft()
@@ -275,13 +308,15 @@ class Ros2Sink:
 
     def status(self) -> dict:
         """The counters for the daemon's status message."""
-        h = self._health
-        try:
-            routers = len(list(self.session.info.routers_zid()))
-        except zenoh.ZError:
-            routers = None  # the session is closing
-        return {"topic": self.pose_endpoint.topic, "routers": routers, "published": h.published,
-                "tf": h.tf, "skipped": h.skipped, "dropped": h.dropped, "errors": h.errors,
+        h, session = self._health, self.session
+        routers = 0
+        if session is not None:
+            with contextlib.suppress(zenoh.ZError):  # closing
+                routers = len(list(session.info.routers_zid()))
+        topic = fully_qualified(self.settings.namespace, self.settings.pose_topic)
+        return {"topic": topic, "ready": session is not None, "routers": routers,
+                "published": h.published, "tf": h.tf, "skipped": h.skipped,
+                "dropped": h.dropped, "offline": h.offline, "errors": h.errors,
                 "last_error": h.last_error}  # fmt: skip
 
     def topic_keys(self) -> dict[str, str]:
@@ -289,7 +324,10 @@ class Ros2Sink:
         return {ep.topic: ep.key for ep in self._endpoints}
 
     def tokens(self) -> list[str]:
-        """The liveliness tokens held: the node's, then each publisher's."""
+        """The liveliness tokens held: the node's, then each publisher's (none before the
+        session opened)."""
+        if self.node is None:
+            return []
         return [self.node.token(), *(ep.token_key for ep in self._endpoints)]
 
     def close(self) -> None:
@@ -299,7 +337,7 @@ class Ros2Sink:
             self._cond.notify()
         self._thread.join(timeout=2.0)
         self._undeclare()
-        if not self.session.is_closed():
+        if self.session is not None and not self.session.is_closed():
             self.session.close()
 
     def _undeclare(self) -> None:
@@ -314,6 +352,20 @@ class Ros2Sink:
     # ------------------------------------------------------------------ writer
 
     def _run(self) -> None:
+        backoff = OPEN_BACKOFF_S[0]
+        while self.session is None:
+            with self._cond:
+                if not self._closed:
+                    self._cond.wait(backoff)  # only close() notifies before the session is up
+                if self._closed:
+                    return
+            try:
+                self._open()
+            except zenoh.ZError as e:
+                self._health.last_error = f"no router yet: {_short_error(e)}"
+                backoff = min(2 * backoff, OPEN_BACKOFF_S[1])
+        self._health.last_error = None
+        log.info("ros2 sink ready", extra={"fields": {"topic": self.status()["topic"]}})
         while True:
             with self._cond:
                 while not self._queue and not self._closed:

@@ -96,7 +96,9 @@ class Inbox:
 
 def _parse_attachment(att: bytes) -> tuple[int, int, bytes]:
     # As rmw_zenoh's AttachmentData does: zenoh-ext's deserializer, int64, int64, 16 bytes.
-    seq, t_ns, gid = zenoh.ext.z_deserialize(tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes], att)
+    seq, t_ns, gid = zenoh.ext.z_deserialize(
+        tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes], zenoh.ZBytes(att)
+    )
     assert len(gid) == 16
     return int(seq), int(t_ns), gid
 
@@ -165,7 +167,9 @@ def test_a_late_transient_local_subscriber_gets_tf_static(ros):
     sink = _sink(ep)
     try:
         time.sleep(0.3)  # the sink published /tf_static at start, before anyone subscribed
-        inbox = Inbox()
+        inbox, plain = Inbox(), Inbox()
+        # The control: a volatile subscriber this late gets nothing (the sample is gone).
+        plain_sub = node.declare_subscriber(STATIC_KEY, plain)
         # rmw_zenoh's TRANSIENT_LOCAL + RELIABLE subscription, depth 1.
         sub = zenoh.ext.declare_advanced_subscriber(
             node, STATIC_KEY, inbox,
@@ -184,8 +188,11 @@ def test_a_late_transient_local_subscriber_gets_tf_static(ros):
             assert np.allclose([t.transform.translation.x, t.transform.translation.y,
                                 t.transform.translation.z], tr)  # fmt: skip
             assert np.allclose([t.transform.rotation.x, t.transform.rotation.w], [q[0], q[3]])
+            time.sleep(0.2)
+            assert plain.samples == [] and len(inbox.samples) == 1  # from the cache, once
         finally:
             sub.undeclare()
+            plain_sub.undeclare()
     finally:
         sink.close()
 
@@ -227,21 +234,25 @@ def test_the_sink_starts_without_a_router_and_reaches_it_once_it_is_up():
                  T_base_cam=None)  # fmt: skip
     router = node = None
     try:
-        assert sink.status()["routers"] == 0
-        assert [t.split("/")[9] for t in sink.tokens()[1:]] == ["%tracker%pose"]  # no tf
+        assert not sink.ready and sink.status()["routers"] == 0 and sink.tokens() == []
+        sink.publish_pose(_message(1), b"")  # nowhere to go yet: counted, never queued
+        assert sink.health().offline == 1 and "no router" in sink.status()["last_error"]
         router = _session("router", listen=[ep])
         node = _session("peer", connect=[ep])
         inbox = Inbox()
         key = topic_key(0, "/tracker/pose", POSE_STAMPED, HASH[POSE_STAMPED])
         sub = node.declare_subscriber(key, inbox)
+        assert wait_until(lambda: sink.ready, 10.0), sink.status()
+        assert [t.split("/")[9] for t in sink.tokens()[1:]] == ["%tracker%pose"]  # no tf
         deadline = time.monotonic() + 10.0
-        seq = 0
+        seq = 1
         while not inbox.samples and time.monotonic() < deadline:
             seq += 1
             sink.publish_pose(_message(seq), b"")
             time.sleep(0.05)
         assert inbox.samples, "no pose after the router came up"
-        assert sink.status()["routers"] == 1
+        status = sink.status()
+        assert status["routers"] == 1 and status["ready"] and status["last_error"] is None
         msg = Ros2Codec("rolling").decode(inbox.samples[0][1], POSE_STAMPED)
         assert msg.header.frame_id == "base"
         sub.undeclare()
@@ -250,6 +261,13 @@ def test_the_sink_starts_without_a_router_and_reaches_it_once_it_is_up():
         for s in (node, router):
             if s is not None:
                 s.close()
+
+
+def test_a_sink_that_never_got_a_router_closes_at_once():
+    sink = _sink(f"tcp/127.0.0.1:{free_port()}")
+    t0 = time.monotonic()
+    sink.close()
+    assert time.monotonic() - t0 < 1.0 and not sink.ready
 
 
 def test_the_frame_path_never_waits_for_a_stuck_writer(ros):

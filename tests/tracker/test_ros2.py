@@ -198,7 +198,9 @@ def test_the_attachment_byte_by_byte():
         (zenoh.ext.Int64(1), zenoh.ext.Int64(0x0102030405060708), gid)
     ).to_bytes()
     assert att == as_zenoh
-    seq, t, g = zenoh.ext.z_deserialize(tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes], att)
+    seq, t, g = zenoh.ext.z_deserialize(
+        tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes], zenoh.ZBytes(att)
+    )
     assert (seq, t, g) == (1, 0x0102030405060708, gid)
     assert parse_attachment(att) == (1, 0x0102030405060708, gid)
 
