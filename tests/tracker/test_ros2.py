@@ -4,6 +4,9 @@ written here, the attachment byte by byte, stamps and what a pose message gives.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import re
 import struct
 
 import numpy as np
@@ -62,6 +65,69 @@ def test_the_type_hashes_computed_at_start_are_the_pinned_ones(distro):
     assert codec.hashes == PINNED
     # The same code gives the design doc's own example: the algorithm, not just our table.
     assert codec.store.hash_rihs01(STRING) == STRING_HASH
+
+
+#: The definitions as ROS's .msg files give them (field name, type): written here from
+#: ROS's interface docs, independent of rosbags' store.
+MSGS = {
+    "builtin_interfaces/msg/Time": [("sec", "int32"), ("nanosec", "uint32")],
+    "std_msgs/msg/Header": [("stamp", "builtin_interfaces/msg/Time"), ("frame_id", "string")],
+    "std_msgs/msg/String": [("data", "string")],
+    "geometry_msgs/msg/Point": [("x", "float64"), ("y", "float64"), ("z", "float64")],
+    "geometry_msgs/msg/Vector3": [("x", "float64"), ("y", "float64"), ("z", "float64")],
+    "geometry_msgs/msg/Quaternion": [(c, "float64") for c in "xyzw"],
+    "geometry_msgs/msg/Pose": [("position", "geometry_msgs/msg/Point"),
+                               ("orientation", "geometry_msgs/msg/Quaternion")],
+    "geometry_msgs/msg/PoseStamped": [("header", "std_msgs/msg/Header"),
+                                      ("pose", "geometry_msgs/msg/Pose")],
+    "geometry_msgs/msg/PoseWithCovariance": [("pose", "geometry_msgs/msg/Pose"),
+                                             ("covariance", "float64[36]")],
+    "geometry_msgs/msg/PoseWithCovarianceStamped": [
+        ("header", "std_msgs/msg/Header"), ("pose", "geometry_msgs/msg/PoseWithCovariance")],
+    "geometry_msgs/msg/Transform": [("translation", "geometry_msgs/msg/Vector3"),
+                                    ("rotation", "geometry_msgs/msg/Quaternion")],
+    "geometry_msgs/msg/TransformStamped": [
+        ("header", "std_msgs/msg/Header"), ("child_frame_id", "string"),
+        ("transform", "geometry_msgs/msg/Transform")],
+    "tf2_msgs/msg/TFMessage": [("transforms", "geometry_msgs/msg/TransformStamped[]")],
+}  # fmt: skip
+#: REP-2016's FieldType ids of the primitives used; a nested type is 1; a fixed array
+#: adds 48, an unbounded sequence 144.
+TYPE_IDS = {"int32": 6, "uint32": 7, "float64": 11, "string": 17}
+
+
+def rihs01(name: str) -> str:
+    """REP-2016's type hash: the type description (fields, then every referenced type
+    sorted by name) as JSON with ", " and ": ", no defaults, sha256."""
+    seen: dict[str, dict] = {}
+
+    def describe(t: str) -> dict:
+        fields = []
+        for fname, ftype in MSGS[t]:
+            base, arr = re.fullmatch(r"([^\[]+)(\[\d*\])?", ftype).groups()
+            capacity = int(arr[1:-1]) if arr and arr != "[]" else 0
+            offset = 0 if arr is None else (144 if arr == "[]" else 48)
+            nested = "/" in base
+            if nested and base not in seen:
+                seen[base] = describe(base)
+            fields.append({"name": fname, "type": {
+                "type_id": offset + (1 if nested else TYPE_IDS[base]), "capacity": capacity,
+                "string_capacity": 0, "nested_type_name": base if nested else ""}})  # fmt: skip
+        return {"type_name": t, "fields": fields}
+
+    top = describe(name)
+    doc = {"type_description": top,
+           "referenced_type_descriptions": [seen[k] for k in sorted(seen)]}  # fmt: skip
+    text = json.dumps(doc, indent=None, separators=(", ", ": "), ensure_ascii=True)
+    return "RIHS01_" + hashlib.sha256(text.encode()).hexdigest()
+
+
+def test_the_pinned_hashes_follow_from_the_definitions_by_rep_2016():
+    # A second computation from the .msg definitions: the pinned table is not just what
+    # rosbags says; it reproduces the design doc's String example too.
+    assert rihs01(STRING) == STRING_HASH
+    for t, h in PINNED.items():
+        assert rihs01(t) == h, t
 
 
 def test_humble_is_refused_in_one_line_and_other_names_too():
