@@ -50,6 +50,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from drivers.protocols import SinkHealth
 from tracker.ros2 import (
+    HUMBLE_HASH,
     MESSAGE_TYPES,
     POSE_STAMPED,
     POSE_WITH_COVARIANCE_STAMPED,
@@ -63,9 +64,11 @@ from tracker.ros2 import (
     Reliability,
     Ros2Settings,
     attachment,
+    dds_type_name,
     distro_problem,
     entity_gid,
     fully_qualified,
+    parse_endpoint_token,
     pose_fields,
     ros_time,
     topic_key,
@@ -234,6 +237,10 @@ class Ros2Sink:
         self._endpoints: list[_Endpoint] = []
         self._node_token = None
         self.node: Node | None = None
+        # The ROS graph's subscribers of our topics (token → why it cannot match, or None).
+        self._graph_lock = threading.Lock()
+        self._subscribers: dict[str, str | None] = {}
+        self._graph = None
         #: The Zenoh session once open (None while no router answers yet).
         self.session: zenoh.Session | None = None
         try:
@@ -281,6 +288,36 @@ class Ros2Sink:
             self.tf_static_endpoint = endpoint("/tf_static", TF_MESSAGE, TF_STATIC_QOS)
             payload = self.codec.tf([(time.time_ns(), s.base_frame, s.camera_frame, T_base_cam)])
             self.tf_static_endpoint.put(payload)
+        # Which ROS subscribers there are, and whether their type (and hash) is ours: a
+        # mismatch means silence on their side, so it is said once, here.
+        self._ours = {ep.topic: (dds_type_name(ep.msgtype), h[ep.msgtype])
+                      for ep in self._endpoints}  # fmt: skip
+        self._graph = session.liveliness().declare_subscriber(
+            f"@ros2_lv/{int(s.domain_id)}/**", self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        """A Zenoh callback: a ROS endpoint's token came (PUT) or went (DELETE)."""
+        key = str(sample.key_expr)
+        t = parse_endpoint_token(key)
+        if t is None or t.kind != "MS" or t.topic not in self._ours:
+            return
+        if sample.kind == zenoh.SampleKind.DELETE:
+            with self._graph_lock:
+                self._subscribers.pop(key, None)
+            return
+        type_name, type_hash = self._ours[t.topic]
+        why = None
+        if (t.type_name, t.type_hash) != (type_name, type_hash):
+            why = (f"a ROS subscriber of {t.topic} wants {t.type_name} {t.type_hash[:15]}, this "
+                   f"sink publishes {type_name} {type_hash[:15]}: it will get nothing")  # fmt: skip
+            if t.type_hash == HUMBLE_HASH:
+                why += " (a Humble node: unsupported)"
+        with self._graph_lock:
+            new = key not in self._subscribers
+            self._subscribers[key] = why
+        if why is not None and new:
+            log.warning("ros2 subscriber cannot match", extra={"fields": {"why": why}})
 
     # ------------------------------------------------------------------ frame path
 
@@ -314,7 +351,11 @@ class Ros2Sink:
             with contextlib.suppress(zenoh.ZError):  # closing
                 routers = len(list(session.info.routers_zid()))
         topic = fully_qualified(self.settings.namespace, self.settings.pose_topic)
+        with self._graph_lock:
+            subs = list(self._subscribers.values())
         return {"topic": topic, "ready": session is not None, "routers": routers,
+                "subscribers": sum(w is None for w in subs),
+                "mismatched": sorted({w for w in subs if w is not None}),
                 "published": h.published, "tf": h.tf, "skipped": h.skipped,
                 "dropped": h.dropped, "offline": h.offline, "errors": h.errors,
                 "last_error": h.last_error}  # fmt: skip
@@ -341,6 +382,10 @@ class Ros2Sink:
             self.session.close()
 
     def _undeclare(self) -> None:
+        graph, self._graph = self._graph, None
+        if graph is not None:
+            with contextlib.suppress(Exception):
+                graph.undeclare()
         token, self._node_token = self._node_token, None
         for ep in self._endpoints:
             ep.undeclare()

@@ -220,6 +220,31 @@ class Node:
         return "/".join((self._head(entity_id, "MP"), *tail))
 
 
+#: What rmw_zenoh on Humble puts where the type hash goes.
+HUMBLE_HASH = "TypeHashNotSupported"
+
+
+@dataclass(frozen=True)
+class EndpointToken:
+    """The parts of another node's endpoint token this sink looks at: ``kind`` (``MP``,
+    ``MS``, ``SS``, ``SC``), ``topic`` (absolute, ``%`` back to ``/``), ``type_name``
+    (rmw_zenoh's ``pkg::msg::dds_::Name_``) and ``type_hash``."""
+
+    kind: str
+    topic: str
+    type_name: str
+    type_hash: str
+
+
+def parse_endpoint_token(token: str) -> EndpointToken | None:
+    """An endpoint token's parts, or None for a node token or anything malformed (13
+    chunks or more: Lyrical and Rolling may append ``backends:``)."""
+    parts = token.split("/")
+    if len(parts) < 13 or parts[0] != ADMIN_SPACE or parts[5] not in ("MP", "MS", "SS", "SC"):
+        return None
+    return EndpointToken(parts[5], parts[9].replace("%", "/"), parts[10], parts[11])
+
+
 def entity_gid(token: str) -> bytes:
     """A publisher's 16-byte GID, from its token. rmw_zenoh takes XXH3-128 of the token;
     this is BLAKE2b-128 of it (no xxhash here): as unique, and a subscriber accepts any

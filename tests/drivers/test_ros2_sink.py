@@ -19,9 +19,11 @@ from drivers.ros2_sink import QUEUE, Ros2Codec, Ros2Sink
 from drivers.zenoh_io import session_config
 from tracker.pipeline import PoseResult
 from tracker.ros2 import (
+    HUMBLE_HASH,
     POSE_STAMPED,
     POSE_WITH_COVARIANCE_STAMPED,
     TF_MESSAGE,
+    Node,
     Qos,
     Ros2Settings,
     entity_gid,
@@ -308,3 +310,34 @@ def test_frames_without_a_pose_publish_nothing_and_are_counted(ros):
     finally:
         sink.close()
         sub.undeclare()
+
+
+def test_ros_subscribers_are_counted_and_a_wrong_type_is_said(ros):
+    ep, node = ros
+    sink = _sink(ep, T_base_cam=None)
+    ros_node = Node(7, str(node.info.zid()), 0, "/", "listener")
+    tokens = []
+    try:
+        wanted = [  # a matching subscriber of the pose, a Humble one of /tf, an unrelated one
+            ("/cell/tracker/rcam/pose", POSE_WITH_COVARIANCE_STAMPED,
+             HASH[POSE_WITH_COVARIANCE_STAMPED]),
+            ("/tf", TF_MESSAGE, HUMBLE_HASH),
+            ("/chatter", "std_msgs/msg/String", "RIHS01_" + "0" * 64),
+        ]  # fmt: skip
+        for i, (topic, msgtype, type_hash) in enumerate(wanted, start=1):
+            tok = ros_node.publisher_token(i, topic, msgtype, type_hash, Qos())
+            tok = tok.replace("/MP/", "/MS/")  # a subscription's token
+            tokens.append(node.liveliness().declare_token(tok))
+        assert wait_until(lambda: sink.status()["subscribers"] == 1, 5.0), sink.status()
+        assert wait_until(lambda: len(sink.status()["mismatched"]) == 1, 5.0)
+        (why,) = sink.status()["mismatched"]
+        assert "/tf" in why and "Humble" in why and "\n" not in why
+        for t in tokens:
+            t.undeclare()
+        tokens = []
+        assert wait_until(lambda: sink.status()["subscribers"] == 0, 5.0)
+        assert wait_until(lambda: sink.status()["mismatched"] == [], 5.0)
+    finally:
+        for t in tokens:
+            t.undeclare()
+        sink.close()
