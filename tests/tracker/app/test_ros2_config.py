@@ -9,7 +9,7 @@ import time
 
 import pytest
 import zenoh
-from helpers import free_port, run_cli, wait_until
+from helpers import REPO, free_port, run_cli, wait_until
 
 from drivers.zenoh_io import session_config
 from tracker.app.config import load
@@ -135,3 +135,11 @@ def test_the_daemon_puts_its_poses_where_a_ros_node_reads_them(tmp_path, small_r
         node.close()
         router.close()
     assert not th.is_alive()
+
+
+def test_the_shipped_example_loads():
+    cfg = load(REPO / "config" / "example-ros2.toml")
+    s = cfg.ros2.settings()
+    assert (s.node_name, s.pose_topic, s.camera_frame) == (
+        "tracker_cell1", "tracker/cell1/pose", "cell1_optical_frame")  # fmt: skip
+    assert cfg.ros2.connect == ("tcp/192.168.1.20:7447",)
