@@ -15,7 +15,7 @@ COPY pyproject.toml README.md constraints.txt ./
 COPY tracker ./tracker
 COPY drivers ./drivers
 COPY config /config
-RUN pip install --no-cache-dir -c constraints.txt '.[robot,depthai,serial]' && useradd --create-home tracker
+RUN pip install --no-cache-dir -c constraints.txt '.[robot,depthai,serial,ros2]' && useradd --create-home tracker
 USER tracker
 # The numba kernels compiled now, as the user that runs them, into its cache: the daemon
 # then loads them at start (~0.1 s a module) instead of compiling (seconds).
