@@ -98,12 +98,14 @@ HEARTBEAT_S = 0.5
 @dataclass
 class Ros2SinkHealth(SinkHealth):
     """:class:`SinkHealth` (``published``: pose samples put) and the ROS side: ``tf``
-    (``/tf`` samples put), ``skipped`` (frames without a pose), ``dropped`` (poses the
-    writer was too far behind for), ``offline`` (poses before the session opened: no
-    router answered yet)."""
+    (``/tf`` samples put), ``skipped`` (frames without a pose), ``no_covariance`` (poses
+    not put as PoseWithCovarianceStamped because the tracker knows no covariance for
+    them; their ``/tf`` is put), ``dropped`` (poses the writer was too far behind for),
+    ``offline`` (poses before the session opened: no router answered yet)."""
 
     tf: int = 0
     skipped: int = 0
+    no_covariance: int = 0
     dropped: int = 0
     offline: int = 0
 
@@ -141,7 +143,7 @@ class Ros2Codec:
         covariance: Sequence[float] | None = None,
     ) -> bytes:
         """A ``PoseStamped`` or ``PoseWithCovarianceStamped`` (``covariance`` (36,), m² and
-        rad², ROS order; None: all zeros, ROS's "unknown") as CDR bytes."""
+        rad², ROS order; required for the latter) as CDR bytes."""
         x, y, z = position
         qx, qy, qz, qw = quaternion_xyzw
         pose = self._Pose(position=self._Point(x=x, y=y, z=z),
@@ -150,7 +152,9 @@ class Ros2Codec:
         if msgtype == POSE_STAMPED:
             msg = self._types[POSE_STAMPED](header=header, pose=pose)
         elif msgtype == POSE_WITH_COVARIANCE_STAMPED:
-            cov = np.zeros(36) if covariance is None else np.asarray(covariance, np.float64)
+            if covariance is None:  # zeros would read as certainty to a filter (an EKF)
+                raise ValueError("a PoseWithCovarianceStamped needs a covariance")
+            cov = np.asarray(covariance, np.float64)
             msg = self._types[msgtype](header=header, pose=self._PoseCov(pose=pose, covariance=cov))
         else:
             raise ValueError(f"not a pose type: {msgtype}")
@@ -267,7 +271,14 @@ class Ros2Sink:
             self._undeclare()
             session.close()
             raise
-        self.session = session
+        with self._cond:
+            if self._closed:
+                # close() gave up waiting while this was opening: it must not leave a
+                # node that looks alive in the ROS graph after the sink has closed.
+                self._undeclare()
+                session.close()
+                return
+            self.session = session
 
     def _declare(self, session: zenoh.Session, T_base_cam: np.ndarray | None) -> None:
         s, h = self.settings, self.codec.hashes
@@ -357,6 +368,7 @@ class Ros2Sink:
                 "subscribers": sum(w is None for w in subs),
                 "mismatched": sorted({w for w in subs if w is not None}),
                 "published": h.published, "tf": h.tf, "skipped": h.skipped,
+                "no_covariance": h.no_covariance,
                 "dropped": h.dropped, "offline": h.offline, "errors": h.errors,
                 "last_error": h.last_error}  # fmt: skip
 
@@ -406,6 +418,8 @@ class Ros2Sink:
                     return
             try:
                 self._open()
+                if self.session is None:  # closed while opening
+                    return
             except zenoh.ZError as e:
                 self._health.last_error = f"no router yet: {_short_error(e)}"
                 backoff = min(2 * backoff, OPEN_BACKOFF_S[1])
@@ -432,8 +446,13 @@ class Ros2Sink:
         s = self.settings
         t_ns = unix_ns(f.t_capture_ns, time.monotonic_ns(), time.time_ns())
         frame_id = s.base_frame if f.frame == "base" else s.camera_frame
-        self.pose_endpoint.put(self._pose_cdr(f, t_ns, frame_id))
-        self._health.published += 1
+        if f.covariance is None and s.pose_type == POSE_WITH_COVARIANCE_STAMPED:
+            # A direction nothing measures: no number says that honestly in this type
+            # (zeros would be certainty), so no pose message; its /tf still goes.
+            self._health.no_covariance += 1
+        else:
+            self.pose_endpoint.put(self._pose_cdr(f, t_ns, frame_id))
+            self._health.published += 1
         if self.tf_endpoint is not None:
             key = "T_base_tool" if f.frame == "base" else "T_cam_tool"
             T = np.asarray(message[key], dtype=np.float64)

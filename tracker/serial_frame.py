@@ -106,11 +106,12 @@ _NO_SIGMA = (_INF,) * 6
 
 
 def _sigmas(cov: list | None) -> tuple[float, ...] | None:
-    """√ of the diagonal of a row-major 6×6 covariance (36 numbers), or None."""
-    if cov is None:
+    """√ of the diagonal of a row-major 6×6 covariance (36 numbers), or None: without
+    one, and where a σ is beyond float32 (a direction barely measured), since the frame
+    carries σ only when all six are finite (FLAG_COVARIANCE)."""
+    if cov is None or any(not c < _F32_MAX_SQ for c in cov[::7]):
         return None
-    # A direction barely measured can have a σ beyond float32: +inf says as much.
-    return tuple(math.sqrt(c) if c < _F32_MAX_SQ else _INF for c in cov[::7])
+    return tuple(math.sqrt(c) for c in cov[::7])
 
 
 def encode_pose(msg: dict, trigger: tuple[int, int] | None = None) -> bytes:
@@ -118,7 +119,7 @@ def encode_pose(msg: dict, trigger: tuple[int, int] | None = None) -> bytes:
 
     ``trigger``: ``(trigger_seq, t_trigger_ns)`` of the pulse attached to the frame;
     None: the message's ``quality.trigger_seq``/``trigger_t_ns`` if it has them, else no
-    trigger. A σ beyond float32 is sent as +inf."""
+    trigger. A covariance with a σ beyond float32 is sent as none (σ +inf, flag clear)."""
     q = msg.get("quality") or {}
     status = STATUS_CODES[Status(msg["status"])]
     frame = FRAME_CODES[msg.get("frame")]

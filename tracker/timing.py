@@ -214,9 +214,14 @@ class FrameIntervals:
     """Intervals between a source's own frame timestamps: the median over the last
     ``window`` (the rate the source really runs at, whatever was asked) and the frames a
     gap lost (an interval of k ≥ 1.5 median intervals holds round(k) − 1 missing frames).
-    Gaps are counted only once ``min_intervals`` intervals set the median."""
+    Gaps are counted only once ``min_intervals`` intervals set the median.
 
-    def __init__(self, window: int = 120, min_intervals: int = 10) -> None:
+    Every interval, gaps too, goes into the window: a few gaps barely move its median,
+    and a source that changes its rate for good (a UVC camera halving it in dim light
+    under auto exposure) has the new rate within half a window, after which its frames
+    stop counting as lost."""
+
+    def __init__(self, window: int = 60, min_intervals: int = 10) -> None:
         if window < min_intervals or min_intervals < 2:
             raise ValueError(f"FrameIntervals: window {window}, min_intervals {min_intervals}")
         self._dt: deque[int] = deque(maxlen=window)
@@ -236,10 +241,9 @@ class FrameIntervals:
         lost = 0
         if self._median is not None and dt >= 1.5 * self._median:
             lost = round(dt / self._median) - 1
-        else:  # a gap is not an interval of the source's rate
-            self._dt.append(dt)
-            if len(self._dt) >= self._min:
-                self._median = int(np.median(self._dt))
+        self._dt.append(dt)
+        if len(self._dt) >= self._min:
+            self._median = int(np.median(self._dt))
         return lost
 
     @property

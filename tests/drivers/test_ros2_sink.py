@@ -73,11 +73,13 @@ def _sink(ep: str, settings: Ros2Settings = SETTINGS, T_base_cam=T_BASE_CAM) -> 
     return Ros2Sink(session_config("client", (), [ep]), settings, T_base_cam)
 
 
-def _message(seq: int, t_capture_ns: int | None = None, lost: bool = False) -> dict:
+def _message(
+    seq: int, t_capture_ns: int | None = None, lost: bool = False, cov: bool = True
+) -> dict:
     t = time.monotonic_ns() if t_capture_ns is None else t_capture_ns
     if lost:
         return pose_message(PoseResult(seq=seq, t_capture_ns=t, status=Status.LOST), "rcam", t)
-    cov = np.diag([1e-6, 2e-6, 3e-6, 1e-4, 2e-4, 3e-4])
+    cov = np.diag([1e-6, 2e-6, 3e-6, 1e-4, 2e-4, 3e-4]) if cov else None
     res = PoseResult(seq=seq, t_capture_ns=t, status=Status.OK, T_cam_tool=T_CAM_TOOL,
                      T_base_tool=T_BASE_CAM @ T_CAM_TOOL, covariance=cov)  # fmt: skip
     return pose_message(res, "rcam", t)
@@ -307,6 +309,26 @@ def test_frames_without_a_pose_publish_nothing_and_are_counted(ros):
         assert wait_until(lambda: sink.health().skipped == 3, 2.0)
         time.sleep(0.2)
         assert inbox.samples == [] and sink.health().published == 0
+    finally:
+        sink.close()
+        sub.undeclare()
+
+
+def test_a_pose_without_covariance_sends_its_tf_but_no_pose_message(ros):
+    ep, node = ros
+    inbox = Inbox()
+    sub = node.declare_subscriber("7/**", inbox)
+    sink = _sink(ep)
+    try:
+        assert wait_until(lambda: sink.session is not None, 5.0)
+        time.sleep(0.3)  # the subscriber's declaration reaches the router
+        for seq in range(1, 4):
+            sink.publish_pose(_message(seq, cov=False), b"")
+        assert wait_until(lambda: sink.health().tf == 3, 3.0)
+        assert sink.health().no_covariance == 3 and sink.health().published == 0
+        time.sleep(0.2)
+        keys = {k.split("/")[1] for k, _, _ in inbox.samples}
+        assert "tf" in keys and not any("Pose" in k for k, _, _ in inbox.samples)
     finally:
         sink.close()
         sub.undeclare()

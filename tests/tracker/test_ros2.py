@@ -366,10 +366,11 @@ def test_pose_cdr_is_byte_equal_to_a_second_encoder_and_round_trips(frame):
     assert codec.decode(plain, POSE_STAMPED).pose.position.z == P[2]
 
 
-def test_no_covariance_is_all_zeros_in_a_pose_with_covariance():
+def test_a_pose_with_covariance_is_never_made_without_one():
+    # Zeros would read as certainty to a filter: the codec refuses rather than invent.
     codec = Ros2Codec("jazzy")
-    got = codec.pose(POSE_WITH_COVARIANCE_STAMPED, T_NS, "base", P, Q, None)
-    assert got == ref_pose(T_NS, "base", P, Q, [0.0] * 36)
+    with pytest.raises(ValueError, match="needs a covariance"):
+        codec.pose(POSE_WITH_COVARIANCE_STAMPED, T_NS, "base", P, Q, None)
 
 
 def test_tf_cdr_is_byte_equal_to_a_second_encoder_and_round_trips():

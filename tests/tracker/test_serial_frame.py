@@ -74,6 +74,16 @@ def test_a_frame_without_trigger_or_covariance_says_so():
     assert (p.trigger_seq, p.trigger_delay_ns) == (3, 9)
 
 
+def test_a_sigma_beyond_float32_sends_no_covariance_and_the_pose_still_decodes():
+    msg = message(Status.OK, True)
+    cov = np.reshape(msg["covariance"], (6, 6)).copy()
+    cov[5, 5] = 1e80  # a direction nothing measures: its σ is beyond float32
+    msg["covariance"] = cov.ravel().tolist()
+    p = decode_frame(encode_pose(msg))
+    assert p.status == Status.OK and p.position is not None
+    assert p.sigma_position_m is None and not p.flags & FLAG_COVARIANCE
+
+
 def test_every_reason_word_has_its_own_code():
     codes = [c for w, c in REASON_CODES.items() if w is not None]
     assert len(set(codes)) == len(codes) and 0 not in codes and 255 not in codes

@@ -112,6 +112,17 @@ def test_frame_intervals_give_the_real_rate_and_count_the_frames_a_gap_lost():
     assert fi.add(t - 1) == 0 and fi.median_ns is None and fi.jitter_ns() is None
 
 
+def test_frame_intervals_follow_a_camera_that_halves_its_rate_for_good():
+    fi = FrameIntervals()
+    t, lost = 0, []
+    for k in range(300):  # 30 fps, then 15 fps (auto exposure in dim light)
+        t += 33_333_333 if k < 50 else 66_666_667
+        lost.append(fi.add(t))
+    # Counted as lost while the window still holds the old rate, then not at all.
+    assert sum(lost[50:]) <= 30 and sum(lost[120:]) == 0
+    assert abs(fi.median_ns - 66_666_667) < 1000
+
+
 def test_frame_intervals_count_no_gap_before_they_know_the_rate():
     fi = FrameIntervals(window=20, min_intervals=5)
     assert [fi.add(t) for t in (0, 10, 100, 110, 120, 130, 140)] == [0] * 7
