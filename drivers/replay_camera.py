@@ -71,6 +71,7 @@ class ReplayCamera:
         speed: float = 1.0,
         loop: bool = False,
         preload: bool = False,
+        align: bool = False,
     ) -> None:
         if speed < 0:
             raise ValueError(f"replay: speed must be ≥ 0, got {speed}")
@@ -83,6 +84,10 @@ class ReplayCamera:
         self._next = 0  # position of the next frame to deliver, counting loops
         self._t0: int | None = None
         self._period_ns = self._loop_period_ns()
+        #: Start on a multiple of the loop period (at this speed) of the monotonic clock:
+        #: replays of recordings stamped alike, opened at any time, deliver frame i at the
+        #: same instants (the recordings of a stereo pair, as synchronised cameras).
+        self.align = align
 
     def _load(self, i: int):
         """The decoded image of frame i, or an InputError that says why it cannot be."""
@@ -97,7 +102,9 @@ class ReplayCamera:
 
     def open(self) -> None:
         if self._t0 is None:
-            self._t0 = time.monotonic_ns()
+            now = time.monotonic_ns()
+            period = int(self._period_ns / self.speed) if self.speed > 0 else 0
+            self._t0 = -(-now // period) * period if self.align and period > 0 else now
         self._opened = True
         self._health.connected = True
 

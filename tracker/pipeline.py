@@ -151,6 +151,10 @@ class PoseResult:
     covariance: F64 | None = None
     #: Which of ``all_candidates`` the chosen pose was refined from (None if none was).
     chosen_index: int | None = None
+    #: (3, 2, 2) the covariance of ``vertices_px`` in undistorted pixels (px²,
+    #: ``Detection.vertex_cov``), in the same labels: what a fusion of several cameras
+    #: weighs the vertices by (:mod:`tracker.fusion`). None without a detection.
+    vertex_cov_px: F64 | None = None
 
     @property
     def candidates(self) -> list[F64]:
@@ -256,6 +260,7 @@ class Pipeline:
         cands = self._candidates(det)
         t2 = time.perf_counter_ns()
         res.vertices_px = det.vertices
+        res.vertex_cov_px = det.vertex_cov
         res.all_candidates = [c.T_cam_tool for c in cands]
         if not cands:  # a detection no pose explains (degenerate, or only back views)
             res.quality = {"detector_score": det.score, "n_candidates": 0, "reason": "no_pose"}
@@ -285,6 +290,8 @@ class Pipeline:
             if chosen.shift:
                 self.detector.relabel(chosen.shift)
                 res.vertices_px = det.vertices[order]
+                if det.vertex_cov is not None:
+                    res.vertex_cov_px = det.vertex_cov[order]
             fused = prior is not None and self.sel.fuse_prior
             T_cam_tool, cov = self._estimate(
                 chosen, choice.score, det, prior, fused, choice.fit, choice.whitening

@@ -13,6 +13,7 @@
      "quaternion_xyzw": [x, y, z, w] | null,
      "frame": "base" | "camera" | null,     # which of the two position/quaternion are in
      "vertices_px": [[u, v] × 3] | null,     # P0, P1, P2 in the distorted image
+     "vertex_cov_px": [2×2 × 3] | null,      # their covariance, undistorted px² (optional)
      "covariance": [36 numbers] | null,     # of position/quaternion: ROS PoseWithCovariance
      "candidates": [4×4, ...],              # T_cam_tool of every candidate when ambiguous
      "quality": {...}}                      # singularity record, residuals, scores
@@ -123,6 +124,7 @@ def pose_message(
         else quat_xyzw(np.asarray(T_frame_tool)[:3, :3]),
         "frame": frame,
         "vertices_px": listed(result.vertices_px),
+        "vertex_cov_px": listed(result.vertex_cov_px),
         "covariance": _published_covariance(result, frame),
         "candidates": [listed(c) for c in result.candidates],
         "quality": result.quality,
@@ -248,7 +250,8 @@ def _matrix_problems(msg: dict) -> list[str]:
             errs.append(f"{key}: missing (null when there is no pose)")
         elif msg[key] is not None and (p := rigid_problem(msg[key])) is not None:
             errs.append(f"{key}: {p}")
-    shapes = {"position": (3,), "quaternion_xyzw": (4,), "vertices_px": (3, 2), "covariance": (36,)}
+    shapes = {"position": (3,), "quaternion_xyzw": (4,), "vertices_px": (3, 2), "covariance": (36,),
+              "vertex_cov_px": (3, 2, 2)}  # fmt: skip
     for key, shape in shapes.items():
         if (p := _optional(msg, key, shape)) is not None:
             errs.append(p)

@@ -62,6 +62,10 @@ def _bench(args: argparse.Namespace) -> int:
         from tracker.bench import serial as bench_serial
 
         print(bench_serial.main(n=args.n or 5000))
+    elif args.what == "stereo":
+        from tracker.bench import stereo as bench_stereo
+
+        print(bench_stereo.main(frames=args.frames or 120, seed=args.seed))
     return 0
 
 
@@ -124,6 +128,17 @@ def _run(args: argparse.Namespace) -> int:
     cfg = cfgmod.load(args.config)
     logs.configure(cfg.log_level)
     return run_until_signal(Daemon(cfg, signals.first_name), signals=signals)
+
+
+def _fuse(args: argparse.Namespace) -> int:
+    from tracker.app.signals import StopSignals
+
+    signals = StopSignals().install()
+    from tracker.app import logs
+    from tracker.app.fuse import run_fuse
+
+    logs.configure("info")
+    return run_fuse(args.config, signals.first_name)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -283,6 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
             "pose",
             "record",
             "serial",
+            "stereo",
         ],
         help="what to benchmark (detect includes robust: rate and error per degradation)",
     )
@@ -295,7 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--interval", type=float, default=30.0, help="soak: s between samples")
     bench.add_argument("--n", type=int, help="problems (p3p: 20000) or frames (detect: 200)")
     bench.add_argument("--repeats", type=int, default=5, help="batched runs, best kept")
-    bench.add_argument("--frames", type=int, help="pose: frames per recording (300)")
+    bench.add_argument(
+        "--frames", type=int, help="pose: frames per recording (300); stereo: frames (120)"
+    )
     bench.add_argument("--seed", type=int, default=0, help="pose: the recordings' seed")
     bench.set_defaults(func=_bench)
 
@@ -410,6 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
     simr.add_argument("--error-mm", default="0", help="kinematic error of the reported TCP, mm")
     simr.add_argument("--error-deg", default="0", help="and its rotation error, degrees")
     simr.set_defaults(func=_sim_robot)
+
+    fus = sub.add_parser("fuse", help="one pose of a rig from several daemons' cameras (Zenoh)")
+    fus.add_argument("--config", required=True, help="the [fuse] TOML (docs/stereo.md)")
+    fus.set_defaults(func=_fuse)
 
     dem = sub.add_parser("demo", help="the whole cell on loopback: simulator, camera, daemon")
     dem.add_argument("--config", default=None, help="default: config/sim-cell.toml")

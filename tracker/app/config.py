@@ -327,6 +327,12 @@ class ReplayConfig:
         metadata=_meta("1 = recorded pace, 0 = fast", lo=0, hi=1000, check=_speed_problem),
     )
     loop: bool = field(default=True, metadata=_meta("start again after the last frame"))
+    align: bool = field(
+        default=False,
+        metadata=_meta("start on a multiple of the loop period of the monotonic clock: "
+                       "daemons replaying recordings of one capture (a stereo pair) "
+                       "deliver its frames at the same times, as synchronised cameras"),
+    )  # fmt: skip
     # Decoding a 640×480 PNG takes several ms: too slow to do per frame at 200 fps.
     preload_mb: int = field(
         default=2048,

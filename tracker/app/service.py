@@ -89,7 +89,8 @@ def _replay_camera(cfg: Config) -> CameraSetup:
             )
     # Decoded frames are kept: preload only what fits in the budget and the machine.
     preload = preload_fits(rec, c.replay.preload_mb * 2**20)
-    cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=preload)
+    cam = ReplayCamera(rec, speed=c.replay.speed, loop=c.replay.loop, preload=preload,
+                       align=c.replay.align)  # fmt: skip
     T_base_cam, T_tcp_tool = cfg.T_base_cam, cfg.T_tcp_tool
     if cfg.extrinsics_source == ExtrinsicsSource.RECORDING:
         T_base_cam, T_tcp_tool = rec.T_base_cam, rec.T_tcp_tool

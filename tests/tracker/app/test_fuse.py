@@ -1,0 +1,183 @@
+"""`tracker fuse` with two `tracker run` daemons replaying two renders of one motion (a
+stereo pair), all on real Zenoh sessions on 127.0.0.1; and its config's validation."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from helpers import free_port
+
+from tracker.app.fuse import load_fuse_config
+from tracker.errors import InputError
+from tracker.marks import MARK_BGR, TOOL_TRIANGLE
+from tracker.schema import validate
+from tracker.sim.scenes import RenderOptions, demo_camera, demo_rig
+from tracker.sim.stereo import camera1_pose, stereo_frames
+from tracker.transforms import angle_between, inv
+
+FRAMES, FPS = 20, 20.0
+POINTS = "points = [[0.0, 0.0, 0.0], [-0.025, 0.04, 0.0], [0.025, 0.04, 0.0]]"
+
+
+def _rows(T: np.ndarray) -> str:
+    return json.dumps(np.asarray(T).tolist())
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """Two recordings of one rendered motion, stamped alike: (folder, T01, truth in cam0)."""
+    from drivers.recording import Marker, RecordingWriter
+
+    root = tmp_path_factory.mktemp("stereo")
+    opt = RenderOptions(frames=FRAMES, fps=FPS, seed=4, noise=2.0, depth=(0.45, 0.55),
+                        max_tilt_deg=30.0)  # fmt: skip
+    cam, rig, T01 = demo_camera(), demo_rig(4), camera1_pose(0.2, 0.5)
+    T_base_cams = (rig.T_base_cam, rig.T_base_cam @ T01)
+    writers = [
+        RecordingWriter(root / f"cam{k}", cam, marker=Marker(TOOL_TRIANGLE, MARK_BGR),
+                        T_base_cam=T_base_cams[k], T_tcp_tool=rig.T_tcp_tool, source="render")
+        for k in range(2)
+    ]  # fmt: skip
+    truth = []
+    with writers[0], writers[1]:
+        for f in stereo_frames(opt, (cam, cam), rig, T01):
+            truth.append(f.T_cam0_tool)
+            for k, T in enumerate((f.T_cam0_tool, inv(T01) @ f.T_cam0_tool)):
+                writers[k].write(f.images[k], f.t_ns, T_base_tcp=f.T_base_tcp,
+                                 T_cam_tool_true=T, block=True)  # fmt: skip
+    return root, T01, truth
+
+
+def _daemon_config(tmp_path, rec, name, port):
+    p = tmp_path / f"{name}.toml"
+    p.write_text(
+        f'[camera]\nname = "{name}"\ndriver = "replay"\n'
+        f'[camera.replay]\npath = "{rec}"\nspeed = 1.0\nloop = true\nalign = true\n'
+        f"[marker]\n{POINTS}\ncolor_bgr = [20, 110, 240]\n"
+        '[prior]\nsource = "none"\n'  # one camera alone: every frame ambiguous
+        f'[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+        "[daemon]\nstatus_interval_s = 0.5\n"
+    )
+    return p
+
+
+def _fuse_config(tmp_path, T01, ports, listen, extra=""):
+    p = tmp_path / "fuse.toml"
+    connect = json.dumps([f"tcp/127.0.0.1:{q}" for q in ports])
+    p.write_text(
+        '[fuse]\nrig = "rig"\ntolerance_ms = 1.0\nwait_ms = 100\nstatus_interval_s = 0.5\n'
+        f"{extra}"
+        '[[fuse.cameras]]\nname = "cam0"\n'
+        f'[[fuse.cameras]]\nname = "cam1"\nT_ref_cam = {_rows(T01)}\n'
+        f'[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{listen}"]\nconnect = {connect}\n'
+    )
+    return p
+
+
+def _start(*args):
+    return subprocess.Popen([sys.executable, "-m", "tracker.app.cli", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+
+
+def test_two_daemons_and_the_fusion_node_give_ok_poses_where_each_is_ambiguous(tmp_path, pair):
+    from tracker.client import TrackerClient
+
+    root, T01, truth = pair
+    ports = [free_port(), free_port()]
+    listen = free_port()
+    procs = [
+        _start("run", "--config", str(_daemon_config(tmp_path, root / f"cam{k}", f"cam{k}", q)))
+        for k, q in enumerate(ports)
+    ]
+    try:
+        procs.append(_start("fuse", "--config", str(_fuse_config(tmp_path, T01, ports, listen))))
+        fused, singles, status = [], [], None
+        endpoints = [f"tcp/127.0.0.1:{q}" for q in (*ports, listen)]
+        with TrackerClient(connect=endpoints) as c:
+            deadline = time.monotonic() + 60
+            for m in c.messages("tracker/**", timeout=30.0):
+                if m.get("camera") == "rig" and m.get("schema") == "tracker.pose/1":
+                    fused.append(m)
+                elif m.get("schema") == "tracker.pose/1":
+                    singles.append(m)
+                elif m.get("camera") == "rig":
+                    status = m
+                both = [x for x in fused if x["quality"].get("views") == 2]
+                if (len(both) >= 30 and status is not None) or time.monotonic() > deadline:
+                    break
+        assert all(p.poll() is None for p in procs), [p.poll() for p in procs]
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    assert len(both) >= 30, (len(fused), [x["quality"] for x in fused[-3:]])
+    for m in fused:
+        assert validate(m) == [], validate(m)
+    # Each daemon's own frames are ambiguous (no prior, one camera); fused, they are ok.
+    assert singles and all(s["status"] == "ambiguous" for s in singles)
+    errors = []
+    for m in both:
+        assert m["status"] == "ok", m["quality"]
+        s0, s1 = m["quality"]["camera_seqs"]
+        assert s0 % FRAMES == s1 % FRAMES  # the same capture of the two cameras
+        T = np.array(m["T_cam_tool"])
+        Tt = truth[s0 % FRAMES]
+        errors.append((np.linalg.norm(T[:3, 3] - Tt[:3, 3]) * 1e3,
+                       math.degrees(angle_between(T[:3, :3], Tt[:3, :3]))))  # fmt: skip
+        assert m["quality"]["capture_spread_ms"] < 1.0
+    e = np.array(errors)
+    print(
+        f"fused: {len(both)} poses, position mm median {np.median(e[:, 0]):.3f} max "
+        f"{e[:, 0].max():.3f}, rotation deg median {np.median(e[:, 1]):.3f}; latency p50 "
+        f"{status['latency_ms_p50']} ms, fuse p50 {status['fuse_ms_p50']} ms"
+    )
+    assert e[:, 0].max() < 2.0 and e[:, 1].max() < 0.5
+    assert status["published"] >= 30 and status["latency_ms_p50"] is not None
+
+
+@pytest.mark.parametrize(
+    ("extra", "key"),
+    [
+        ('clock = "gps"\n', "fuse.clock"),
+        ("tolerance_ms = 0\n", "fuse.tolerance_ms"),
+        ("wait_ms = true\n", "fuse.wait_ms"),
+        ("colour = 1\n", "fuse.colour"),
+        ('stereo = "missing.toml"\n', "fuse.stereo"),
+    ],
+)
+def test_a_bad_fuse_config_is_one_line_naming_the_key(tmp_path, extra, key):
+    p = _fuse_config(tmp_path, np.eye(4), [7000, 7001], 7002, extra)
+    with pytest.raises(InputError, match=f": {key}: "):
+        load_fuse_config(p)
+
+
+def test_fuse_config_rules_between_keys(tmp_path):
+    p = _fuse_config(tmp_path, np.eye(4), [7000, 7001], 7002)
+    cfg = load_fuse_config(p)
+    assert [c.name for c in cfg.fuse.cameras] == ["cam0", "cam1"] and cfg.fuse.clock == "monotonic"
+    text = p.read_text()
+    p.write_text(text.replace('name = "cam1"', 'name = "cam0"'))
+    with pytest.raises(InputError, match=r"fuse\.cameras: names must differ"):
+        load_fuse_config(p)
+    bad = np.eye(4)
+    bad[0, 0] = 2.0
+    p.write_text(text.replace(_rows(np.eye(4)), _rows(bad)))
+    with pytest.raises(InputError, match=r"fuse\.cameras\.T_ref_cam: not a rigid"):
+        load_fuse_config(p)
+    stereo = tmp_path / "stereo.toml"
+    T = camera1_pose()
+    stereo.write_text(f"[stereo]\nT_cam0_cam1 = {_rows(T)}\n")
+    text = text.replace(f"T_ref_cam = {_rows(np.eye(4))}\n", "")
+    p.write_text(text.replace("wait_ms = 100\n", 'wait_ms = 100\nstereo = "stereo.toml"\n'))
+    assert np.allclose(load_fuse_config(p).T_ref_cams[1], T)
