@@ -88,19 +88,35 @@ def frame_from_result(
                        list(res.candidates), dict(res.quality))  # fmt: skip
 
 
+def chi2_survival(x: float, dof: int) -> float:
+    """P(χ²(dof) > x), exact for integer dof (the series of the regularised upper
+    incomplete gamma function at integer and half-integer order)."""
+    if x <= 0.0:
+        return 1.0
+    h = 0.5 * x
+    if dof % 2 == 0:  # e^{−h} Σ_{i<k/2} hⁱ/i!
+        term, total = 1.0, 1.0
+        for i in range(1, dof // 2):
+            term *= h / i
+            total += term
+        return math.exp(-h) * total
+    # erfc(√h) + e^{−h} Σ_{i=1}^{(k−1)/2} h^{i−½}/Γ(i+½)
+    term = math.sqrt(h) / math.gamma(1.5)
+    total = term if dof > 1 else 0.0
+    for i in range(2, (dof - 1) // 2 + 1):
+        term *= h / (i - 0.5)
+        total += term
+    return math.erfc(math.sqrt(h)) + math.exp(-h) * total
+
+
 def chi2_quantile(dof: int, alpha: float) -> float:
-    """χ²(dof) at 1 − alpha, by Wilson–Hilferty (within 1 % for dof ≥ 6 at alpha ≥ 1e-8)."""
-    z = _normal_quantile(alpha)
-    a = 2.0 / (9.0 * dof)
-    return dof * (1.0 - a + z * math.sqrt(a)) ** 3
-
-
-def _normal_quantile(alpha: float) -> float:
-    """z with P(N(0, 1) > z) = alpha, by bisection on erfc (no SciPy in the core)."""
-    lo, hi = 0.0, 40.0
-    for _ in range(100):
+    """x with P(χ²(dof) > x) = alpha (bisection on :func:`chi2_survival`)."""
+    lo, hi = 0.0, float(dof)
+    while chi2_survival(hi, dof) > alpha:
+        hi *= 2.0
+    for _ in range(200):
         mid = 0.5 * (lo + hi)
-        if 0.5 * math.erfc(mid / math.sqrt(2.0)) > alpha:
+        if chi2_survival(mid, dof) > alpha:
             lo = mid
         else:
             hi = mid
@@ -175,15 +191,16 @@ def _fused(
         except ValueError:  # a covariance that is not one: the default σ
             Ws.append(view_whitening(View(v.camera, v.T_ref_cam, v.vertices_px), cfg.sigma_px))
     res = PoseResult(seq=seq, t_capture_ns=t_ns, status=Status.LOST)
+    dof = 6 * len(views) - 6
+    gate = chi2_quantile(dof, cfg.chi2_alpha)
     try:
-        tri = triangulate(X, views)
+        # The rigid fit is not the joint optimum: its χ² has 6 more degrees of freedom.
+        tri = triangulate(X, views, Ws, keep_labels_chi2=chi2_quantile(dof + 6, cfg.chi2_alpha))
         joint = refine_joint(X, views, tri.T_ref_tool, Ws, tri.shifts)
     except (ValueError, np.linalg.LinAlgError) as e:
         res.quality = {"reason": "no_triangulation", "detail": str(e)[:200]}
         return res
     sigma_p, sigma_r = posterior.sigmas(joint.cov)
-    dof = 6 * len(views) - 6
-    gate = chi2_quantile(dof, cfg.chi2_alpha)
     res.T_cam_tool = joint.T_ref_tool
     res.covariance = joint.cov if np.isfinite(joint.cov).all() else None
     res.vertices_px = np.asarray(views[0].vertices_px)[[(i + tri.shifts[0]) % 3 for i in range(3)]]
@@ -269,3 +286,23 @@ class CaptureMatcher:
         last = max(ready)
         out, self._open = self._open[: last + 1], self._open[last + 1 :]
         return [(g.t_ns, {c: g.members[c] for c in self.cameras if c in g.members}) for g in out]
+
+
+class WallClockAlignment:
+    """Each daemon run's monotonic capture times on wall time (``fuse.clock = "unix"``):
+    its ``tracker.status/1`` reads ``t_ns`` (monotonic) and ``time_unix_ns`` together, so
+    their difference maps the run's ``t_capture_ns`` onto its host's wall clock, which
+    chrony or PTP keeps with the other hosts' (assumed). The newest status of a run is
+    used: the offset drifts as the host's clock is slewed."""
+
+    def __init__(self) -> None:
+        self._offsets: dict[tuple[str, str], int] = {}
+
+    def note_status(self, camera: str, run_id: str, t_ns: int, time_unix_ns: int) -> None:
+        self._offsets[(camera, run_id)] = int(time_unix_ns) - int(t_ns)
+
+    def to_wall(self, camera: str, run_id: str, t_capture_ns: int) -> int | None:
+        """``t_capture_ns`` of that run on wall time (ns since 1970), None before its
+        first status."""
+        off = self._offsets.get((camera, run_id))
+        return None if off is None else int(t_capture_ns) + off

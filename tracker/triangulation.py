@@ -213,23 +213,33 @@ def _shifted(a: F64, s: int) -> F64:
     return a[[(i + s) % 3 for i in range(3)]]
 
 
-def triangulate(X_tool: ArrayLike, views: Sequence[View]) -> Triangulation:
+def triangulate(
+    X_tool: ArrayLike,
+    views: Sequence[View],
+    whitenings: Sequence[F64] | None = None,
+    keep_labels_chi2: float | None = None,
+) -> Triangulation:
     """The vertices of the tool points X_tool (3, 3) triangulated from ≥ 2 views and the
     tool fitted to them (module docstring, steps 1–2).
 
     The views' labels need not agree (an acquisition's are the detector's guess): every
     cyclic relabelling of each view after the first, and of the triangulated points
-    against the tool, is tried, and the one whose fitted tool reprojects closest (ideal
-    px², all views) kept — a wrong pairing of vertices triangulates points that neither
-    fit the triangle nor reproject. ValueError with fewer than two views or parallel rays.
+    against the tool, is tried, and the one whose fitted tool reprojects closest (χ²
+    whitened by ``whitenings``, per view W (3, 2, 2), default :func:`view_whitening`) is
+    kept — a wrong pairing of vertices triangulates points that neither fit the triangle
+    nor reproject. With ``keep_labels_chi2``, the labels as given are kept whenever
+    their χ² is within it: the seed's triangle is nearly equilateral (sides 47, 47,
+    50 mm), and under heavy noise another labelling can fit a little better by chance,
+    a pose 120° off. ValueError with fewer than two views or parallel rays.
     """
     X = np.asarray(X_tool, dtype=np.float64)
     if len(views) < 2:
         raise ValueError(f"triangulation: {len(views)} views, need at least 2")
     T_cam_ref = np.array([inv(v.T_ref_cam) for v in views])
     ideal = [_ideal(v) for v in views]
+    Ws = [view_whitening(v) for v in views] if whitenings is None else list(whitenings)
     f = np.array([[v.camera.K[0, 0], v.camera.K[1, 1]] for v in views])
-    best: tuple[float, Triangulation] | None = None
+    fits: list[tuple[float, Triangulation]] = []
     for rest in itertools.product(range(3), repeat=len(views) - 1):
         shifts = (0, *rest)
         xn = [_shifted(ideal[k][0], s) for k, s in enumerate(shifts)]
@@ -244,19 +254,20 @@ def triangulate(X_tool: ArrayLike, views: Sequence[View]) -> Triangulation:
             # Tool vertex i is triangulated point (i + s_tool) % 3: relabel every view alike.
             Pt = _shifted(P, s_tool)
             T, rms = rigid_fit(X, Pt)
-            cost = _reprojection_cost(X, T, views, T_cam_ref, ideal, shifts, s_tool)
-            if best is None or cost < best[0]:
-                all_shifts = tuple((s + s_tool) % 3 for s in shifts)
-                residuals = _shifted(np.array(res), s_tool).T  # (views, 3)
-                angles = _ray_angles(Pt, views)
-                best = (cost, Triangulation(Pt, T, angles, residuals, rms, all_shifts))
-    assert best is not None
-    return best[1]
+            labels = tuple((s + s_tool) % 3 for s in shifts)
+            cost = _reprojection_chi2(X, T, views, T_cam_ref, ideal, Ws, labels)
+            residuals = _shifted(np.array(res), s_tool).T  # (views, 3)
+            fits.append((cost, Triangulation(Pt, T, _ray_angles(Pt, views), residuals, rms,
+                                             labels)))  # fmt: skip
+    given = next(fit for fit in fits if not any(fit[1].shifts))
+    if keep_labels_chi2 is not None and given[0] <= keep_labels_chi2:
+        return given[1]
+    return min(fits, key=lambda fit: fit[0])[1]
 
 
-def _reprojection_cost(X, T_ref_tool, views, T_cam_ref, ideal, shifts, s_tool) -> float:
-    """Σ ideal-px² of the tool points placed by T_ref_tool against every view's vertices
-    in its labels ``shifts`` then ``s_tool``; inf if a point is behind a camera."""
+def _reprojection_chi2(X, T_ref_tool, views, T_cam_ref, ideal, Ws, shifts) -> float:
+    """The whitened χ² of the tool points placed by T_ref_tool against every view's
+    vertices in its labels ``shifts``; inf if a point is behind a camera."""
     total = 0.0
     for k, v in enumerate(views):
         c = (X @ T_ref_tool[:3, :3].T + T_ref_tool[:3, 3]) @ T_cam_ref[k, :3, :3].T
@@ -265,8 +276,10 @@ def _reprojection_cost(X, T_ref_tool, views, T_cam_ref, ideal, shifts, s_tool) -
             return math.inf
         K = v.camera.K
         u = c[:, :2] / c[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-        m = _shifted(ideal[k][1], (shifts[k] + s_tool) % 3)
-        total += float(np.sum((u - m) ** 2))
+        s = shifts[k]
+        e = u - _shifted(ideal[k][1], s)
+        W = _shifted(np.asarray(Ws[k], dtype=np.float64), s)
+        total += float(np.sum((W @ e[:, :, None]) ** 2))
     return total
 
 

@@ -56,7 +56,7 @@ from tracker.app.config import (
 )
 from tracker.camera import CameraModel
 from tracker.errors import InputError
-from tracker.fusion import CameraFrame, CaptureMatcher, FusionSettings, fuse
+from tracker.fusion import CameraFrame, CaptureMatcher, FusionSettings, WallClockAlignment, fuse
 from tracker.pipeline import SelectionConfig
 from tracker.schema import (
     Pose,
@@ -264,7 +264,7 @@ class FusionNode:
         self.matcher = CaptureMatcher(self.names, int(s.tolerance_ms * 1e6), int(s.wait_ms * 1e6))
         self.stats = FuseStats()
         self._queue: queue.Queue = queue.Queue(maxsize=1000)
-        self._offsets: dict[tuple[str, str], int] = {}  # (camera, run_id) → unix − monotonic
+        self._wall = WallClockAlignment()  # fuse.clock = "unix"
         z = cfg.zenoh
         zc = session_config(z.mode, z.listen, z.connect, z.multicast_scouting)
         # The rig's calibration as its daemon-like queryable serves it.
@@ -302,10 +302,21 @@ class FusionNode:
                 models.append(camera_info.load(c.calibration))
             else:
                 models.append(camera_info.from_dict(doc.get("camera_info"), f"{c.name} daemon"))
+            if doc is None:
+                continue
+            try:
+                points = np.array(doc["marker"]["points"], dtype=np.float64).reshape(3, 3)
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{c.name} daemon: calibration: no marker.points") from None
             if i == 0:
-                X = np.array(doc["marker"]["points"], dtype=np.float64)
+                X = points
                 if doc.get("T_base_cam") is not None and _rigid_problem(doc["T_base_cam"]) is None:
                     T_base_cam0 = np.array(doc["T_base_cam"], dtype=np.float64)
+            elif not np.allclose(points, X, atol=1e-9):
+                # One mark for the whole rig: triangulating another would be nonsense.
+                raise InputError(
+                    f"{c.name} daemon: marker.points differ from {s.cameras[0].name}'s"
+                )
         return models, X, T_base_cam0
 
     def _ask(self, key: str, timeout: float) -> dict | None:
@@ -345,7 +356,7 @@ class FusionNode:
         except ValueError:
             return
         if not validate_status(msg):
-            self._offsets[(msg["camera"], msg["run_id"])] = msg["time_unix_ns"] - msg["t_ns"]
+            self._wall.note_status(msg["camera"], msg["run_id"], msg["t_ns"], msg["time_unix_ns"])
 
     # -- the node's own thread
 
@@ -385,11 +396,10 @@ class FusionNode:
         self.stats.received[pose.camera] += 1
         t = pose.t_capture_ns
         if self.cfg.fuse.clock == "unix":
-            off = self._offsets.get((pose.camera, pose.run_id))
-            if off is None:
+            t = self._wall.to_wall(pose.camera, pose.run_id, t)
+            if t is None:
                 self.stats.unaligned += 1
                 return []
-            t += off
         return self.matcher.add(pose.camera, t, pose, now)
 
     def _publish(self, t_aligned: int, members: dict[str, Pose]) -> None:
@@ -407,9 +417,7 @@ class FusionNode:
         res = fuse(self.X, frames, seq, t_cap, self.settings, self.T_base_ref)
         res.quality["capture_spread_ms"] = (max(t_caps) - min(t_caps)) / 1e6
         # Which frame of each camera (in fuse.cameras order; null: none came in time).
-        res.quality["camera_seqs"] = [
-            members[n].seq if n in members else None for n in self.names
-        ]
+        res.quality["camera_seqs"] = [members[n].seq if n in members else None for n in self.names]
         t1 = time.monotonic_ns()
         msg = pose_message(res, self.cfg.fuse.rig, t1, self.run_id)
         try:

@@ -72,6 +72,7 @@ def _fuse_config(tmp_path, T01, ports, listen, extra=""):
     connect = json.dumps([f"tcp/127.0.0.1:{q}" for q in ports])
     p.write_text(
         '[fuse]\nrig = "rig"\ntolerance_ms = 1.0\nwait_ms = 100\nstatus_interval_s = 0.5\n'
+        "connect_timeout_s = 60\n"
         f"{extra}"
         '[[fuse.cameras]]\nname = "cam0"\n'
         f'[[fuse.cameras]]\nname = "cam1"\nT_ref_cam = {_rows(T01)}\n'
