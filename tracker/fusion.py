@@ -21,6 +21,7 @@ as a ``tracker.pose/1`` message of its own.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -109,6 +110,7 @@ def chi2_survival(x: float, dof: int) -> float:
     return math.erfc(math.sqrt(h)) + math.exp(-h) * total
 
 
+@functools.lru_cache(maxsize=64)
 def chi2_quantile(dof: int, alpha: float) -> float:
     """x with P(χ²(dof) > x) = alpha (bisection on :func:`chi2_survival`)."""
     lo, hi = 0.0, float(dof)

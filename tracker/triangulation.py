@@ -43,8 +43,9 @@ from tracker._types import F64
 from tracker.camera import CameraModel
 from tracker.transforms import inv, make_T
 
-#: Gauss–Newton on one point: stop when a step moves it by less than this (m).
-_POINT_TOL_M = 1e-10
+#: Gauss–Newton on one point: stop when a step moves it by less than this (m): a
+#: nanometre, far below what a pixel resolves at any working distance.
+_POINT_TOL_M = 1e-9
 _POINT_ITER = 10
 #: Joint refinement: Marquardt's damping as :mod:`tracker.posterior` starts it.
 _LAMBDA0, _LAMBDA_MIN = 1e-6, 1e-12
@@ -160,7 +161,10 @@ def refine_point(
         N[:, 0, 2] = -c[:, 0] * iz * iz
         N[:, 1, 2] = -c[:, 1] * iz * iz
         J = (f[:, :, None] * N @ R).reshape(-1, 3)
-        step = np.linalg.lstsq(J, -r.ravel(), rcond=None)[0]
+        try:  # the normal equations: 3×3, a fraction of lstsq's cost
+            step = np.linalg.solve(J.T @ J, -(J.T @ r.ravel()))
+        except np.linalg.LinAlgError:
+            break
         new = residuals(w + step)
         if new is None or float(np.sum(new[0] ** 2)) > float(np.sum(r**2)):
             break
@@ -239,30 +243,54 @@ def triangulate(
     ideal = [_ideal(v) for v in views]
     Ws = [view_whitening(v) for v in views] if whitenings is None else list(whitenings)
     f = np.array([[v.camera.K[0, 0], v.camera.K[1, 1]] for v in views])
-    fits: list[tuple[float, Triangulation]] = []
-    for rest in itertools.product(range(3), repeat=len(views) - 1):
-        shifts = (0, *rest)
-        xn = [_shifted(ideal[k][0], s) for k, s in enumerate(shifts)]
+
+    def points(shifts: tuple[int, ...], refine: bool) -> tuple[F64, F64]:
+        """The three points (3, 3) for the views' labels ``shifts`` and their
+        reprojection distances (3, views) (ideal px)."""
+        xn = [_shifted(ideal[k][0], sh) for k, sh in enumerate(shifts)]
         pts, res = [], []
         for i in range(3):
             xi = np.array([x[i] for x in xn])
-            w, r = refine_point(linear_point(xi, T_cam_ref), xi, T_cam_ref, f)
+            w = linear_point(xi, T_cam_ref)
+            if refine:
+                w, r = refine_point(w, xi, T_cam_ref, f)
+            else:
+                c = w @ T_cam_ref[:, :3, :3].transpose(0, 2, 1) + T_cam_ref[:, :3, 3]
+                r = f * (c[:, :2] / c[:, 2:3] - xi)
             pts.append(w)
             res.append(np.hypot(r[:, 0], r[:, 1]))
-        P = np.array(pts)
-        for s_tool in range(3):
-            # Tool vertex i is triangulated point (i + s_tool) % 3: relabel every view alike.
-            Pt = _shifted(P, s_tool)
-            T, rms = rigid_fit(X, Pt)
-            labels = tuple((s + s_tool) % 3 for s in shifts)
-            cost = _reprojection_chi2(X, T, views, T_cam_ref, ideal, Ws, labels)
-            residuals = _shifted(np.array(res), s_tool).T  # (views, 3)
-            fits.append((cost, Triangulation(Pt, T, _ray_angles(Pt, views), residuals, rms,
-                                             labels)))  # fmt: skip
-    given = next(fit for fit in fits if not any(fit[1].shifts))
+        return np.array(pts), np.array(res)
+
+    def fit(shifts: tuple[int, ...], s_tool: int, P: F64, res: F64) -> tuple[float, Triangulation]:
+        # Tool vertex i is triangulated point (i + s_tool) % 3: relabel every view alike.
+        Pt = _shifted(P, s_tool)
+        T, rms = rigid_fit(X, Pt)
+        labels = tuple((sh + s_tool) % 3 for sh in shifts)
+        cost = _reprojection_chi2(X, T, views, T_cam_ref, ideal, Ws, labels)
+        residuals = _shifted(res, s_tool).T  # (views, 3)
+        return cost, Triangulation(Pt, T, _ray_angles(Pt, views), residuals, rms, labels)
+
+    n = len(views)
+    given = fit((0,) * n, 0, *points((0,) * n, refine=True))
     if keep_labels_chi2 is not None and given[0] <= keep_labels_chi2:
+        return given[1]  # the common case: one labelling triangulated, not 3ⁿ
+    # The search on the linear points (a wrong pairing is off by pixels, not by what
+    # refinement changes); the winner's points refined.
+    best = given
+    for rest in itertools.product(range(3), repeat=n - 1):
+        shifts = (0, *rest)
+        P, res = points(shifts, refine=False)
+        for s_tool in range(3):
+            if any(shifts) or s_tool:
+                cand = fit(shifts, s_tool, P, res)
+                if cand[0] < best[0]:
+                    best = cand
+    if best is given:
         return given[1]
-    return min(fits, key=lambda fit: fit[0])[1]
+    labels = best[1].shifts
+    s_tool = labels[0]  # shifts[0] is 0, so the first view's label is s_tool
+    shifts = tuple((sh - s_tool) % 3 for sh in labels)
+    return fit(shifts, s_tool, *points(shifts, refine=True))[1]
 
 
 def _reprojection_chi2(X, T_ref_tool, views, T_cam_ref, ideal, Ws, shifts) -> float:
