@@ -154,3 +154,24 @@ def test_a_looped_one_or_two_frame_recording_follows_its_schedule_and_speed(
 def test_only_a_replay_at_speed_0_is_unpaced(small_recording):
     assert ReplayCamera(small_recording, speed=1.0).paced
     assert not ReplayCamera(small_recording, speed=0).paced
+
+
+def test_aligned_replays_opened_apart_deliver_each_frame_at_the_same_instant(small_recording):
+    # Two daemons replaying the recordings of one stereo capture, opened at any time:
+    # frame i comes at one instant in both (each starts on a multiple of the loop period).
+    a = ReplayCamera(small_recording, speed=4.0, loop=True, align=True)
+    b = ReplayCamera(small_recording, speed=4.0, loop=True, align=True)
+    a.open()
+    time.sleep(0.013)
+    b.open()
+    n, period = len(a.recording), int(a._period_ns / 4.0)
+    assert a._t0 % period == 0 and b._t0 % period == 0
+    loops = (b._t0 - a._t0) // period  # b is this many of a's loops behind
+    for k in range(3):
+        f = b.read_next(2.0)
+        assert f.seq % n == k
+        assert abs(f.t_ns - a._schedule_ns(loops * n + k)) <= 2  # a's frame k, that loop
+    c = ReplayCamera(small_recording, speed=4.0, loop=True)  # not aligned: starts now
+    before = time.monotonic_ns()
+    c.open()
+    assert before <= c._t0 <= time.monotonic_ns()
