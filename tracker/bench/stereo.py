@@ -11,6 +11,8 @@ own :class:`tracker.pipeline.Pipeline`:
   which uses no prior at all;
 - **none**: no prior: a single camera is ``ambiguous`` on every frame; stereo is not.
 
+Two paths: a smooth one (tilts ≤ 40°), and camera 0's pass across its danger cylinder
+(``tracker.sim.trajectory.danger_cylinder_pass``), where one camera alone is degraded.
 Rows: camera 0 alone, camera 1 alone (its errors in its own frame), and the stereo
 pose (:func:`tracker.fusion.fuse`, in camera 0's frame). Accuracy columns are over the
 frames where the row's estimate *and* camera 0's choose pose exist (the same frames);
@@ -47,16 +49,21 @@ COLUMNS = (
 _HEAD = " ".join(f"{c:{w}s}" if i < 2 else f"{c:>{w}s}" for i, (c, w) in enumerate(COLUMNS))
 
 
-def options(frames: int, seed: int) -> RenderOptions:
+#: The paths: a smooth one, and a pass of camera 0 across its danger cylinder.
+TRAJECTORIES = ("smooth", "cylinder")
+
+
+def options(frames: int, seed: int, trajectory: str = "smooth") -> RenderOptions:
     return RenderOptions(
         frames=frames, fps=60.0, seed=seed, noise=2.0, depth=(0.4, 0.6), max_tilt_deg=40.0,
-        prior_sigma_m=PRIOR_SIGMA_M, prior_sigma_rad=PRIOR_SIGMA_RAD,
+        prior_sigma_m=PRIOR_SIGMA_M, prior_sigma_rad=PRIOR_SIGMA_RAD, trajectory=trajectory,
     )  # fmt: skip
 
 
-def _run(frames: int, seed: int) -> dict:
-    """Per frame and estimate: (status, T estimate or None, cov, truth in its frame)."""
-    opt = options(frames, seed)
+def _run(frames: int, seed: int, trajectory: str) -> dict:
+    """Per estimate and prior: [(PoseResult, truth in its camera)] per frame; the fusion's
+    times (ns)."""
+    opt = options(frames, seed, trajectory)
     cam = demo_camera()
     demo = demo_rig(seed)
     rig = Rig(
@@ -117,16 +124,26 @@ def _q(v: np.ndarray, p: float) -> float:
     return float(np.percentile(v, p)) if len(v) else float("nan")
 
 
-def format_table(out: dict, frames: int, seed: int) -> str:
+def format_table(outs: dict[str, dict], frames: int, seed: int) -> str:
+    lines = [
+        f"stereo: {frames} rendered frames per path (seed {seed}), two 640×480 cameras "
+        f"{BASELINE_M} m apart converging at {CONVERGE_M} m, noise σ 2, mark at 0.4–0.6 m; "
+        "accuracy (choose) on the frames camera 0 alone posed",
+    ]
+    for trajectory, out in outs.items():
+        lines += [f"path: {trajectory}", _HEAD, "-" * len(_HEAD), *_rows(out)]
+    ns = np.concatenate([np.array(out["fuse_ns"]) for out in outs.values()]) / 1e6
+    lines.append(
+        f"fusion (triangulate + joint refinement, in process): median {np.median(ns):.3f} ms, "
+        f"p95 {np.percentile(ns, 95):.3f} ms per frame"
+    )
+    return "\n".join(lines)
+
+
+def _rows(out: dict) -> list[str]:
     rows = out["rows"]
     same = [r.T_cam_tool is not None for r, _ in rows[("camera 0 alone", "choose")]]
-    lines = [
-        f"stereo: {frames} rendered frames (seed {seed}), two 640×480 cameras {BASELINE_M} m "
-        f"apart converging at {CONVERGE_M} m, noise σ 2, mark at 0.4–0.6 m, tilt ≤ 40°; "
-        f"accuracy on the {sum(same)} frames camera 0 posed (choose)",
-        _HEAD,
-        "-" * len(_HEAD),
-    ]
+    lines = []
     for (name, mode), pairs in rows.items():
         n = len(pairs)
         posed = sum(r.status.chosen for r, _ in pairs)
@@ -141,12 +158,7 @@ def format_table(out: dict, frames: int, seed: int) -> str:
             f"{_cell(_q(e['rot'], 50), 6, 3)} {_cell(_q(e['rot'], 95), 6, 3)} "
             f"{_cell(nees, 6, 2)}"
         )
-    ns = np.array(out["fuse_ns"]) / 1e6
-    lines.append(
-        f"fusion (triangulate + joint refinement, in process): median {np.median(ns):.3f} ms, "
-        f"p95 {np.percentile(ns, 95):.3f} ms per frame"
-    )
-    return "\n".join(lines)
+    return lines
 
 
 def main(frames: int = 120, seed: int = 0) -> str:
@@ -154,4 +166,4 @@ def main(frames: int = 120, seed: int = 0) -> str:
     import cv2
 
     cv2.setNumThreads(1)
-    return format_table(_run(frames, seed), frames, seed)
+    return format_table({t: _run(frames, seed, t) for t in TRAJECTORIES}, frames, seed)
