@@ -42,9 +42,12 @@ def test_round_trip_keeps_every_field_and_says_the_frame(rv, t, status, base):
     if status.chosen:
         res.T_cam_tool, res.T_base_tool = T_cam_tool, T_base_tool
         res.vertices_px = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+        res.vertex_cov_px = np.tile(np.eye(2) * 0.01, (3, 1, 1))
     res.all_candidates = [T_cam_tool, _pose([0.0, 0.1, 0.0], t)]
     msg = json.loads(encode(pose_message(res, "cam", 12, "0123456789abcdef")))
     assert validate(msg) == []
+    assert msg["vertex_cov_px"] == (None if res.vertex_cov_px is None
+                                    else res.vertex_cov_px.tolist())  # fmt: skip
     p = Pose.from_message(msg)
     assert p.status is status and p.seq == 7 and p.t_publish_ns == 12
     assert p.run_id == "0123456789abcdef"
@@ -187,6 +190,8 @@ BAD = {
     "quaternion_xyzw": [[0, 0, 0, 2.0], [0, 0, 0, math.inf], [0, 0, 1], [0, 0, 0, "1"]],
     "frame": ["world", 1, ["base"]],
     "vertices_px": [[[1, 2]] * 2, [[1, 2, 3]] * 3, [[math.nan, 0]] * 3, "abc"],
+    "vertex_cov_px": [[[1, 0], [0, 1]], [[[1, 0], [0, 1]]] * 2, [[[1, math.inf], [0, 1]]] * 3,
+                      "cov"],
     "candidates": [None, "x", [[[1]]], [(3 * np.eye(4)).tolist()], [np.eye(4).tolist()] * 65],
     "quality": [None, [], "good", {"a": math.nan}, {"a": {"b": 1}}, {"a": [[1]]},
                 {str(i): i for i in range(65)}, {"a": "x" * 2000}],
