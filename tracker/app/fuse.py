@@ -60,6 +60,7 @@ from tracker.fusion import CameraFrame, CaptureMatcher, FusionSettings, WallCloc
 from tracker.pipeline import SelectionConfig
 from tracker.schema import (
     Pose,
+    Status,
     decode,
     encode,
     keys,
@@ -283,6 +284,21 @@ class FusionNode:
             self.publisher.close()
             raise
         self.T_base_ref = s.T_base_ref if s.T_base_ref is not None else T_base_cam0
+        self._warm()
+
+    def _warm(self) -> None:
+        """One fusion of the mark projected 0.5 m ahead of camera 0: the compiled kernels
+        load now (hundreds of ms), not on the first frames."""
+        T = np.eye(4)
+        T[2, 3] = 0.5
+        frames = []
+        for name, model, T_ref_cam in zip(self.names, self.models, self.cfg.T_ref_cams,
+                                          strict=True):  # fmt: skip
+            T_cam_tool = np.linalg.inv(T_ref_cam) @ T
+            px = model.project(self.X @ T_cam_tool[:3, :3].T + T_cam_tool[:3, 3])
+            frames.append(CameraFrame(name, Status.AMBIGUOUS, View(model, T_ref_cam, px)))
+        with contextlib.suppress(Exception):  # a rig that cannot see that point: no warm-up
+            fuse(self.X, frames, 0, 0, self.settings)
 
     def _calibrations(self) -> tuple[list[CameraModel], np.ndarray, np.ndarray | None]:
         """Each camera's intrinsics (its file, else its daemon's queryable), the marker

@@ -87,7 +87,12 @@ def _start(*args):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
 
 
-def test_two_daemons_and_the_fusion_node_give_ok_poses_where_each_is_ambiguous(tmp_path, pair):
+@pytest.mark.parametrize("clock", ["monotonic", "unix"])
+def test_two_daemons_and_the_fusion_node_give_ok_poses_where_each_is_ambiguous(
+    tmp_path, pair, clock
+):
+    """``unix``: paired on wall time through each daemon's status (one host here, so the
+    clocks agree; across hosts chrony/PTP would have to make them)."""
     from tracker.client import TrackerClient
 
     root, T01, truth = pair
@@ -98,7 +103,8 @@ def test_two_daemons_and_the_fusion_node_give_ok_poses_where_each_is_ambiguous(t
         for k, q in enumerate(ports)
     ]
     try:
-        procs.append(_start("fuse", "--config", str(_fuse_config(tmp_path, T01, ports, listen))))
+        cfg = _fuse_config(tmp_path, T01, ports, listen, f'clock = "{clock}"\n')
+        procs.append(_start("fuse", "--config", str(cfg)))
         fused, singles, status = [], [], None
         endpoints = [f"tcp/127.0.0.1:{q}" for q in (*ports, listen)]
         with TrackerClient(connect=endpoints) as c:
