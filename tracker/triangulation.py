@@ -135,44 +135,60 @@ def refine_point(
     """Gauss–Newton on the reprojection error of the point w (3,) (m, reference frame)
     against its normalised coordinates xn (n, 2) in views T_cam_ref (n, 4, 4) with focal
     lengths f_px (n, 2) (fx, fy, px): the refined point and its residuals (n, 2) in ideal
-    pixels. A view the point goes behind is not refined towards; the linear point is
-    kept if Gauss–Newton would put it behind any view."""
-    w = np.asarray(w, dtype=np.float64).copy()
-    xn = np.asarray(xn, dtype=np.float64).reshape(-1, 2)
+    pixels (inf if the start is behind a view). A step that would raise the error or put
+    the point behind a view is not taken, and the refinement stops there."""
+    W, r = refine_points(np.asarray(w, dtype=np.float64)[None], np.asarray(xn)[None],
+                         T_cam_ref, f_px)  # fmt: skip
+    return W[0], r[0]
+
+
+def refine_points(
+    W: ArrayLike, xn: ArrayLike, T_cam_ref: ArrayLike, f_px: ArrayLike
+) -> tuple[F64, F64]:
+    """:func:`refine_point` of m points at once: W (m, 3), xn (m, n, 2) → (m, 3) and
+    residuals (m, n, 2); each point stops on its own (a few NumPy calls per iteration
+    for all of them: the per-frame path triangulates three)."""
+    W = np.array(W, dtype=np.float64).reshape(-1, 3)
+    xn = np.asarray(xn, dtype=np.float64).reshape(len(W), -1, 2)
     T = np.asarray(T_cam_ref, dtype=np.float64).reshape(-1, 4, 4)
     f = np.asarray(f_px, dtype=np.float64).reshape(-1, 2)
     R, t = T[:, :3, :3], T[:, :3, 3]
 
-    def residuals(p: F64) -> tuple[F64, F64] | None:
-        c = R @ p + t  # (n, 3) in each camera
-        if not np.all(c[:, 2] > 0):
-            return None
-        return f * (c[:, :2] / c[:, 2:3] - xn), c
+    def residuals(P: F64) -> tuple[F64, F64, F64]:
+        """Residuals (m, n, 2), points in each camera (m, n, 3), in front of every view (m,)."""
+        c = np.einsum("vij,mj->mvi", R, P) + t
+        front = np.all(c[..., 2] > 0, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = f * (c[..., :2] / c[..., 2:3] - xn)
+        return r, c, front
 
-    res = residuals(w)
-    if res is None:
-        return w, np.full_like(xn, np.inf)
-    r, c = res
+    r, c, front = residuals(W)
+    r[~front] = np.inf
+    active = front.copy()
     for _ in range(_POINT_ITER):
-        iz = 1.0 / c[:, 2]
+        if not active.any():
+            break
+        iz = 1.0 / c[..., 2]
         # d(x, y)/dP_cam = [[1, 0, −x], [0, 1, −y]] / z, then through R into the reference.
-        N = np.zeros((len(c), 2, 3))
-        N[:, 0, 0] = N[:, 1, 1] = iz
-        N[:, 0, 2] = -c[:, 0] * iz * iz
-        N[:, 1, 2] = -c[:, 1] * iz * iz
-        J = (f[:, :, None] * N @ R).reshape(-1, 3)
-        try:  # the normal equations: 3×3, a fraction of lstsq's cost
-            step = np.linalg.solve(J.T @ J, -(J.T @ r.ravel()))
+        N = np.zeros((*c.shape[:2], 2, 3))
+        N[..., 0, 0] = N[..., 1, 1] = iz
+        N[..., 0, 2] = -c[..., 0] * iz * iz
+        N[..., 1, 2] = -c[..., 1] * iz * iz
+        J = (f[None, :, :, None] * N @ R[None]).reshape(len(W), -1, 3)  # (m, 2n, 3)
+        H = J.transpose(0, 2, 1) @ J
+        g = (J.transpose(0, 2, 1) @ r.reshape(len(W), -1, 1))[..., 0]
+        H[~active] = np.eye(3)  # a finished point: any solvable system, its step unused
+        g[~active] = 0.0
+        try:  # the normal equations: 3×3 each, a fraction of lstsq's cost
+            step = -np.linalg.solve(H, g[..., None])[..., 0]
         except np.linalg.LinAlgError:
             break
-        new = residuals(w + step)
-        if new is None or float(np.sum(new[0] ** 2)) > float(np.sum(r**2)):
-            break
-        w = w + step
-        r, c = new
-        if float(step @ step) < _POINT_TOL_M**2:
-            break
-    return w, r
+        r_new, c_new, front_new = residuals(W + step)
+        better = front_new & (np.sum(r_new**2, axis=(1, 2)) <= np.sum(r**2, axis=(1, 2)))
+        take = active & better
+        W[take], r[take], c[take] = W[take] + step[take], r_new[take], c_new[take]
+        active = take & (np.sum(step**2, axis=1) >= _POINT_TOL_M**2)
+    return W, r
 
 
 # ---- the tool fitted to three (or more) points
@@ -247,19 +263,14 @@ def triangulate(
     def points(shifts: tuple[int, ...], refine: bool) -> tuple[F64, F64]:
         """The three points (3, 3) for the views' labels ``shifts`` and their
         reprojection distances (3, views) (ideal px)."""
-        xn = [_shifted(ideal[k][0], sh) for k, sh in enumerate(shifts)]
-        pts, res = [], []
-        for i in range(3):
-            xi = np.array([x[i] for x in xn])
-            w = linear_point(xi, T_cam_ref)
-            if refine:
-                w, r = refine_point(w, xi, T_cam_ref, f)
-            else:
-                c = w @ T_cam_ref[:, :3, :3].transpose(0, 2, 1) + T_cam_ref[:, :3, 3]
-                r = f * (c[:, :2] / c[:, 2:3] - xi)
-            pts.append(w)
-            res.append(np.hypot(r[:, 0], r[:, 1]))
-        return np.array(pts), np.array(res)
+        xn = np.stack([_shifted(ideal[k][0], sh) for k, sh in enumerate(shifts)], axis=1)
+        P = np.array([linear_point(xn[i], T_cam_ref) for i in range(3)])  # xn: (3, views, 2)
+        if refine:
+            P, r = refine_points(P, xn, T_cam_ref, f)
+        else:
+            c = np.einsum("vij,mj->mvi", T_cam_ref[:, :3, :3], P) + T_cam_ref[:, :3, 3]
+            r = f * (c[..., :2] / c[..., 2:3] - xn)
+        return P, np.hypot(r[..., 0], r[..., 1])
 
     def fit(shifts: tuple[int, ...], s_tool: int, P: F64, res: F64) -> tuple[float, Triangulation]:
         # Tool vertex i is triangulated point (i + s_tool) % 3: relabel every view alike.
