@@ -721,8 +721,9 @@ class TriggerConfig:
     baud: int = field(default=115200, metadata=_meta("line speed", lo=300, hi=4_000_000,
                                                      unit="baud"))  # fmt: skip
     mode: TriggerMode = field(default=TriggerMode.BYTES, metadata=_meta("bytes, cts or dsr"))
+    #: Shorter than a frame interval (checked against the camera's fps): 8 ms fits 120 fps.
     window_s: float = field(
-        default=0.02,
+        default=0.008,
         metadata=_meta("a frame's pulse is at most this long before its capture", lo=1e-4, hi=1,
                        unit="s"),
     )  # fmt: skip
@@ -1119,6 +1120,14 @@ def _check_serial(cfg: Config) -> None:
     if se is not None and tr is not None and os.path.realpath(se.port) == os.path.realpath(tr.port):
         raise _bad(cfg, "trigger.port", f"{tr.port} is serial.port too: give the trigger a "
                    "port of its own")  # fmt: skip
+    # A window as long as a frame interval can hand a frame the pulse of the one before
+    # it (that one dropped in the mailbox, its own pulse lost on the line).
+    cam = cfg.camera
+    rate = {"opencv": cam.opencv, "depthai": cam.depthai}.get(str(cam.driver))
+    if tr is not None and rate is not None and tr.window_s >= 1.0 / rate.fps:
+        raise _bad(cfg, "trigger.window_s", f"{tr.window_s:g} s is not shorter than a frame "
+                   f"at camera.{cam.driver}.fps = {rate.fps:g} ({1e3 / rate.fps:.1f} ms): a "
+                   "frame could take the previous frame's pulse")  # fmt: skip
 
 
 def _check_camera_and_marker(cfg: Config) -> None:

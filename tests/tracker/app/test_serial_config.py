@@ -70,6 +70,19 @@ def test_a_bad_serial_or_trigger_value_is_one_line_naming_the_key(tmp_path, name
     assert msg.startswith(f"{cfg}: {key}: ") and say in msg and "\n" not in msg
 
 
+def test_a_trigger_window_as_long_as_a_frame_is_refused(tmp_path):
+    p = tmp_path / "oak.toml"
+    p.write_text('[camera]\nname = "s"\ndriver = "depthai"\n[camera.depthai]\nfps = 120\n'
+                 f"[marker]\n[extrinsics]\nsource = \"none\"\n[prior]\nsource = \"none\"\n"
+                 f"{TRIGGER}window_s = 0.01\n")  # fmt: skip
+    with pytest.raises(InputError) as e:
+        load(p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: trigger.window_s: ") and "camera.depthai.fps = 120" in msg
+    p.write_text(p.read_text().replace("window_s = 0.01", "window_s = 0.005"))
+    assert load(p).trigger.window_s == 0.005
+
+
 def test_the_command_refuses_it_with_exit_2_and_one_line(tmp_path):
     cfg = _write(tmp_path, SERIAL + "baud = 9600\nrate_hz = 50\n")
     p = run_cli("run", "--config", cfg, timeout=60)
