@@ -31,7 +31,9 @@ cylinder (``tracker.singularity``), which is what it should say there.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -354,11 +356,51 @@ def refine_whitened(
         J += [[0.0, 0.0, 0.0] + [wr * a for a in row] for row in _jl_inv(*phi)]
         return r, J
 
-    R, p = T0[:3, :3].tolist(), T0[:3, 3].tolist()
-    lin = linearise(R, p)
-    if lin is None:
+    def linearised(state: tuple[list, list]) -> tuple[F64, F64] | None:
+        lin = linearise(*state)
+        return None if lin is None else (np.array(lin[0]), np.array(lin[1]))
+
+    def stepped(state: tuple[list, list], d: F64) -> tuple[list, list]:
+        (R, p), d = state, d.tolist()
+        return _matmul(_exp_so3(d[3], d[4], d[5]), R), [p[k] + d[k] for k in range(3)]
+
+    start = (T0[:3, :3].tolist(), T0[:3, 3].tolist())
+    if (first := linearised(start)) is None:
         raise ValueError("refine: T0 puts a tool point at or behind the camera (z ≤ 0)")
-    r, J = np.array(lin[0]), np.array(lin[1])
+    (R, p), (r, J), cost, iterations, converged = damped_gauss_newton(
+        start, first, linearised, stepped, max_iter
+    )
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return MapResult(
+        T_cam_tool=T,
+        cov=covariance_from_information(J.T @ J, checked=False),
+        cost=cost,
+        chi2_image=float(r[:6] @ r[:6]),
+        chi2_prior=None if prior is None else float(r[6:] @ r[6:]),
+        iterations=iterations,
+        converged=converged,
+    )
+
+
+def damped_gauss_newton(
+    start: Any,
+    first: tuple,
+    linearise: Callable[[Any], tuple | None],
+    step: Callable[[Any, F64], Any],
+    max_iter: int,
+) -> tuple[Any, tuple, float, int, bool]:
+    """Gauss–Newton with Marquardt's damping over a 6-vector step, as :func:`refine_whitened`
+    and the stereo refinement (tracker.triangulation) both run it.
+
+    ``linearise(state)``: ``(r, J, *extra)`` (whitened residuals (m,), Jacobian (m, 6), and
+    anything the caller wants kept with them), or None where the state is not allowed (a
+    point behind a camera: such a step is refused like one that raised the cost);
+    ``first`` is its value at ``start``. ``step(state, d)``: the state moved by d (6,).
+    Stops at :data:`STEP_TOL` or after a step of at most :data:`_SMALL_STEP` (see there).
+    Returns (state, its linearisation, ½ rᵀr, iterations, converged)."""
+    state, lin = start, first
+    r, J = lin[0], lin[1]
     cost = 0.5 * float(r @ r)
     lam, iterations, converged = _LAMBDA0, 0, False
     while iterations < max_iter and not converged:
@@ -375,31 +417,19 @@ def refine_whitened(
         if decrement <= STEP_TOL:  # nothing left to move that the pixels could see
             converged = True
             break
-        d = d.tolist()
-        R_new = _matmul(_exp_so3(d[3], d[4], d[5]), R)
-        p_new = [p[k] + d[k] for k in range(3)]
-        lin = linearise(R_new, p_new)
-        r_new = None if lin is None else np.array(lin[0])
-        cost_new = math.inf if r_new is None else 0.5 * float(r_new @ r_new)
+        state_new = step(state, d)
+        lin_new = linearise(state_new)
+        cost_new = math.inf if lin_new is None else 0.5 * float(lin_new[0] @ lin_new[0])
         if cost_new <= cost:
-            R, p, r, J, cost = R_new, p_new, r_new, np.array(lin[1]), cost_new
+            state, lin, cost = state_new, lin_new, cost_new
+            r, J = lin[0], lin[1]
             lam = max(lam / 10.0, _LAMBDA_MIN)
             # Gauss–Newton converges quadratically from here: the next step would be
             # about this one squared, far below STEP_TOL.
             converged = decrement <= _SMALL_STEP
         else:  # a step that raised the cost: damp harder
             lam *= 10.0
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, p
-    return MapResult(
-        T_cam_tool=T,
-        cov=covariance_from_information(J.T @ J, checked=False),
-        cost=cost,
-        chi2_image=float(r[:6] @ r[:6]),
-        chi2_prior=None if prior is None else float(r[6:] @ r[6:]),
-        iterations=iterations,
-        converged=converged,
-    )
+    return state, lin, cost, iterations, converged
 
 
 def _checked(

@@ -47,8 +47,6 @@ from tracker.transforms import inv, make_T
 #: nanometre, far below what a pixel resolves at any working distance.
 _POINT_TOL_M = 1e-9
 _POINT_ITER = 10
-#: Joint refinement: Marquardt's damping as :mod:`tracker.posterior` starts it.
-_LAMBDA0, _LAMBDA_MIN = 1e-6, 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -383,33 +381,11 @@ def refine_joint(
             dist.append(np.hypot(e[:, 0], e[:, 1]))
         return np.concatenate(r), np.concatenate(J), np.array(dist)
 
-    T = np.asarray(T0_ref_tool, dtype=np.float64)
-    lin = linearise(T)
-    if lin is None:
+    T0 = np.asarray(T0_ref_tool, dtype=np.float64)
+    if (first := linearise(T0)) is None:
         raise ValueError("refine_joint: T0 puts a tool point at or behind a camera")
-    r, J, dist = lin
-    cost = 0.5 * float(r @ r)
-    lam, iterations, converged = _LAMBDA0, 0, False
-    while iterations < max_iter and not converged:
-        iterations += 1
-        H = J.T @ J
-        try:
-            d = np.linalg.solve(H + lam * np.diag(np.diag(H)), -(J.T @ r))
-        except np.linalg.LinAlgError:
-            lam *= 10.0
-            continue
-        decrement = float(d @ H @ d)  # the step in its own σ, squared (posterior's rule)
-        if decrement <= posterior.STEP_TOL:
-            converged = True
-            break
-        T_new = posterior.perturb(T, d)
-        new = linearise(T_new)
-        cost_new = math.inf if new is None else 0.5 * float(new[0] @ new[0])
-        if new is not None and cost_new <= cost:
-            T, (r, J, dist), cost = T_new, new, cost_new
-            lam = max(lam / 10.0, _LAMBDA_MIN)
-            converged = decrement <= 1e-8
-        else:
-            lam *= 10.0
+    T, (_, J, dist), cost, iterations, converged = posterior.damped_gauss_newton(
+        T0, first, linearise, posterior.perturb, max_iter
+    )
     cov = posterior.covariance_from_information(J.T @ J, checked=True)
     return JointResult(T, cov, 2.0 * cost, dist, iterations, converged)
