@@ -99,8 +99,9 @@ class FakeOak:
 
     def get_all(self):
         self._check()
-        out = list(self.waiting)
-        self.waiting.clear()
+        out = []
+        while self.waiting:  # popleft, not list() + clear(): a put between those is lost
+            out.append(self.waiting.popleft())
         return out
 
     def calibration(self, width, height):
