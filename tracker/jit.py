@@ -36,6 +36,7 @@ KERNEL_MODULES: tuple[str, ...] = (
     "tracker.p3p_jit",
     "tracker.posterior_jit",
     "tracker.singularity_jit",
+    "tracker.pose_jit",
 )
 
 _state: dict[str, Any] = {}

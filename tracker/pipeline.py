@@ -44,10 +44,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from tracker import p3p, posterior, singularity
+from tracker import jit, p3p, posterior, singularity
 from tracker._types import F64
 from tracker.camera import CameraModel
-from tracker.checks import rigid_problem
+from tracker.checks import LAST_ROW_TOL, MAX_TRANSLATION_M, ROTATION_TOL, rigid_problem
 from tracker.detect import Detection, DetectorConfig, TriangleDetector
 from tracker.schema import Status
 from tracker.transforms import inv
@@ -195,6 +195,7 @@ class Pipeline:
         centre = self.X.mean(axis=0).tolist()
         # f·c: the front normal dotted with the mark's centre, both in the tool frame.
         self._front_dot_centre = sum(f * c for f, c in zip(self._front, centre, strict=True))
+        self._front_arr = np.array(self._front)
         self.sel = selection or SelectionConfig()
         for key, T in (("T_base_cam", T_base_cam), ("T_tcp_tool", T_tcp_tool)):
             if T is not None and (problem := rigid_problem(T)) is not None:
@@ -217,6 +218,11 @@ class Pipeline:
         self.bad_priors = 0
         #: Why the last refused prior was refused.
         self.last_bad_prior: str | None = None
+        #: Frames by what the common-frame kernel said (:mod:`tracker.pose_jit`'s codes:
+        #: [0] done in it, the others taken by the general path, by why).
+        self.common_frames = [0] * 5
+        #: False: every frame on the general path (the equivalence tests' other side).
+        self.common_kernel = True
 
     def reset(self) -> None:
         self.detector.reset()
@@ -246,7 +252,7 @@ class Pipeline:
         finite rigid transform is never used: counted in ``bad_priors``, and the frame
         is ``ambiguous`` with reason ``bad_prior`` (or ``lost`` for the detector's)."""
         t0 = time.perf_counter_ns()
-        prior_problem = None if T_base_tcp is None else rigid_problem(T_base_tcp)
+        prior_problem = None if T_base_tcp is None else self._prior_problem(T_base_tcp)
         if prior_problem is not None:
             self.bad_priors += 1
             self.last_bad_prior = prior_problem
@@ -257,18 +263,29 @@ class Pipeline:
             res.quality = {"reason": str(self.detector.last_reason)}
             res.stage_ns = {"detect": t1 - t0}
             return res
-        cands = self._candidates(det)
-        t2 = time.perf_counter_ns()
+        prior = None
+        if T_base_tcp is not None and prior_problem is None:
+            prior = self._mapped_prior(T_base_tcp)
         res.vertices_px = det.vertices
         res.vertex_cov_px = det.vertex_cov
+        if (
+            prior is not None
+            and det.tracked
+            and self.sel.fuse_prior
+            and det.vertex_cov is not None
+            and self.common_kernel
+            and jit.enabled()
+            and self._common_frame(det, prior, res, int(t_ns))
+        ):
+            res.stage_ns = {"detect": t1 - t0, "pose": time.perf_counter_ns() - t1}
+            return res
+        cands = self._candidates(det)
+        t2 = time.perf_counter_ns()
         res.all_candidates = [c.T_cam_tool for c in cands]
         if not cands:  # a detection no pose explains (degenerate, or only back views)
             res.quality = {"detector_score": det.score, "n_candidates": 0, "reason": "no_pose"}
             res.stage_ns = {"detect": t1 - t0, "p3p": t2 - t1}
             return res
-        prior = None
-        if T_base_tcp is not None and prior_problem is None:
-            prior = self._mapped_prior(T_base_tcp)
         if prior_problem is not None:
             # The prior's source is broken: continuity would hide that it is.
             choice = _Choice(None, "bad_prior")
@@ -339,6 +356,67 @@ class Pipeline:
         return res
 
     # ------------------------------------------------------------------ internals
+
+    def _prior_problem(self, T_base_tcp: F64) -> str | None:
+        """:func:`~tracker.checks.rigid_problem` of the prior, a kernel's yes first for a
+        float array (the per-frame case: a third of the Python check's cost)."""
+        if (
+            type(T_base_tcp) is np.ndarray
+            and T_base_tcp.shape == (4, 4)
+            and T_base_tcp.dtype == np.float64
+            and jit.enabled()
+            and _pose_kernels().rigid_ok(
+                _f64(T_base_tcp), LAST_ROW_TOL, ROTATION_TOL, MAX_TRANSLATION_M
+            )
+        ):
+            return None
+        return rigid_problem(T_base_tcp)
+
+    def _common_frame(self, det: Detection, prior: F64, res: PoseResult, t_ns: int) -> bool:
+        """The common frame (tracked, the prior fused, the branch decided by the
+        linearised evidence, the MAP one linear step away) in one kernel
+        (:mod:`tracker.pose_jit`): ``res`` filled as the general path fills it, and True;
+        False (``res`` untouched) for any other frame, which the general path then takes.
+        ``common_frames`` counts the kernel's answers."""
+        pk = _pose_kernels()
+        cands, T, cov = np.empty((4, 4, 4)), np.empty((4, 4)), np.empty((6, 6))
+        q, scal = np.empty(8), np.empty(pk.N_SCALARS)
+        code = pk.tracked_prior_kernel(
+            self.X, _f64(det.normalized), _f64(det.vertex_cov), _f64(det.residuals),
+            self._pinhole.K, self._pinhole.D, self._front_arr, self._front_dot_centre,
+            self.sel.front_only, _f64(prior), self._prior_info, self.sel.max_chi2,
+            self.sel.min_branch_ratio, LINEAR_STEP_M**2, LINEAR_STEP_RAD**2,
+            cands, T, cov, q, scal,
+        )  # fmt: skip
+        self.common_frames[code] += 1
+        if code != pk.DONE:
+            return False
+        n, k0, ratio, chi2, s_ref, sigma_p, sigma_r, rms = scal.tolist()
+        res.all_candidates = [cands[k] for k in range(int(n))]
+        res.chosen_index = int(k0)
+        res.selected_by = "prior"
+        if self.T_base_cam is not None:
+            res.T_base_tool = self.T_base_cam @ T
+        self._remember(t_ns, T, cov)
+        res.T_cam_tool, res.covariance = T, cov
+        qual = singularity.quality_of(q)
+        res.quality = {
+            **qual.as_dict(),
+            "cylinder_distance_reference": s_ref,
+            "reprojection_rms_px": rms,
+            "detector_score": det.score,
+            "selected_by": "prior",
+            "sigma_position_m": _finite_or_none(sigma_p),
+            "sigma_rotation_rad": _finite_or_none(sigma_r),
+            "branch_ratio": None if n == 1 else ratio,
+            "chi2_reference": chi2,
+        }
+        why = self._degraded_by(qual, s_ref, det, sigma_p, sigma_r, True)
+        if why is not None:
+            res.quality["reason"] = why
+        res.quality["saturated"] = det.saturated
+        res.status = Status.OK if why is None else Status.DEGRADED
+        return True
 
     def _degraded_by(
         self,
@@ -652,6 +730,28 @@ _MAX_LOG_RATIO = 700.0
 def _mahalanobis2(T: F64, T_ref: F64, cov: F64) -> float:
     d = posterior.difference(T, T_ref)
     return float(d @ np.linalg.solve(cov, d))
+
+
+def _f64(a: NDArray) -> F64:
+    """``a`` as the one array type the kernels take (float64, C-contiguous, writable):
+    itself when it is one, else a copy (another type would compile the kernel again)."""
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
+_pose_jit = None
+
+
+def _pose_kernels():
+    """:mod:`tracker.pose_jit`, imported at the first frame that runs it (it imports
+    numba, which a process on the NumPy path never needs)."""
+    global _pose_jit
+    if _pose_jit is None:
+        from tracker import pose_jit
+
+        _pose_jit = pose_jit
+    return _pose_jit
 
 
 def _rms(values: list[float]) -> float:

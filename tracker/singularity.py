@@ -241,7 +241,7 @@ def analyze(
             ts = np.array([np.ravel(t), *(np.ravel(o[1]) for o in others)], dtype=np.float64)
         out = np.empty(8)
         _kernels().analyze_rt_into(np.ascontiguousarray(X, dtype=np.float64), Rs, ts, out)
-        return _quality(out)
+        return quality_of(out)
     Xl = np.asarray(X, dtype=np.float64).tolist()
     Rl = np.asarray(R, dtype=np.float64).tolist()
     tl = np.asarray(t, dtype=np.float64).ravel().tolist()
@@ -302,11 +302,11 @@ def _analyze_kernel(X: ArrayLike, T: F64, others: F64) -> PoseQuality:
         np.ascontiguousarray(others),
         out,
     )
-    return _quality(out)
+    return quality_of(out)
 
 
-def _quality(out: F64) -> PoseQuality:
-    """The PoseQuality of a kernel's out (8,)."""
+def quality_of(out: F64) -> PoseQuality:
+    """The PoseQuality of a kernel's out (8,) (``singularity_jit.analyze_into``'s order)."""
     s, cond, min_sv, kappa, shape, gap_r, gap_t, n = out.tolist()
     return PoseQuality(s, cond, min_sv, kappa, shape, gap_r, gap_t, int(n))
 

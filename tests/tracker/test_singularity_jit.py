@@ -148,7 +148,7 @@ def _kernel(X, R, t, others):
     out = np.empty(8)
     with np.errstate(all="ignore"):  # the pure-Python body on NumPy scalars, when no numba
         singularity_jit.analyze_rt_into(np.ascontiguousarray(X, dtype=np.float64), Rs, ts, out)
-    return singularity._quality(out)
+    return singularity.quality_of(out)
 
 
 def _assert_same(got, ref):
@@ -224,7 +224,7 @@ def test_dispatch_and_the_4x4_form(case):
     out = np.empty(8)
     with np.errstate(all="ignore"):
         singularity_jit.analyze_into(np.ascontiguousarray(X_, dtype=np.float64), T, Ts, out)
-    _assert_same(singularity._quality(out), ref)
+    _assert_same(singularity.quality_of(out), ref)
 
 
 @pytest.mark.parametrize("case", CASES, ids=IDS)
