@@ -9,9 +9,10 @@ image size changes. Single thread (cv2.setNumThreads(1)).
 Rows: our detector tracking through the sequence (numba's path, and the NumPy one),
 the same with the pose ("+ pose": ``Pipeline.process``, the detection through P3P, the
 branch choice with the robot's prior, the MAP and the quality record — what the daemon
-does per frame before it encodes), our detector with no track (full-frame acquisition
-every frame), ArUco with subpixel
-corner refinement, and ArUco3 configured as a user would to go fast: it downscales the
+does per frame before it encodes; "general" without the common-frame kernel of
+:mod:`tracker.pose_jit`, every frame on the pipeline's general path), our detector
+with no track (full-frame acquisition every frame), ArUco with subpixel corner
+refinement, and ArUco3 configured as a user would to go fast: it downscales the
 image by ``minMarkerLengthRatioOriginalImg`` (left at 0 it does not, and costs what
 plain ArUco costs). The ratio is the largest of :data:`ARUCO3_RATIOS` (the most
 downscaling, the fastest) that still finds the marker in every frame of the set, and
@@ -174,9 +175,13 @@ def run_resolution(
     rig = demo_rig(seed)
     reports = rig.report(T)
 
-    def with_pose(name: str, paced: bool = False, numpy: bool = False) -> Result:
+    def with_pose(
+        name: str, paced: bool = False, numpy: bool = False, general: bool = False
+    ) -> Result:
         with jit.numpy_path() if numpy else contextlib.nullcontext():
-            times, poses = posed_times_ms(cam, tri, rig, reports, _paced(paced))
+            times, poses = posed_times_ms(
+                cam, tri, rig, reports, _paced(paced), common_kernel=not general
+            )
         errs, rad = [], []
         labels = 0
         for r, truth in zip(poses, t_tri, strict=True):
@@ -215,6 +220,8 @@ def run_resolution(
         (TRACKED_NUMPY, lambda: ours(TRACKED_NUMPY, True, numpy=True)),
         (POSE, lambda: with_pose(POSE)),
         (POSE_PACED, lambda: with_pose(POSE_PACED, paced=True)),
+        (POSE_GENERAL, lambda: with_pose(POSE_GENERAL, general=True)),
+        (POSE_GENERAL_PACED, lambda: with_pose(POSE_GENERAL_PACED, paced=True, general=True)),
         (POSE_NUMPY, lambda: with_pose(POSE_NUMPY, numpy=True)),
         (FULL, lambda: ours(FULL, False)),
         ("ArUco, subpix", lambda: aruco("ArUco, subpix", None)),
@@ -245,10 +252,13 @@ def posed_times_ms(
     rig: Rig,
     reports: np.ndarray,
     wait: Callable[[], None] = lambda: None,
+    common_kernel: bool = True,
 ) -> tuple[np.ndarray, list[PoseResult]]:
     """Pipeline.process on the frames with the robot's reports (T_base_tcp (N, 4, 4)) as
-    the prior: each frame's time (ms, the first frame's acquisition left out) and result."""
+    the prior: each frame's time (ms, the first frame's acquisition left out) and result.
+    ``common_kernel`` False: every frame on the pipeline's general path."""
     pipeline = Pipeline(cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool)
+    pipeline.common_kernel = common_kernel
     times, results = [], []
     for i, img in enumerate(frames):
         wait()
@@ -295,13 +305,15 @@ TRACKED, TRACKED_PACED, TRACKED_NUMPY = (
 POSE, POSE_PACED, POSE_NUMPY = (
     "tracked + pose", "tracked + pose, paced", "tracked + pose, NumPy"
 )  # fmt: skip
+#: The same without the common-frame kernel (tracker.pose_jit): the pipeline's general path.
+POSE_GENERAL, POSE_GENERAL_PACED = "tracked + pose, general", "tracked + pose, general, paced"
 FULL = "triangle, full-frame"
 #: The frames' capture interval, ns (the trajectory's 60 fps).
 FRAME_NS = 16_666_667
 ARUCO3, ARUCO3_PACED = "ArUco3, downscaling", "ArUco3, downscaling, paced"
 
-#: Progress stages: per resolution, rendering, the ratio and ten rows; then the rounds.
-STAGES = 2 * 12 + 1
+#: Progress stages: per resolution, rendering, the ratio and twelve rows; then the rounds.
+STAGES = 2 * 14 + 1
 
 
 def main(n: int = 200) -> str:

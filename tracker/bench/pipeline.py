@@ -78,7 +78,7 @@ def _publish_floor(session, fps: float, n: int) -> None:
         priority=zenoh.Priority.REAL_TIME,
         express=True,
     )
-    pad = "x" * 1400  # about a pose message's size
+    pad = "x" * 2700  # about a pose message's size (2.5–3 kB with its covariances)
     t_next = time.monotonic_ns()
     for i in range(n):
         t_next += int(1e9 / fps)
@@ -153,7 +153,7 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
     st = daemon.stats
     by_stage = {
         k: np.array([s.get(k, 0) for s in stages]) / 1e3
-        for k in ("wait", "detect", "p3p", "choose", "map", "quality", "encode", "publish")
+        for k in ("wait", "detect", "pose", "p3p", "choose", "map", "quality", "encode", "publish")
     }
     received = len(rows)
     published = pub.health().published
