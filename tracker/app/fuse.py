@@ -31,6 +31,7 @@ Zenoh timestamps are not used: in peer mode they are send times, not capture tim
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import queue
 import threading
@@ -56,8 +57,15 @@ from tracker.app.config import (
 )
 from tracker.camera import CameraModel
 from tracker.errors import InputError
-from tracker.fusion import CameraFrame, CaptureMatcher, FusionSettings, WallClockAlignment, fuse
-from tracker.pipeline import SelectionConfig
+from tracker.fusion import (
+    CameraFrame,
+    CaptureMatcher,
+    FusionSettings,
+    WallClockAlignment,
+    frame_from_result,
+    fuse,
+)
+from tracker.pipeline import PoseResult, SelectionConfig
 from tracker.schema import (
     Pose,
     Status,
@@ -97,6 +105,13 @@ class FuseCamera:
     calibration: Path | None = field(
         default=None,
         metadata=_meta("camera_info YAML (default: the daemon's calibration queryable)",
+                       check=_is_file),
+    )  # fmt: skip
+    daemon: Path | None = field(
+        default=None,
+        metadata=_meta("a `tracker run` config this node runs itself, in its own process "
+                       "(one process driving the cameras: their results reach the fusion "
+                       "without Zenoh; the daemon still publishes its own poses)",
                        check=_is_file),
     )  # fmt: skip
 
@@ -193,6 +208,12 @@ def load_fuse_config(path: str | Path) -> FuseConfig:
     if len(set(names)) != len(names) or s.rig in names:
         raise InputError(f"{path}: fuse.cameras: names must differ from each other and the rig")
     Ts = [np.eye(4) if c.T_ref_cam is None else c.T_ref_cam for c in s.cameras]
+    for i, c in enumerate(s.cameras):
+        if c.daemon is not None and c.calibration is not None:
+            raise InputError(
+                f"{path}: fuse.cameras[{i}]: daemon and calibration given (the daemon's "
+                "config holds its calibration)"
+            )
     if s.stereo is not None:
         if s.cameras[1].T_ref_cam is not None:
             raise InputError(f"{path}: fuse.stereo: given with cameras[1].T_ref_cam (one or other)")
@@ -278,10 +299,15 @@ class FusionNode:
             key, what = zenoh_open_problem(z, str(e) or e.__class__.__name__)
             raise InputError(f"{cfg.path}: {key}: {what}") from None
         self._subs: list = []
+        #: The cameras whose daemon runs in this process (fuse.cameras[].daemon).
+        self.daemons: dict = {}
+        self._threads: list[threading.Thread] = []
+        self._daemon_error: BaseException | None = None
         try:
+            self._start_daemons()
             self.models, self.X, T_base_cam0 = self._calibrations()
         except BaseException:
-            self.publisher.close()
+            self.close()
             raise
         self.T_base_ref = s.T_base_ref if s.T_base_ref is not None else T_base_cam0
         self._warm()
@@ -300,21 +326,48 @@ class FusionNode:
         with contextlib.suppress(Exception):  # a rig that cannot see that point: no warm-up
             fuse(self.X, frames, 0, 0, self.settings)
 
+    def _start_daemons(self) -> None:
+        """Build the daemons this node runs itself (their configs validated, each
+        camera's name checked against its entry); they start with :meth:`run`."""
+        from tracker.app import config as daemon_config
+        from tracker.app.service import Daemon
+
+        for i, c in enumerate(self.cfg.fuse.cameras):
+            if c.daemon is None:
+                continue
+            d_cfg = daemon_config.load(c.daemon)
+            if d_cfg.camera.name != c.name:
+                raise InputError(
+                    f"{self.cfg.path}: fuse.cameras[{i}].daemon: {c.daemon} runs camera "
+                    f"{d_cfg.camera.name!r}, not {c.name!r}"
+                )
+            d = Daemon(d_cfg, self._stopping)
+            d.observers.append(functools.partial(self._on_result, c.name))
+            self.daemons[c.name] = d
+
     def _calibrations(self) -> tuple[list[CameraModel], np.ndarray, np.ndarray | None]:
-        """Each camera's intrinsics (its file, else its daemon's queryable), the marker
-        points (camera 0's daemon's), camera 0's T_base_cam; InputError if a daemon does
-        not answer within ``connect_timeout_s``."""
+        """Each camera's intrinsics (its file, else its daemon's: in this process, or
+        its queryable), the marker points (camera 0's daemon's), camera 0's T_base_cam;
+        InputError if a daemon does not answer within ``connect_timeout_s``."""
         s = self.cfg.fuse
         models, X, T_base_cam0 = [], None, None
         for i, c in enumerate(s.cameras):
-            doc = self._ask(keys(self.prefix, c.name)["calibration"], s.connect_timeout_s)
+            if c.name in self.daemons:
+                d = self.daemons[c.name]
+                doc = {"camera_info": None, "marker": {"points": d.pipeline.X.tolist()},
+                       "T_base_cam": listed(d.pipeline.T_base_cam)}  # fmt: skip
+                models.append(d.model)
+            else:
+                doc = self._ask(keys(self.prefix, c.name)["calibration"], s.connect_timeout_s)
             if doc is None and (c.calibration is None or i == 0):
                 raise InputError(
                     f"{self.cfg.path}: fuse.cameras[{i}]: no daemon for camera {c.name!r} "
                     f"answered on {keys(self.prefix, c.name)['calibration']} within "
                     f"{s.connect_timeout_s:g} s (is `tracker run` running, zenoh.connect right?)"
                 )
-            if c.calibration is not None:
+            if c.name in self.daemons:
+                pass  # its model is the daemon's own
+            elif c.calibration is not None:
                 models.append(camera_info.load(c.calibration))
             else:
                 models.append(camera_info.from_dict(doc.get("camera_info"), f"{c.name} daemon"))
@@ -374,12 +427,36 @@ class FusionNode:
         if not validate_status(msg):
             self._wall.note_status(msg["camera"], msg["run_id"], msg["t_ns"], msg["time_unix_ns"])
 
+    def _on_result(self, name: str, report) -> None:
+        """An in-process daemon's frame (its processing thread): hand over."""
+        try:
+            self._queue.put_nowait(("result", (name, report.result), time.monotonic_ns()))
+        except queue.Full:
+            self.stats.received["dropped"] += 1
+
+    def _run_daemon(self, name: str, daemon) -> None:
+        try:
+            daemon.run()
+        except BaseException as e:  # a camera that does not open: the node stops, says why
+            self._daemon_error = e
+            self._stop.set()
+        else:
+            if not self._stopping():  # its stream ended (a replay): the rig is one short
+                log.warning("camera %s stopped: fusing without it", name)
+
     # -- the node's own thread
 
     def run(self) -> int:
         s = self.cfg.fuse
         session = self.publisher.session
+        for name, d in self.daemons.items():
+            t = threading.Thread(target=self._run_daemon, args=(name, d), name=f"daemon {name}",
+                                 daemon=True)  # fmt: skip
+            t.start()
+            self._threads.append(t)
         for name in self.names:
+            if name in self.daemons:
+                continue
             k = keys(self.prefix, name)
             self._subs.append(session.declare_subscriber(k["pose"], self._on_pose))
             self._subs.append(session.declare_subscriber(k["status"], self._on_status))
@@ -393,7 +470,11 @@ class FusionNode:
                 except queue.Empty:
                     kind = None
                 now = time.monotonic_ns()
-                groups = self._received(payload, now) if kind == "pose" else []
+                groups = []
+                if kind == "pose":
+                    groups = self._received(payload, now)
+                elif kind == "result":
+                    groups = self._result(*payload, now)
                 groups += self.matcher.due(now)
                 for t, members in groups:
                     self._publish(t, members)
@@ -402,7 +483,18 @@ class FusionNode:
                     next_status += s.status_interval_s
         finally:
             self.close()
+        if self._daemon_error is not None:
+            raise self._daemon_error
         return 0
+
+    def _result(self, name: str, res: PoseResult, now: int) -> list:
+        """An in-process daemon's result into the matcher (its capture time is this
+        host's monotonic clock; on wall time by this host's offset for ``unix``)."""
+        self.stats.received[name] += 1
+        t = res.t_capture_ns
+        if self.cfg.fuse.clock == "unix":
+            t += time.time_ns() - time.monotonic_ns()
+        return self.matcher.add(name, t, res, now)
 
     def _received(self, payload: bytes, now: int) -> list:
         pose, _ = pose_from_payload(payload)
@@ -422,8 +514,11 @@ class FusionNode:
         t0 = time.monotonic_ns()
         frames = []
         for i, name in enumerate(self.names):
-            if name in members:
-                frames.append(camera_frame(members[name], self.models[i], self.cfg.T_ref_cams[i]))
+            m = members.get(name)
+            if isinstance(m, PoseResult):  # an in-process daemon's own result
+                frames.append(frame_from_result(name, m, self.models[i], self.cfg.T_ref_cams[i]))
+            elif m is not None:
+                frames.append(camera_frame(m, self.models[i], self.cfg.T_ref_cams[i]))
         t_caps = [p.t_capture_ns for p in members.values()]
         if self.cfg.fuse.clock == "unix":
             t_cap = int(t_aligned - (time.time_ns() - time.monotonic_ns()))
@@ -468,6 +563,16 @@ class FusionNode:
         self.publisher.publish_status(msg)
 
     def close(self) -> None:
+        self._stop.set()  # the in-process daemons poll it (their should_stop)
+        for name, d in self.daemons.items():
+            if not any(t.name == f"daemon {name}" for t in self._threads):
+                with contextlib.suppress(Exception):  # never started: it only closes
+                    d.run()
+        for t in self._threads:
+            t.join(10.0)
+            if t.is_alive():
+                log.warning("%s did not stop within 10 s", t.name)
+        self._threads = []
         for sub in self._subs:
             with contextlib.suppress(Exception):  # closing anyway
                 sub.undeclare()

@@ -55,11 +55,12 @@ def pair(tmp_path_factory):
     return root, T01, truth
 
 
-def _daemon_config(tmp_path, rec, name, port):
+def _daemon_config(tmp_path, rec, name, port, loop=True):
     p = tmp_path / f"{name}.toml"
     p.write_text(
         f'[camera]\nname = "{name}"\ndriver = "replay"\n'
-        f'[camera.replay]\npath = "{rec}"\nspeed = 1.0\nloop = true\nalign = true\n'
+        f'[camera.replay]\npath = "{rec}"\nspeed = 1.0\nloop = {str(loop).lower()}\n'
+        "align = true\n"
         f"[marker]\n{POINTS}\ncolor_bgr = [20, 110, 240]\n"
         '[prior]\nsource = "none"\n'  # one camera alone: every frame ambiguous
         f'[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
@@ -68,15 +69,15 @@ def _daemon_config(tmp_path, rec, name, port):
     return p
 
 
-def _fuse_config(tmp_path, T01, ports, listen, extra=""):
+def _fuse_config(tmp_path, T01, ports, listen, extra="", daemons=("", "")):
     p = tmp_path / "fuse.toml"
     connect = json.dumps([f"tcp/127.0.0.1:{q}" for q in ports])
     p.write_text(
         '[fuse]\nrig = "rig"\ntolerance_ms = 1.0\nwait_ms = 100\nstatus_interval_s = 0.5\n'
         "connect_timeout_s = 60\n"
         f"{extra}"
-        '[[fuse.cameras]]\nname = "cam0"\n'
-        f'[[fuse.cameras]]\nname = "cam1"\nT_ref_cam = {_rows(T01)}\n'
+        f'[[fuse.cameras]]\nname = "cam0"\n{daemons[0]}'
+        f'[[fuse.cameras]]\nname = "cam1"\nT_ref_cam = {_rows(T01)}\n{daemons[1]}'
         f'[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{listen}"]\nconnect = {connect}\n'
     )
     return p
@@ -157,6 +158,72 @@ def test_two_daemons_and_the_fusion_node_give_ok_poses_where_each_is_ambiguous(
     assert status["published"] >= 1 and status["latency_ms_p50"] is not None
 
 
+@pytest.mark.parametrize("where", ["zenoh", "in-process"])
+def test_a_camera_that_stops_leaves_the_other_ones_own_result(tmp_path, pair, where):
+    """Camera 1 stops: its daemon is killed (``zenoh``), or its replay ends after one
+    pass (``in-process``: the node runs both daemons itself, ``fuse.cameras[].daemon``,
+    one process driving two cameras, their results handed over without Zenoh; it still
+    publishes on Zenoh). The rig's poses go on from camera 0 alone, with its own
+    ambiguity handling (no prior: ``ambiguous``, its candidates in the rig's frame),
+    never a stereo pose."""
+    from tracker.client import TrackerClient
+
+    root, T01, _ = pair
+    ports = [free_port(), free_port()]
+    listen = free_port()
+    configs = [
+        _daemon_config(tmp_path, root / f"cam{k}", f"cam{k}", q, loop=k == 0 or where == "zenoh")
+        for k, q in enumerate(ports)
+    ]
+    procs = []
+    if where == "zenoh":
+        procs = [_start("run", "--config", str(c)) for c in configs]
+        cfg = _fuse_config(tmp_path, T01, ports, listen)
+        endpoints = [f"tcp/127.0.0.1:{q}" for q in (*ports, listen)]
+    else:
+        cfg = _fuse_config(tmp_path, T01, [], listen,
+                           daemons=tuple(f'daemon = "{c}"\n' for c in configs))  # fmt: skip
+        endpoints = [f"tcp/127.0.0.1:{q}" for q in (*ports, listen)]
+    procs.append(_start("fuse", "--config", str(cfg)))
+    fused = []
+    try:
+        with TrackerClient(connect=endpoints) as c:
+            deadline = time.monotonic() + 60
+            for m in c.messages("tracker/rig/pose", timeout=30.0):
+                fused.append(m)
+                views = [x["quality"].get("views") for x in fused]
+                if where == "zenoh" and views.count(2) == 8:
+                    procs[1].terminate()  # camera 1's daemon goes away
+                after = views[views.index(2) :].count(1) if 2 in views else 0
+                if after >= 10 or time.monotonic() > deadline:
+                    break
+        assert procs[-1].poll() is None  # the node runs on
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    views = [m["quality"].get("views") for m in fused]
+    assert 2 in views, views
+    first_two = views.index(2)
+    last_two = len(views) - 1 - views[::-1].index(2)
+    alone = fused[last_two + 1 :]
+    assert len(alone) >= 10, views
+    for m in fused:
+        assert validate(m) == [], validate(m)
+    for m in fused[first_two : last_two + 1]:
+        if m["quality"]["views"] == 2:
+            assert m["status"] == "ok" and m["quality"]["fused_by"] == "stereo", m["quality"]
+    for m in alone:
+        assert m["quality"]["views"] == 1 and m["quality"]["fused_by"] == "single:cam0"
+        assert m["status"] == "ambiguous" and len(m["candidates"]) >= 2, m["quality"]
+        assert m["quality"]["camera_seqs"][1] is None
+
+
 @pytest.mark.parametrize(
     ("old", "new", "key"),
     [
@@ -197,3 +264,21 @@ def test_fuse_config_rules_between_keys(tmp_path):
     text = text.replace(f"T_ref_cam = {_rows(np.eye(4))}\n", "")
     p.write_text(text.replace("wait_ms = 100\n", 'wait_ms = 100\nstereo = "stereo.toml"\n'))
     assert np.allclose(load_fuse_config(p).T_ref_cams[1], T)
+    yaml = tmp_path / "cam.yaml"
+    yaml.write_text("x")
+    p.write_text(text.replace('name = "cam0"\n', 'name = "cam0"\ndaemon = "fuse.toml"\n'
+                              'calibration = "cam.yaml"\n'))  # fmt: skip
+    with pytest.raises(InputError, match=r"fuse\.cameras\[0\]: daemon and calibration given"):
+        load_fuse_config(p)
+
+
+def test_an_in_process_daemon_must_run_the_camera_it_is_named_for(tmp_path, pair):
+    from tracker.app.fuse import FusionNode
+
+    root, T01, _ = pair
+    d = _daemon_config(tmp_path, root / "cam1", "cam1", free_port())
+    cfg = _fuse_config(tmp_path, T01, [], free_port(), daemons=(f'daemon = "{d}"\n', ""))
+    with pytest.raises(
+        InputError, match=r"fuse\.cameras\[0\]\.daemon: .* runs camera 'cam1', not 'cam0'"
+    ):
+        FusionNode(load_fuse_config(cfg))
