@@ -301,6 +301,7 @@ class FusionNode:
         self._subs: list = []
         #: The cameras whose daemon runs in this process (fuse.cameras[].daemon).
         self.daemons: dict = {}
+        self._idle_daemons: dict = {}  # of those, the ones not started (nor closed) yet
         self._threads: list[threading.Thread] = []
         self._daemon_error: BaseException | None = None
         try:
@@ -343,7 +344,7 @@ class FusionNode:
                 )
             d = Daemon(d_cfg, self._stopping)
             d.observers.append(functools.partial(self._on_result, c.name))
-            self.daemons[c.name] = d
+            self.daemons[c.name] = self._idle_daemons[c.name] = d
 
     def _calibrations(self) -> tuple[list[CameraModel], np.ndarray, np.ndarray | None]:
         """Each camera's intrinsics (its file, else its daemon's: in this process, or
@@ -449,7 +450,8 @@ class FusionNode:
     def run(self) -> int:
         s = self.cfg.fuse
         session = self.publisher.session
-        for name, d in self.daemons.items():
+        while self._idle_daemons:
+            name, d = self._idle_daemons.popitem()
             t = threading.Thread(target=self._run_daemon, args=(name, d), name=f"daemon {name}",
                                  daemon=True)  # fmt: skip
             t.start()
@@ -564,10 +566,9 @@ class FusionNode:
 
     def close(self) -> None:
         self._stop.set()  # the in-process daemons poll it (their should_stop)
-        for name, d in self.daemons.items():
-            if not any(t.name == f"daemon {name}" for t in self._threads):
-                with contextlib.suppress(Exception):  # never started: it only closes
-                    d.run()
+        while self._idle_daemons:  # never started: asked to stop, run() only closes
+            with contextlib.suppress(Exception):
+                self._idle_daemons.popitem()[1].run()
         for t in self._threads:
             t.join(10.0)
             if t.is_alive():
