@@ -159,6 +159,42 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
 
 
 @jit.kernel
+def published_cov_kernel(C: F64, R: F64, rotate: bool, out: F64) -> int:
+    """out (6, 6) = the published covariance of C (6, 6): turned by blockdiag(R, R) (R
+    (3, 3)) when ``rotate``, made exactly symmetric; 0, or 1 if C is not finite, 2 if
+    out is not positive definite (``schema._published_covariance``'s tests)."""
+    for a in range(6):
+        for b in range(6):
+            if not math.isfinite(C[a, b]):
+                return 1
+    if rotate:
+        tmp = np.empty((6, 6))
+        for bi in range(2):  # tmp = B C: each 3-row block of C turned by R
+            for a in range(3):
+                for b in range(6):
+                    t = 0.0
+                    for k in range(3):
+                        t += R[a, k] * C[3 * bi + k, b]
+                    tmp[3 * bi + a, b] = t
+        for a in range(6):  # out = tmp Bᵀ
+            for bj in range(2):
+                for b in range(3):
+                    t = 0.0
+                    for k in range(3):
+                        t += tmp[a, 3 * bj + k] * R[b, k]
+                    out[a, 3 * bj + b] = t
+    else:
+        out[:, :] = C
+    for a in range(6):
+        for b in range(a):
+            m = 0.5 * (out[a, b] + out[b, a])
+            out[a, b] = m
+            out[b, a] = m
+    L = np.empty((6, 6))
+    return 0 if pj._cholesky(out, L, 6) else 2
+
+
+@jit.kernel
 def rigid_ok(T: F64, last_row_tol: float, rotation_tol: float, max_translation: float) -> bool:
     """True when T (4, 4) passes :func:`tracker.checks.rigid_problem` (its tests, on the
     same floats in the same order); the caller asks ``rigid_problem`` why when not."""
@@ -200,6 +236,7 @@ def warm_up() -> None:
     m = np.ascontiguousarray(P[:, :2] / P[:, 2:])
     C = np.ascontiguousarray(np.broadcast_to(np.eye(2) * 0.01, (3, 2, 2)))
     rigid_ok(T, 1e-9, 1e-5, 1e3)
+    published_cov_kernel(np.eye(6), np.eye(3), True, np.empty((6, 6)))
     tracked_prior_kernel(
         X, m, C, np.full(3, 0.1), K, D, np.array([0.0, 0.0, -1.0]), 0.0, True, T,
         np.eye(6) * 1e4, 30.0, 100.0, 1e-6, 1e-5, np.empty((4, 4, 4)), np.empty((4, 4)),

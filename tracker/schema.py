@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from tracker import jit
 from tracker.checks import brief, is_number, number_problem, numbers_problem, rigid_problem
 from tracker.transforms import quat_xyzw
 
@@ -141,6 +142,20 @@ def _published_covariance(result: PoseResult, frame: str | None) -> list[float] 
     if cov is None or frame is None:
         return None
     cov = np.asarray(cov, dtype=np.float64)
+    if jit.enabled():
+        # One kernel for the finite test, the turn, the symmetry and the definiteness
+        # test (a fifth of the NumPy calls' time); its Cholesky also refuses a pivot
+        # lost to rounding (below 1e-14 of its diagonal), NumPy's only a non-positive one.
+        from tracker import pose_jit
+
+        R = np.eye(3)
+        if frame == "base":
+            R = np.asarray(result.T_base_tool)[:3, :3] @ np.asarray(result.T_cam_tool)[:3, :3].T
+        out = np.empty((6, 6))
+        C = np.ascontiguousarray(cov) if cov.flags.writeable else np.array(cov)
+        if pose_jit.published_cov_kernel(C, np.ascontiguousarray(R), frame == "base", out):
+            return None
+        return out.ravel().tolist()
     if not np.all(np.isfinite(cov)):
         return None
     if frame == "base":

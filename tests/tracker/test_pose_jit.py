@@ -152,3 +152,38 @@ def test_a_bad_prior_is_refused_with_the_checks_words():
     ra, rb = a.process(imgs[2], 10**9, 2, bad), b.process(imgs[2], 10**9, 2, bad)
     _same(ra, rb, "bad prior")
     assert ra.status == Status.AMBIGUOUS and a.last_bad_prior == "contains NaN or infinity"
+
+
+def test_the_published_covariance_is_the_numpy_paths():
+    """``schema._published_covariance`` on the kernel against its NumPy body: the same
+    36 numbers to rounding (the kernel turns the blocks in its own order) in both frames,
+    and the same refusals (not finite, not positive definite)."""
+    from tracker import schema
+
+    imgs, priors = _frames(10, 6)
+    a, _ = _pair()
+    results = [a.process(img, i * 16_666_667, i, p) for i, (img, p) in
+               enumerate(zip(imgs, priors, strict=True))]  # fmt: skip
+    checked = 0
+    for r in results:
+        if r.covariance is None:
+            continue
+        for frame in ("base", "camera"):
+            fast = schema._published_covariance(r, frame)
+            with jit.numpy_path():
+                slow = schema._published_covariance(r, frame)
+            assert (fast is None) == (slow is None)
+            if fast is not None:
+                f, s = np.array(fast), np.array(slow)
+                assert np.abs(f - s).max() <= 1e-14 * np.abs(s).max()
+                assert np.array_equal(f.reshape(6, 6), f.reshape(6, 6).T)
+                checked += 1
+    assert checked >= 10
+    r = next(r for r in results if r.covariance is not None)
+    for spoil in (lambda C: C.__setitem__((2, 2), np.nan), lambda C: C.__setitem__((0, 0), -1.0)):
+        C = r.covariance.copy()
+        spoil(C)
+        r.covariance = C
+        assert schema._published_covariance(r, "base") is None
+        with jit.numpy_path():
+            assert schema._published_covariance(r, "base") is None
