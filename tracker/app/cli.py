@@ -72,7 +72,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     import math
 
-    from tracker.app.rendering import render_recording
+    from tracker.app.rendering import render_recording, render_stereo
     from tracker.sim import scenes
 
     def si(v: float | None, scale: float) -> float | None:
@@ -87,6 +87,13 @@ def _render(args: argparse.Namespace) -> int:
         prior_sigma_m=si(args.prior_sigma_mm, 1e-3),
         prior_sigma_rad=si(args.prior_sigma_deg, math.pi / 180.0),
     )  # fmt: skip
+    if args.stereo:
+        stats = render_stereo(args.out, opt, force=args.force)
+        print(
+            f"rendered {stats['frames']} frames {stats['size']} to {args.out}/cam0, cam1 and "
+            f"stereo.toml in {stats['seconds']:.1f} s ({stats['total_fps']:.1f} pairs/s)"
+        )
+        return 0
     stats = render_recording(args.out, opt, force=args.force)
     print(
         f"rendered {stats['frames']} frames {stats['size']} to {args.out} in "
@@ -333,6 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--jpeg", type=int, help="JPEG round trip at this quality (as MJPG)")
     render.add_argument("--no-clutter", action="store_true")
     render.add_argument("--no-base", action="store_true", help="leave out the base mark")
+    render.add_argument(
+        "--stereo", action="store_true",
+        help="two cameras 0.2 m apart meeting 0.5 m ahead: OUT/cam0, OUT/cam1, OUT/stereo.toml",
+    )  # fmt: skip
     render.add_argument("--no-distortion", action="store_true")
     render.add_argument("--max-tilt-deg", type=float, help="smooth: largest tilt (default 50)")
     render.add_argument(

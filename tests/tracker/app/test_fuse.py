@@ -9,6 +9,7 @@ import re
 import subprocess
 import sys
 import time
+import tomllib
 
 import numpy as np
 import pytest
@@ -16,10 +17,9 @@ from helpers import free_port
 
 from tracker.app.fuse import load_fuse_config
 from tracker.errors import InputError
-from tracker.marks import MARK_BGR, TOOL_TRIANGLE
 from tracker.schema import validate
-from tracker.sim.scenes import RenderOptions, demo_camera, demo_rig
-from tracker.sim.stereo import camera1_pose, stereo_frames
+from tracker.sim.scenes import RenderOptions, tool_poses
+from tracker.sim.stereo import camera1_pose
 from tracker.transforms import angle_between, inv
 
 FRAMES, FPS = 20, 20.0
@@ -32,27 +32,17 @@ def _rows(T: np.ndarray) -> str:
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
-    """Two recordings of one rendered motion, stamped alike: (folder, T01, truth in cam0)."""
-    from drivers.recording import Marker, RecordingWriter
+    """Two recordings of one rendered motion, stamped alike (`tracker render --stereo`'s
+    :func:`render_stereo`): (folder with cam0/ and cam1/, T01, truth in cam0)."""
+    from tracker.app.rendering import render_stereo
 
-    root = tmp_path_factory.mktemp("stereo")
+    root = tmp_path_factory.mktemp("stereo") / "pair"
     opt = RenderOptions(frames=FRAMES, fps=FPS, seed=4, noise=2.0, depth=(0.45, 0.55),
                         max_tilt_deg=30.0)  # fmt: skip
-    cam, rig, T01 = demo_camera(), demo_rig(4), camera1_pose(0.2, 0.5)
-    T_base_cams = (rig.T_base_cam, rig.T_base_cam @ T01)
-    writers = [
-        RecordingWriter(root / f"cam{k}", cam, marker=Marker(TOOL_TRIANGLE, MARK_BGR),
-                        T_base_cam=T_base_cams[k], T_tcp_tool=rig.T_tcp_tool, source="render")
-        for k in range(2)
-    ]  # fmt: skip
-    truth = []
-    with writers[0], writers[1]:
-        for f in stereo_frames(opt, (cam, cam), rig, T01):
-            truth.append(f.T_cam0_tool)
-            for k, T in enumerate((f.T_cam0_tool, inv(T01) @ f.T_cam0_tool)):
-                writers[k].write(f.images[k], f.t_ns, T_base_tcp=f.T_base_tcp,
-                                 T_cam_tool_true=T, block=True)  # fmt: skip
-    return root, T01, truth
+    render_stereo(root, opt, 0.2, 0.5)
+    T01 = np.array(tomllib.loads((root / "stereo.toml").read_text())["stereo"]["T_cam0_cam1"])
+    assert np.allclose(T01, camera1_pose(0.2, 0.5), atol=1e-15)
+    return root, T01, list(tool_poses(opt))
 
 
 def _daemon_config(tmp_path, rec, name, port, loop=True):
@@ -282,3 +272,25 @@ def test_an_in_process_daemon_must_run_the_camera_it_is_named_for(tmp_path, pair
         InputError, match=r"fuse\.cameras\[0\]\.daemon: .* runs camera 'cam1', not 'cam0'"
     ):
         FusionNode(load_fuse_config(cfg))
+
+
+def test_render_stereo_writes_a_pair_of_one_motion_and_its_extrinsics(pair):
+    """`tracker render --stereo`: the same capture times in both recordings, each
+    camera's truth in its own frame (camera 1's = T01⁻¹ · camera 0's), camera 1's
+    T_base_cam through the pair; a second render into it is refused, nothing changed."""
+    from drivers.recording import Recording
+    from tracker.app.rendering import render_stereo
+
+    root, T01, truth = pair
+    r0, r1 = Recording(root / "cam0"), Recording(root / "cam1")
+    assert [f.t_ns for f in r0.frames] == [f.t_ns for f in r1.frames]
+    assert len(r0.frames) == FRAMES
+    for f0, f1, T in zip(r0.frames, r1.frames, truth, strict=True):
+        assert np.allclose(f0.T_cam_tool_true, T, atol=1e-12)
+        assert np.allclose(f1.T_cam_tool_true, inv(T01) @ T, atol=1e-12)
+        assert np.array_equal(f0.T_base_tcp, f1.T_base_tcp)
+    assert np.allclose(r1.T_base_cam, r0.T_base_cam @ T01, atol=1e-12)
+    before = sorted(p.name for p in root.iterdir())
+    with pytest.raises(InputError, match="exists"):
+        render_stereo(root, RenderOptions(frames=2))
+    assert sorted(p.name for p in root.iterdir()) == before
