@@ -18,8 +18,10 @@ pose (:func:`tracker.fusion.fuse`, in camera 0's frame). Accuracy columns are ov
 frames where the row's estimate *and* camera 0's choose pose exist (the same frames);
 posed% / ok% over all frames. Errors: position |Δp| and depth |Δz| (mm, the tool origin
 in the row's camera), rotation (degrees), median and p95; NEES over poses with a finite
-covariance (χ²(6): mean 6). Last line: the time :func:`fuse` takes per frame
-(triangulation + joint refinement), in process.
+covariance (χ²(6): mean 6). Then the time :func:`fuse` takes per frame
+(triangulation + joint refinement), in process; last, the fusion node
+(`tracker fuse`) running both cameras' daemons in its own process on a rendered pair
+replayed in real time: capture → fused publication, and the fusion's own time.
 """
 
 from __future__ import annotations
@@ -161,9 +163,68 @@ def _rows(out: dict) -> list[str]:
     return lines
 
 
+def node_latency(seconds: float = 6.0, fps: float = 50.0, seed: int = 0) -> str:
+    """The fusion node with both daemons in its process (``fuse.cameras[].daemon``),
+    replaying a rendered pair at ``fps`` for ``seconds``: one line of its latencies (the
+    first second left out: the daemons start)."""
+    import tempfile
+    import threading
+    from pathlib import Path
+
+    from tracker.app import logs
+    from tracker.app.fuse import FusionNode, load_fuse_config
+    from tracker.app.rendering import render_stereo
+
+    frames = max(int(fps * 2), 10)  # the replays loop: two seconds of motion
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "pair"
+        render_stereo(root, RenderOptions(frames=frames, fps=fps, seed=seed, noise=2.0,
+                                          depth=(0.45, 0.55), max_tilt_deg=30.0),
+                      BASELINE_M, CONVERGE_M)  # fmt: skip
+        cams = []
+        for k in range(2):
+            p = Path(tmp) / f"cam{k}.toml"
+            p.write_text(
+                f'[camera]\nname = "cam{k}"\ndriver = "replay"\n[camera.replay]\n'
+                f'path = "{root / f"cam{k}"}"\nspeed = 1.0\nloop = true\nalign = true\n'
+                '[marker]\ncolor_bgr = [20, 110, 240]\n[prior]\nsource = "none"\n'
+                '[zenoh]\nmode = "peer"\nlisten = []\n'
+                '[daemon]\nstatus_interval_s = 100\nlog_level = "warning"\n'
+            )
+            cams.append(f'[[fuse.cameras]]\nname = "cam{k}"\ndaemon = "{p}"\n')
+        cfg = Path(tmp) / "fuse.toml"
+        cfg.write_text(
+            '[fuse]\nrig = "rig"\nstereo = "pair/stereo.toml"\ntolerance_ms = 1.0\n'
+            f"wait_ms = 50\nstatus_interval_s = 100\n{''.join(cams)}"
+            '[zenoh]\nmode = "peer"\nlisten = []\n'
+        )
+        logs.configure("warning")
+        node = FusionNode(load_fuse_config(cfg))
+        thread = threading.Thread(target=node.run, name="fuse")
+        t0 = time.monotonic()
+        thread.start()
+        time.sleep(seconds)
+        node.stop()
+        thread.join(30.0)
+        elapsed = time.monotonic() - t0
+    st = node.stats
+    skip = int(fps)  # the daemons' first second
+    lat = np.array(st.latency_ns[skip:]) / 1e6
+    comp = np.array(st.compute_ns[skip:]) / 1e6
+    if not len(lat):
+        return "fusion node, in process: no fused pose published"
+    return (
+        f"fusion node, both daemons in its process ({fps:.0f} fps replays, {elapsed:.0f} s): "
+        f"{st.published} poses ({st.by_views.get(2, 0)} from two views); capture → fused "
+        f"publication p50 {np.median(lat):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms; "
+        f"fusion p50 {np.median(comp):.2f} ms, p95 {np.percentile(comp, 95):.2f} ms"
+    )
+
+
 def main(frames: int = 120, seed: int = 0) -> str:
-    """The table for ``frames`` rendered stereo frames of ``seed``."""
+    """The table for ``frames`` rendered stereo frames of ``seed``, then the node's line."""
     import cv2
 
     cv2.setNumThreads(1)
-    return format_table({t: _run(frames, seed, t) for t in TRAJECTORIES}, frames, seed)
+    table = format_table({t: _run(frames, seed, t) for t in TRAJECTORIES}, frames, seed)
+    return table + "\n" + node_latency(seed=seed)

@@ -19,3 +19,12 @@ def test_the_stereo_table_has_every_row_and_stereo_decides_what_one_camera_canno
     assert rows[("stereo", "none")][1:3] == ["100.0", "100.0"]
     # and closer than one camera (median position error, mm)
     assert float(rows[("stereo", "choose")][3]) < float(rows[("camera", "0", "alone", "choose")][3])
+
+
+def test_the_node_line_measures_fused_poses_from_two_in_process_daemons():
+    line = bench_stereo.node_latency(seconds=3.0, fps=20.0)
+    assert line.startswith("fusion node, both daemons in its process"), line
+    published = int(line.split("): ")[1].split()[0])
+    two = int(line.split("(")[2].split()[0])
+    assert published >= 20 and two >= 0.8 * published, line
+    assert "p50" in line and "n/a" not in line
