@@ -182,7 +182,8 @@ class Pipeline:
         T_tcp_tool: F64 | None = None,
     ) -> None:
         self.camera = camera
-        self.X = np.asarray(model_points, dtype=np.float64)
+        # A copy: the kernels take writable arrays only (a read-only one is another type).
+        self.X = np.array(model_points, dtype=np.float64)
         if self.X.shape != (3, 3):
             raise ValueError(f"pipeline: model_points must be (3, 3), got {self.X.shape}")
         # The detector labels vertices against the same triangle the poses are solved for.

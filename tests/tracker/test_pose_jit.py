@@ -187,3 +187,29 @@ def test_the_published_covariance_is_the_numpy_paths():
         assert schema._published_covariance(r, "base") is None
         with jit.numpy_path():
             assert schema._published_covariance(r, "base") is None
+
+
+def test_the_frame_path_calls_only_what_warm_up_compiled():
+    """The kernels see at run time only the argument types their warm-up compiled (a new
+    one would compile for seconds on a frame): read-only inputs (a camera's buffer, a
+    frozen prior, points from a read-only array) included."""
+    from tracker import schema
+
+    took = jit.warm_up(("tracker.pose_jit",))
+    if not jit.enabled():
+        assert took == {}
+        return
+    kernels = (pk.tracked_prior_kernel, pk.rigid_ok, pk.published_cov_kernel)
+    assert [len(k.signatures) for k in kernels] == [1, 1, 1]
+    imgs, priors = _frames(6, 9)
+    X = np.array(rd.TOOL_TRIANGLE, dtype=np.float64)
+    X.setflags(write=False)
+    pl = Pipeline(CAM, X, T_base_cam=RIG.T_base_cam, T_tcp_tool=RIG.T_tcp_tool)
+    for i, (img, prior) in enumerate(zip(imgs, priors, strict=True)):
+        img.setflags(write=False)
+        prior = prior.copy()
+        prior.setflags(write=False)
+        res = pl.process(img, i * 16_666_667, i, prior)
+        schema.encode(schema.pose_message(res, "cam", i))
+    assert pl.common_frames[pk.DONE] >= 4
+    assert [len(k.signatures) for k in kernels] == [1, 1, 1]  # no compile in the run

@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-WORKLOADS = ("detect", "pipeline", "p3p", "p3p-mark", "p3p-frame")
+WORKLOADS = ("detect", "pipeline", "pipeline-general", "p3p", "p3p-mark", "p3p-frame")
 P3P_BATCH = 20000
 
 
@@ -34,7 +34,7 @@ def prepare(what: str, n: int) -> Callable[[], None]:
     from tracker import jit
 
     jit.warm_up()  # the kernels compiled or loaded in the set-up, not in the counted part
-    if what in ("detect", "pipeline"):
+    if what in ("detect", "pipeline", "pipeline-general"):
         from tracker.detect import TriangleDetector
         from tracker.pipeline import Pipeline
         from tracker.sim import render as rd
@@ -50,10 +50,12 @@ def prepare(what: str, n: int) -> Callable[[], None]:
             rd.render(rd.Scene(cam, T_cam_tool=t, effects=fx))
             for t, fx in zip(T, effects, strict=True)
         ]
-        if what == "pipeline":
+        if what != "detect":
             rig = demo_rig()
             pl = Pipeline(cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam,
                           T_tcp_tool=rig.T_tcp_tool)  # fmt: skip
+            # "pipeline-general": without the common-frame kernel (tracker.pose_jit)
+            pl.common_kernel = what == "pipeline"
             reports = rig.report(T)
             pl.process(images[0], 0, 0, reports[0])  # acquisition: what follows is tracked
 
