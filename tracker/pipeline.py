@@ -724,7 +724,8 @@ def _unreliable_vision_cov(cov: F64, T_cam_tool: F64, choice: _Choice) -> F64:
 _MERGED = 0.01
 #: Iterations of a MAP from a start degrees off (near fronto-parallel the valley is long).
 _MAX_ITER = 20
-#: exp() of more than this would overflow; a ratio this large is already certainty.
+#: exp() of more than this would overflow; a ratio this large is already certainty (the
+#: common-frame kernel's ``tracker.pose_jit.MAX_LOG_RATIO``: the same, tested).
 _MAX_LOG_RATIO = 700.0
 
 

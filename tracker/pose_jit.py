@@ -36,6 +36,9 @@ NUMERIC = 2  # a whitening, information or covariance the general path handles i
 NOT_DECISIVE = 3  # the evidence did not decide: the MAP from several starts decides
 LONG_STEP = 4  # the MAP is more than one linear step from the branch: iterate
 
+#: exp() of more than this would overflow (``Pipeline._choose``'s bound on the ratio).
+MAX_LOG_RATIO = 700.0
+
 #: Where each scalar output sits in ``scal``.
 N_CANDIDATES, CHOSEN, RATIO, CHI2, S_REF, SIGMA_P, SIGMA_R, RMS = range(8)
 N_SCALARS = 8
@@ -126,7 +129,7 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
         for k in range(n):
             if k != k0 and log_ev[k] > second:
                 second = log_ev[k]
-        ratio = math.exp(min(log_ev[k0] - second, 700.0))  # pipeline._MAX_LOG_RATIO
+        ratio = math.exp(min(log_ev[k0] - second, MAX_LOG_RATIO))
     if not (chi2[k0] <= max_chi2 and (n == 1 or ratio >= min_ratio)):
         return NOT_DECISIVE
     s = step[k0]

@@ -101,6 +101,10 @@ def test_frames_outside_the_common_case_go_to_the_general_path():
     assert counts[pk.LONG_STEP] > 0 and counts[pk.NOT_DECISIVE] > 0, counts
 
 
+def test_the_kernels_constants_are_the_pipelines():
+    assert pk.MAX_LOG_RATIO == pl_mod._MAX_LOG_RATIO
+
+
 def test_without_a_prior_or_tracking_nothing_changes():
     """No prior (continuity decides), or a frame the detector acquired: the kernel is
     not asked (its counts stay zero) and the results are the general path's."""
