@@ -27,6 +27,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 #: The kernel modules :func:`warm_up` compiles or loads, each with a ``warm_up()`` that
@@ -132,6 +134,15 @@ def configure(cache_dir: str | Path | None = None, enable: bool | None = None) -
     if enable is not None:
         os.environ["TRACKER_JIT"] = "1" if enable else "0"
         _state.pop("numba", None)
+
+
+def array_arg(a: Any, dtype: Any = np.float64) -> np.ndarray:
+    """``a`` as the array type the kernels are compiled for: ``dtype``, C-contiguous and
+    writable; ``a`` itself when it is one, else a copy. numba types a read-only array
+    apart from a writable one, so a caller's frozen array (a camera buffer, a constant)
+    would otherwise compile the kernel again, for seconds, on the frame path."""
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
 
 
 def kernel(fn: F) -> F:

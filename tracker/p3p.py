@@ -61,7 +61,7 @@ def solve(X: ArrayLike, m: ArrayLike, method: str = "default") -> list[tuple[F64
         if jit.enabled():
             R = np.zeros((4, 3, 3))
             t = np.zeros((4, 3))
-            k = _kernels().solve_one(np.ascontiguousarray(X), np.ascontiguousarray(m), R, t)
+            k = _kernels().solve_one(jit.array_arg(X), jit.array_arg(m), R, t)
             return [(R[i], t[i]) for i in range(k)]
         sols = _p3p_scalar.solve(X.tolist(), m.tolist())
         return [(np.array(R), np.array(t)) for R, t in sols]
@@ -148,8 +148,8 @@ def _solve_batch_jit(X: F64, m: F64) -> tuple[F64, F64, NDArray]:
     R = np.zeros((n, 4, 3, 3))
     t = np.zeros((n, 4, 3))
     count = np.zeros(n, dtype=np.int64)
-    Xk = np.ascontiguousarray(X[None] if X.ndim == 2 else X)
-    _kernels().solve_many(Xk, np.ascontiguousarray(m), R, t, count)
+    Xk = jit.array_arg(X[None] if X.ndim == 2 else X)
+    _kernels().solve_many(Xk, jit.array_arg(m), R, t, count)
     return R, t, np.arange(4) < count[:, None]
 
 

@@ -367,7 +367,7 @@ class Pipeline:
             and T_base_tcp.dtype == np.float64
             and jit.enabled()
             and _pose_kernels().rigid_ok(
-                _f64(T_base_tcp), LAST_ROW_TOL, ROTATION_TOL, MAX_TRANSLATION_M
+                jit.array_arg(T_base_tcp), LAST_ROW_TOL, ROTATION_TOL, MAX_TRANSLATION_M
             )
         ):
             return None
@@ -382,10 +382,11 @@ class Pipeline:
         pk = _pose_kernels()
         cands, T, cov = np.empty((4, 4, 4)), np.empty((4, 4)), np.empty((6, 6))
         q, scal = np.empty(8), np.empty(pk.N_SCALARS)
+        arg = jit.array_arg
         code = pk.tracked_prior_kernel(
-            self.X, _f64(det.normalized), _f64(det.vertex_cov), _f64(det.residuals),
+            self.X, arg(det.normalized), arg(det.vertex_cov), arg(det.residuals),
             self._pinhole.K, self._pinhole.D, self._front_arr, self._front_dot_centre,
-            self.sel.front_only, _f64(prior), self._prior_info, self.sel.max_chi2,
+            self.sel.front_only, arg(prior), self._prior_info, self.sel.max_chi2,
             self.sel.min_branch_ratio, LINEAR_STEP_M**2, LINEAR_STEP_RAD**2,
             cands, T, cov, q, scal,
         )  # fmt: skip
@@ -732,14 +733,6 @@ _MAX_LOG_RATIO = 700.0
 def _mahalanobis2(T: F64, T_ref: F64, cov: F64) -> float:
     d = posterior.difference(T, T_ref)
     return float(d @ np.linalg.solve(cov, d))
-
-
-def _f64(a: NDArray) -> F64:
-    """``a`` as the one array type the kernels take (float64, C-contiguous, writable):
-    itself when it is one, else a copy (another type would compile the kernel again)."""
-    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    return np.array(a, dtype=np.float64, order="C")
 
 
 _pose_jit = None

@@ -574,7 +574,7 @@ def refine_kernel(  # noqa: C901 (the LM loop of refine_whitened, in one piece)
 
 # ---- posterior's functions on the kernels (same signatures and return types)
 
-_c = np.ascontiguousarray
+_c = jit.array_arg
 _EYE4 = np.eye(4)
 
 

@@ -152,8 +152,8 @@ def _published_covariance(result: PoseResult, frame: str | None) -> list[float] 
         if frame == "base":
             R = np.asarray(result.T_base_tool)[:3, :3] @ np.asarray(result.T_cam_tool)[:3, :3].T
         out = np.empty((6, 6))
-        C = np.ascontiguousarray(cov) if cov.flags.writeable else np.array(cov)
-        if pose_jit.published_cov_kernel(C, np.ascontiguousarray(R), frame == "base", out):
+        C, R = jit.array_arg(cov), jit.array_arg(R)
+        if pose_jit.published_cov_kernel(C, R, frame == "base", out):
             return None
         return out.ravel().tolist()
     if not np.all(np.isfinite(cov)):

@@ -209,8 +209,8 @@ def cylinder_distance_of(X: ArrayLike, T_cam_obj: ArrayLike) -> float:
     compiled with numba when :func:`tracker.jit.enabled`)."""
     if jit.enabled():
         return _kernels().cylinder_distance_of(
-            np.ascontiguousarray(X, dtype=np.float64),
-            np.ascontiguousarray(T_cam_obj, dtype=np.float64),
+            jit.array_arg(X),
+            jit.array_arg(T_cam_obj),
         )
     T = np.asarray(T_cam_obj, dtype=np.float64).tolist()
     t = (T[0][3], T[1][3], T[2][3])
@@ -240,7 +240,7 @@ def analyze(
         except ValueError:  # translations of mixed shapes, (3,) and (3, 1)
             ts = np.array([np.ravel(t), *(np.ravel(o[1]) for o in others)], dtype=np.float64)
         out = np.empty(8)
-        _kernels().analyze_rt_into(np.ascontiguousarray(X, dtype=np.float64), Rs, ts, out)
+        _kernels().analyze_rt_into(jit.array_arg(X), Rs, ts, out)
         return quality_of(out)
     Xl = np.asarray(X, dtype=np.float64).tolist()
     Rl = np.asarray(R, dtype=np.float64).tolist()
@@ -297,9 +297,9 @@ def _analyze_kernel(X: ArrayLike, T: F64, others: F64) -> PoseQuality:
     """The compiled analyze on T (3 or 4, 4) and others (k, 3 or 4, 4), float64."""
     out = np.empty(8)
     _kernels().analyze_into(
-        np.ascontiguousarray(X, dtype=np.float64),
-        np.ascontiguousarray(T),
-        np.ascontiguousarray(others),
+        jit.array_arg(X),
+        jit.array_arg(T),
+        jit.array_arg(others),
         out,
     )
     return quality_of(out)

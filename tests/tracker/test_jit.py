@@ -78,3 +78,68 @@ def test_with_the_kernels_turned_off_numba_is_never_imported_and_poses_come_out(
     )
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.split() == ["12", "False", "False"], p.stdout
+
+
+def test_array_arg_copies_only_what_a_kernel_could_not_take():
+    import numpy as np
+
+    a = np.zeros((3, 3))
+    assert jit.array_arg(a) is a
+    frozen = np.zeros((3, 3))
+    frozen.setflags(write=False)
+    b = jit.array_arg(frozen)
+    assert b is not frozen and b.flags.writeable and np.array_equal(b, frozen)
+    c = jit.array_arg(np.zeros((4, 4))[:, :3])  # not contiguous
+    assert c.flags.c_contiguous and c.shape == (4, 3)
+    assert jit.array_arg([[1, 2]]).dtype == np.float64
+
+
+def test_read_only_inputs_compile_nothing_new():
+    """The kernels' wrappers take a caller's frozen arrays (a camera buffer, a constant)
+    without compiling a read-only specialisation: every kernel's signatures after the
+    warm-up are all it has after such calls."""
+    import importlib
+
+    import numpy as np
+
+    from tracker import p3p, posterior, singularity
+    from tracker.marks import TOOL_TRIANGLE
+    from tracker.sim.scenes import demo_camera
+
+    jit.warm_up()
+    if not jit.enabled():
+        return  # nothing compiles on the NumPy path (the other tests cover its results)
+
+    def signatures() -> dict:
+        out = {}
+        for name in jit.KERNEL_MODULES:
+            mod = importlib.import_module(name)
+            for attr, v in vars(mod).items():
+                if hasattr(v, "signatures") and hasattr(v, "py_func"):
+                    out[f"{name}.{attr}"] = len(v.signatures)
+        return out
+
+    def frozen(a):
+        a = np.array(a, dtype=np.float64)
+        a.setflags(write=False)
+        return a
+
+    before = signatures()
+    X = frozen(TOOL_TRIANGLE)
+    T = frozen([[1, 0, 0, 0.01], [0, -1, 0, 0.02], [0, 0, -1, 0.5], [0, 0, 0, 1]])
+    P = X @ T[:3, :3].T + T[:3, 3]
+    m = frozen(P[:, :2] / P[:, 2:])
+    C = frozen(np.broadcast_to(np.eye(2) * 0.01, (3, 2, 2)))
+    cam = demo_camera()
+    sols = p3p.solve(X, m)
+    p3p.solve_batch(X, m[None])
+    W = posterior.vertex_whitening(C)
+    W.setflags(write=False)
+    infos = posterior.vision_informations(X, W[None], cam, [T])
+    posterior.score_branches([T], infos, T, frozen(np.eye(6) * 1e-4))
+    posterior.posterior_covariance(X, W, cam, T, T, frozen(np.eye(6) * 1e4))
+    others = frozen([np.vstack([np.hstack([R, t[:, None]]), [0, 0, 0, 1]]) for R, t in sols])
+    singularity.analyze_pose(X, T, others)
+    singularity.analyze_pose(X, T)
+    singularity.cylinder_distance_of(X, T)
+    assert sols and signatures() == before
