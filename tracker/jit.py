@@ -189,4 +189,32 @@ def warm_up(modules: tuple[str, ...] | None = None) -> dict[str, float]:
         t0 = time.perf_counter()
         importlib.import_module(name).warm_up()
         took[name] = time.perf_counter() - t0
+    if modules is None and "pruned" not in _state:
+        _state["pruned"] = prune_caches()
     return took
+
+
+#: A kernel cache folder of other sources unused this long (days) is removed.
+STALE_CACHE_DAYS = 30.0
+
+
+def prune_caches(folder: Path | None = None, max_age_days: float = STALE_CACHE_DAYS) -> list[Path]:
+    """Mark ``folder`` (the kernel cache in use, by default) as used now, and remove its
+    sibling ``kernels-*`` folders unused for ``max_age_days`` (each upgrade of the sources
+    leaves one, ~10 MB). A folder another install on this machine still uses is touched
+    by that install's warm-up and stays. Returns what was removed; never raises."""
+    import shutil
+
+    folder = kernel_cache_dir() if folder is None else Path(folder)
+    removed: list[Path] = []
+    try:
+        if folder.is_dir():
+            os.utime(folder)
+        cutoff = time.time() - max_age_days * 86400.0
+        for other in folder.parent.glob("kernels-*"):
+            if other != folder and other.is_dir() and other.stat().st_mtime < cutoff:
+                shutil.rmtree(other, ignore_errors=True)
+                removed.append(other)
+    except OSError:
+        pass  # a cache we cannot tidy is still a cache
+    return removed

@@ -143,3 +143,23 @@ def test_read_only_inputs_compile_nothing_new():
     singularity.analyze_pose(X, T)
     singularity.cylinder_distance_of(X, T)
     assert sols and signatures() == before
+
+
+def test_stale_kernel_caches_are_pruned_and_the_one_in_use_kept(tmp_path):
+    import os
+    import time
+
+    live = tmp_path / "kernels-aaaaaaaaaaaa"
+    old = tmp_path / "kernels-bbbbbbbbbbbb"
+    recent = tmp_path / "kernels-cccccccccccc"
+    other = tmp_path / "notes"
+    for d in (live, old, recent, other):
+        d.mkdir()
+        (d / "x.nbi").write_text("x")
+    long_ago = time.time() - 40 * 86400
+    for d in (live, old, other):
+        os.utime(d, (long_ago, long_ago))
+    os.utime(recent, (time.time() - 5 * 86400,) * 2)
+    assert jit.prune_caches(live) == [old]
+    assert live.is_dir() and recent.is_dir() and other.is_dir() and not old.exists()
+    assert live.stat().st_mtime > time.time() - 60  # marked as used now
