@@ -280,7 +280,7 @@ def _posed_median_ms(
 
 def format_table(title: str, results: list[Result]) -> str:
     head = (
-        f"{'detector':26s} {'ms med':>7s} {'ms p95':>7s} {'detect%':>8s} "
+        f"{'detector':30s} {'ms med':>7s} {'ms p95':>7s} {'detect%':>8s} "
         f"{'err RMS px':>10s} {'radial bias':>11s} {'err p95':>8s} {'labels%':>8s}"
     )
     lines = [title, head, "-" * len(head)]
@@ -292,7 +292,7 @@ def format_table(title: str, results: list[Result]) -> str:
         else:
             rms = p95 = bias = float("nan")
         lines.append(
-            f"{r.name:26s} {np.median(r.times_ms):7.3f} {np.percentile(r.times_ms, 95):7.3f} "
+            f"{r.name:30s} {np.median(r.times_ms):7.3f} {np.percentile(r.times_ms, 95):7.3f} "
             f"{100.0 * r.detected / r.frames:8.1f} {rms:10.4f} {bias:+11.4f} {p95:8.4f} "
             f"{100.0 * r.labels_ok / max(r.detected, 1):8.1f}"
         )
