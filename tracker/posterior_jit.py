@@ -599,8 +599,6 @@ def vision_informations(X: ArrayLike, Ws: ArrayLike, camera: CameraModel, Ts: li
     W = _c(Ws, dtype=np.float64)
     if W.shape != (len(T), 3, 2, 2):  # one whitening for every pose, as NumPy broadcasts
         W = _c(np.broadcast_to(W, (len(T), 3, 2, 2)))
-    if W.shape != (len(T), 3, 2, 2):  # one whitening for every pose, as NumPy broadcasts
-        W = _c(np.broadcast_to(W, (len(T), 3, 2, 2)))
     if not informations_kernel(_c(X, dtype=np.float64), W, camera.K, camera.D, T, out):
         raise ValueError("vision_information: T puts a tool point at or behind the camera")
     return out
