@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from tracker.app.progress import Progress
@@ -16,6 +18,26 @@ from tracker.sim.stereo import camera1_pose, stereo_frames
 from tracker.transforms import inv
 
 
+@contextlib.contextmanager
+def _new_directory(out: Path, force: bool) -> Iterator[Path]:
+    """A sibling temporary directory to write ``out`` in, renamed into place when the
+    block ends and removed when it fails: ``out`` is either absent (or as it was) or
+    complete. InputError if ``out`` exists and not ``force``."""
+    if out.exists() and not force:
+        raise InputError(f"{out}: exists (use --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        yield tmp
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: bool = False) -> dict:
     """Render ``opt`` into the recording ``out``; returns timing figures.
 
@@ -24,17 +46,11 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
     """
     from drivers.recording import Marker, RecordingWriter
 
-    out = Path(out)
-    if out.exists() and not force:
-        raise InputError(f"{out}: exists (use --force to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
     cam = demo_camera(opt.width, opt.height, opt.distortion)
     rig = rig_for(opt)
     render_s = 0.0
     t_start = time.perf_counter()
-    try:
+    with _new_directory(Path(out), force) as tmp:
         writer = RecordingWriter(
             tmp, cam, marker=Marker(TOOL_TRIANGLE, MARK_BGR),
             T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool, source="render",
@@ -51,12 +67,6 @@ def render_recording(out: str | os.PathLike[str], opt: RenderOptions, force: boo
                 # Offline: wait for the writer rather than drop a frame.
                 writer.write(image, t_ns, T_base_tcp=T_tcp, T_cam_tool_true=T_true, block=True)
                 progress.update()
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     total = time.perf_counter() - t_start
     return {
         "frames": opt.frames,
@@ -83,18 +93,12 @@ def render_stereo(
     """
     from drivers.recording import Marker, RecordingWriter
 
-    out = Path(out)
-    if out.exists() and not force:
-        raise InputError(f"{out}: exists (use --force to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
     cam = demo_camera(opt.width, opt.height, opt.distortion)
     rig = rig_for(opt)
     T01 = camera1_pose(baseline_m, converge_m)
     T_base_cams = (rig.T_base_cam, rig.T_base_cam @ T01)
     t_start = time.perf_counter()
-    try:
+    with _new_directory(Path(out), force) as tmp:
         writers = [
             RecordingWriter(tmp / f"cam{k}", cam, marker=Marker(TOOL_TRIANGLE, MARK_BGR),
                             T_base_cam=T_base_cams[k], T_tcp_tool=rig.T_tcp_tool,
@@ -112,12 +116,6 @@ def render_stereo(
             f"# rendered: camera 1 {baseline_m} m right of camera 0, axes meeting "
             f"{converge_m} m ahead\n[stereo]\nT_cam0_cam1 = [{rows}]\n"
         )
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     total = time.perf_counter() - t_start
     return {"frames": opt.frames, "size": f"{opt.width}×{opt.height} ×2",
             "seconds": total, "total_fps": opt.frames / total}  # fmt: skip

@@ -73,6 +73,18 @@ def _fuse_config(tmp_path, T01, ports, listen, extra="", daemons=("", "")):
     return p
 
 
+def _stop(procs) -> None:
+    """Terminate every process, then kill what has not ended within 10 s."""
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def _start(*args):
     return subprocess.Popen([sys.executable, "-m", "tracker.app.cli", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
@@ -112,14 +124,7 @@ def test_two_daemons_and_the_fusion_node_give_ok_poses_where_each_is_ambiguous(
                     break
         assert all(p.poll() is None for p in procs), [p.poll() for p in procs]
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        _stop(procs)
     assert len(both) >= 30, (len(fused), [x["quality"] for x in fused[-3:]])
     for m in fused:
         assert validate(m) == [], validate(m)
@@ -189,14 +194,7 @@ def test_a_camera_that_stops_leaves_the_other_ones_own_result(tmp_path, pair, wh
                     break
         assert procs[-1].poll() is None  # the node runs on
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        _stop(procs)
     views = [m["quality"].get("views") for m in fused]
     assert 2 in views, views
     first_two = views.index(2)
