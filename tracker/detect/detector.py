@@ -29,6 +29,7 @@ from tracker.detect import acquire
 from tracker.detect.config import DetectorConfig
 from tracker.detect.edges import (
     EdgeFit,
+    Refined,
     corners_ok,
     fit_edges,
     settled_px,
@@ -240,22 +241,22 @@ class TriangleDetector:
         for x, y in v:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
                 return Reason.OUTSIDE  # partly outside the image (or about to be), or NaN
-        if jit.enabled():  # the same passes compiled, the vertex covariance with them
+        if jit.enabled():  # the same passes and tests compiled, the covariance with them
             from tracker.detect import edges_jit
 
-            result = edges_jit.refine(img, v, cfg, self._score, self._ideal_map, self.camera)
-            if isinstance(result, Reason):
-                return result
-            v_px, normalized, L_fit, fit, vertex_cov = result
+            refined = edges_jit.refine(img, v, cfg, self._score, self._ideal_map, self.camera)
         else:
             result = self._passes(img, v)
             if isinstance(result, Reason):
                 return result
             v_px, v_ideal, L_fit, fit = result
-            v_px, L_fit, vertex_cov, normalized = np.array(v_px), np.array(L_fit), None, None
+            normalized = None
             if self.camera is not None:
                 normalized = np.array(self.camera.ideal_to_normalized(v_ideal))
-        return self._validate(v_px, L_fit, fit, tracked, H, W, normalized, vertex_cov)
+            refined = self._validate(np.array(v_px), np.array(L_fit), fit, H, W, normalized)
+        if isinstance(refined, Reason):
+            return refined
+        return self._labelled(refined, tracked)
 
     def _passes(
         self, img: NDArray, v: list[Point]
@@ -292,21 +293,12 @@ class TriangleDetector:
         return v, v_ideal, L_fit, fit
 
     def _validate(
-        self,
-        v: F64,
-        L: F64,
-        fit: EdgeFit,
-        tracked: bool,
-        H: int,
-        W: int,
-        normalized: F64 | None,
-        vertex_cov: tuple[F64, float] | None = None,
-    ) -> Detection | Reason:
-        """Reject what is not a clean, whole, sharp triangle; label; score.
+        self, v: F64, L: F64, fit: EdgeFit, H: int, W: int, normalized: F64 | None
+    ) -> Refined | Reason:
+        """Reject what is not a clean, whole, sharp triangle; score it (the NumPy path of
+        what edges_jit.refine's kernel tests).
 
-        v: (3, 2) vertices, image px; L: (3, 3) their lines; normalized: (3, 2) or None;
-        vertex_cov: :func:`vertex_covariance` of (L, fit) when already computed (the
-        kernel's), in v's order.
+        v: (3, 2) vertices, image px; L: (3, 3) their lines; normalized: (3, 2) or None.
         """
         cfg = self.config
         m = cfg.border_px
@@ -339,33 +331,40 @@ class TriangleDetector:
         plate = fit.plate.tolist()
         if min(plate) < cfg.plate_consistency * max(plate):
             return Reason.OCCLUDED  # something other than the plate beside one of the edges
-        if tracked:
-            margin = self._last.label_margin if self._last is not None else math.inf
-        else:
-            labelling = self._labeller.label(v)
-            if labelling.mirrored:
-                return Reason.BACK_FACE
-            order = labelling.order
-            margin = labelling.margin
-            v, L, fit = v[order], L[order], fit.reordered(order)
-            if normalized is not None:
-                normalized = normalized[order]
-            if vertex_cov is not None:
-                # Vertex i's variance depends on the pair of lines beside it, not on
-                # their order: a relabelled triangle's is the same, relabelled.
-                vertex_cov = (vertex_cov[0][order], vertex_cov[1])
-        cov, sigma = vertex_covariance(L.tolist(), fit, cfg) if vertex_cov is None else vertex_cov
-        if not sigma <= cfg.max_vertex_sigma_px:
-            return Reason.EDGE_FIT
         score = (
             max(0.0, min(1.0, min(coverage)))
             * math.exp(-max(rms) / cfg.score_rms_px)
             * math.exp(-max(0.0, max(width) - cfg.sharp_width_px) / cfg.score_width_px)
         )
+        cov, sigma = vertex_covariance(L.tolist(), fit, cfg)
+        return Refined(
+            v, normalized, L, fit.rms, fit.n, fit.width, cov, sigma, sum(contrast) / 3.0, score,
+            fit.saturated is not None and any(fit.saturated.tolist()),
+        )  # fmt: skip
+
+    def _labelled(self, r: Refined, tracked: bool) -> Detection | Reason:
+        """The Detection of a refined triangle: labelled (a tracked one keeps its labels),
+        its vertices' σ checked."""
+        if tracked:
+            margin = self._last.label_margin if self._last is not None else math.inf
+        else:
+            labelling = self._labeller.label(r.vertices)
+            if labelling.mirrored:
+                return Reason.BACK_FACE
+            margin = labelling.margin
+            o = labelling.order
+            # Vertex i's covariance depends on the pair of lines beside it, not on their
+            # order: a relabelled triangle's is the same, relabelled.
+            r = r._replace(
+                vertices=r.vertices[o], lines=r.lines[o], residuals=r.residuals[o],
+                n_points=r.n_points[o], edge_width=r.edge_width[o], vertex_cov=r.vertex_cov[o],
+                normalized=None if r.normalized is None else r.normalized[o],
+            )  # fmt: skip
+        if not r.vertex_sigma <= self.config.max_vertex_sigma_px:
+            return Reason.EDGE_FIT
         return Detection(
-            vertices=v, residuals=fit.rms, n_points=fit.n, edge_width=fit.width,
-            contrast=sum(contrast) / 3.0, score=score, tracked=tracked,
-            label_margin=float(margin), lines=L, normalized=normalized,
-            saturated=fit.saturated is not None and any(fit.saturated.tolist()),
-            vertex_cov=cov, vertex_sigma=sigma,
+            vertices=r.vertices, residuals=r.residuals, n_points=r.n_points,
+            edge_width=r.edge_width, contrast=r.contrast, score=r.score, tracked=tracked,
+            label_margin=float(margin), lines=r.lines, normalized=r.normalized,
+            saturated=r.saturated, vertex_cov=r.vertex_cov, vertex_sigma=r.vertex_sigma,
         )  # fmt: skip

@@ -166,6 +166,23 @@ class EdgeFit:
         return EdgeFit(**per_edge, direction=self.direction)
 
 
+class Refined(NamedTuple):
+    """A triangle the edge passes fitted and the acceptance tests passed, before the
+    labelling: what a Detection holds, in the edges' order (edge i opposite vertex i)."""
+
+    vertices: F64  # (3, 2) image px
+    normalized: F64 | None  # (3, 2) undistorted x/z, y/z; None without a camera
+    lines: F64  # (3, 3) a, b, c (ideal px with a lens map)
+    residuals: F64  # (3,) RMS px
+    n_points: NDArray[np.int64]  # (3,)
+    edge_width: F64  # (3,) px
+    vertex_cov: F64  # (3, 2, 2) px²
+    vertex_sigma: float  # px
+    contrast: float
+    score: float
+    saturated: bool
+
+
 def fit_edges(
     img: NDArray,
     L: Sequence[Line],

@@ -61,6 +61,7 @@ from tracker.detect.edges import (
     _SLOPE_SIGNIFICANCE,
     EdgeFit,
     EdgeScan,
+    Refined,
 )
 from tracker.detect.lines import Line, Point
 from tracker.detect.reasons import Reason
@@ -86,14 +87,18 @@ _SIGNIFICANCE2 = _SLOPE_SIGNIFICANCE**2
 #: numpy's pairwise summation: blocks up to this many are summed in 8 partial sums.
 _PW_BLOCK = 128
 
-# Status of a pass (out[...] is filled only for _OK).
+# Status of a pass (out[...] is filled only for _OK), and of the acceptance tests.
 _OK, _OUTSIDE, _EDGE_MISSING, _TOO_SMALL, _SHAPE, _OCCLUDED = range(6)
+_BLURRED, _EDGE_FIT, _CONTRAST = 6, 7, 8
 _REASONS = {
     _OUTSIDE: Reason.OUTSIDE,
     _EDGE_MISSING: Reason.EDGE_MISSING,
     _TOO_SMALL: Reason.TOO_SMALL,
     _SHAPE: Reason.SHAPE,
     _OCCLUDED: Reason.OCCLUDED,
+    _BLURRED: Reason.BLURRED,
+    _EDGE_FIT: Reason.EDGE_FIT,
+    _CONTRAST: Reason.CONTRAST,
 }
 
 # Rows of a pass's output (_ROWS, 3), one column per edge.
@@ -789,10 +794,65 @@ def _ideal_to_pixels(
     return out
 
 
-# The settings the passes take (_SETTINGS,), per config.
+# The settings the passes and the acceptance tests take (_SETTINGS,), per config.
 _S_WINDOW, _S_PASSES, _S_RESCAN, _S_OFFSET, _S_MAX_WIDTH = 0, 1, 2, 3, 4
 _S_INSET, _S_OUTSET, _S_MARGIN, _S_VERTEX_SCALE, _S_VERTEX_FLOOR2 = 5, 6, 7, 8, 9
-_SETTINGS = 10
+_S_BORDER, _S_MIN_SIDE, _S_MIN_COVERAGE, _S_MAX_RESIDUAL, _S_CONTRAST_RATIO = 10, 11, 12, 13, 14
+_S_PLATE, _S_SCORE_RMS, _S_SHARP_WIDTH, _S_SCORE_WIDTH = 15, 16, 17, 18
+_SETTINGS = 19
+# What the acceptance gives besides the status (_SCALARS,): the largest vertex variance
+# (px²), the score, the mean contrast, and 1.0 if a colour channel clipped beside an edge.
+_K_WORST, _K_SCORE, _K_CONTRAST, _K_SATURATED, _SCALARS = 0, 1, 2, 3, 4
+
+
+@jit.kernel
+def _accept(v: list, out: F64, color: bool, W: int, H: int, settings: F64, scalars: F64) -> int:
+    """TriangleDetector._validate's tests of a clean, whole, sharp triangle, in its
+    order, up to the labelling (v: three (x, y) image px; out: the last pass's (_ROWS,
+    3)): _OK, or the first test failed; when _OK, the score, the mean contrast and the
+    clipping in scalars (the _K_ layout). The contrast is compared as the NumPy path
+    holds it: float32 in colour mode."""
+    m = settings[_S_BORDER]
+    x0, y0 = v[0]
+    x1, y1 = v[1]
+    x2, y2 = v[2]
+    if (
+        min(x0, x1, x2) < m
+        or min(y0, y1, y2) < m
+        or max(x0, x1, x2) > W - 1 - m
+        or max(y0, y1, y2) > H - 1 - m
+    ):
+        return _OUTSIDE
+    side = min(math.hypot(x2 - x1, y2 - y1), math.hypot(x0 - x2, y0 - y2))
+    side = min(side, math.hypot(x1 - x0, y1 - y0))
+    coverage = min(out[_R_COVERAGE, 0], out[_R_COVERAGE, 1], out[_R_COVERAGE, 2])
+    rms = max(out[_R_RMS, 0], out[_R_RMS, 1], out[_R_RMS, 2])
+    width = max(out[_R_WIDTH, 0], out[_R_WIDTH, 1], out[_R_WIDTH, 2])
+    c = out[_R_CONTRAST]
+    c0, c1, c2 = (_f32(c[0]), _f32(c[1]), _f32(c[2])) if color else (c[0], c[1], c[2])
+    if side < settings[_S_MIN_SIDE]:
+        return _TOO_SMALL
+    if coverage < settings[_S_MIN_COVERAGE]:
+        return _OCCLUDED  # part of an edge missing: occluded, cut
+    if width > settings[_S_MAX_WIDTH]:
+        return _BLURRED  # blurred beyond use
+    if rms > settings[_S_MAX_RESIDUAL]:
+        return _EDGE_FIT
+    c_min, c_max = min(c0, c1, c2), max(c0, c1, c2)
+    if c_min <= 0 or c_min < settings[_S_CONTRAST_RATIO] * c_max:
+        return _CONTRAST
+    p = out[_R_PLATE]
+    if min(p[0], p[1], p[2]) < settings[_S_PLATE] * max(p[0], p[1], p[2]):
+        return _OCCLUDED  # something other than the plate beside one of the edges
+    scalars[_K_SCORE] = (
+        max(0.0, min(1.0, coverage))
+        * math.exp(-rms / settings[_S_SCORE_RMS])
+        * math.exp(-max(0.0, width - settings[_S_SHARP_WIDTH]) / settings[_S_SCORE_WIDTH])
+    )
+    scalars[_K_CONTRAST] = (c0 + c1 + c2) / 3.0
+    s = out[_R_SATURATED]
+    scalars[_K_SATURATED] = 1.0 if s[0] > 0.5 or s[1] > 0.5 or s[2] > 0.5 else 0.0
+    return _OK
 
 
 @jit.kernel
@@ -813,21 +873,21 @@ def _refine(
     intrinsics: tuple[float, float, float, float],
     coefficients: tuple[float, float, float, float, float],
     out: F64,
-    typed: NDArray[np.float32],
     n: NDArray[np.int64],
-    saturated: NDArray[np.bool_],
     vertices: F64,
+    lines: F64,
     cov: F64,
-    worst: F64,
+    scalars: F64,
 ) -> int:
     """The edge passes of TriangleDetector._passes from the triangle (x0, y0), (x1, y1),
-    (x2, y2), image px, then the corner check: a status (_OK, or why not); when _OK,
-    what the last pass measured in out (_ROWS, 3) — and, in the EdgeFit's dtypes, its
-    contrast, level and projection in typed (3, 3), its points per edge in n (3,), its
-    clipped edges in saturated (3,) — the vertices (3, 3, 2): image px, ideal px, and
-    normalised (those by the intrinsics (fx, fy, cx, cy), the camera's if any), and
-    their covariance (3, 2, 2) px² with its largest variance in worst (1,)
-    (edges.vertex_covariance, here so that the frame needs no second call).
+    (x2, y2), image px, the corner check, then the acceptance tests of _validate up to
+    the labelling (:func:`_accept`): a status (_OK, or why not); when _OK, what the last
+    pass measured in out (_ROWS, 3) with its points per edge in n (3,), the vertices
+    (3, 3, 2): image px, ideal px, and normalised (those by the intrinsics (fx, fy, cx,
+    cy), the camera's if any), the fitted lines (3, 3) (rows a, b, c), their
+    covariance (3, 2, 2) px² (edges.vertex_covariance), and in scalars (_SCALARS,) its
+    largest variance, the score, the mean contrast and the clipping: a tracked frame
+    needs no second call.
 
     consts, metric, ideal_map: as :func:`_edge_pass` takes them; settings: (_SETTINGS,)
     the config's (the _S_ layout); intrinsics (fx, fy, cx, cy): the camera's; with
@@ -879,17 +939,19 @@ def _refine(
         settings[_S_INSET], settings[_S_OUTSET], settings[_S_MARGIN], color, m0, m1, m2,
     ):  # fmt: skip
         return _OCCLUDED  # a corner cut off
+    status = _accept(v, out, color, W, H, settings, scalars)
+    if status != _OK:
+        return status
     for i in range(3):
         vertices[0, i, 0], vertices[0, i, 1] = v[i][0], v[i][1]
         vertices[1, i, 0], vertices[1, i, 1] = v_ideal[i][0], v_ideal[i][1]
         # CameraModel.ideal_to_normalized (intrinsics are the camera's whenever it has one)
         vertices[2, i, 0] = (v_ideal[i][0] - intrinsics[2]) / intrinsics[0]
         vertices[2, i, 1] = (v_ideal[i][1] - intrinsics[3]) / intrinsics[1]
-        typed[0, i], typed[1, i] = out[_R_CONTRAST, i], out[_R_LEVEL, i]
-        typed[2, i] = out[_R_DIRECTION, i]
         n[i] = int(out[_R_N, i])
-        saturated[i] = out[_R_SATURATED, i] > 0.5
-    worst[0] = _vertex_covariance(
+        for j in range(3):
+            lines[i, j] = out[_R_LINE + j, i]
+    scalars[_K_WORST] = _vertex_covariance(
         L_fit, out[_R_CX], out[_R_CY], out[_R_RMS], n, out[_R_SPREAD], out[_R_LEVEL_SD],
         out[_R_TILT_SD], settings[_S_VERTEX_SCALE], settings[_S_VERTEX_FLOOR2], cov,
     )  # fmt: skip
@@ -1061,6 +1123,15 @@ def _constants(config: DetectorConfig, score: MarkScore) -> tuple[F64, F64]:
             config.corner_margin,
             config.vertex_fit_scale,
             config.vertex_floor_px**2,
+            config.border_px,
+            config.min_side_px,
+            config.min_coverage,
+            config.max_residual_px,
+            config.min_contrast_ratio,
+            config.plate_consistency,
+            config.score_rms_px,
+            config.sharp_width_px,
+            config.score_width_px,
         ],
         dtype=np.float64,
     )
@@ -1104,22 +1175,14 @@ def fit_edges(
     return out[_R_LINE : _R_LINE + 3].T.tolist(), _edge_fit(out, score)
 
 
-def _edge_fit(
-    out: F64,
-    score: MarkScore,
-    typed: NDArray[np.float32] | None = None,
-    n: NDArray[np.int64] | None = None,
-    saturated: NDArray[np.bool_] | None = None,
-) -> EdgeFit:
-    """The EdgeFit of a pass's output (_ROWS, 3), with the NumPy path's dtypes (typed,
-    n, saturated: those rows already in them, as :func:`_refine` gives them)."""
+def _edge_fit(out: F64, score: MarkScore) -> EdgeFit:
+    """The EdgeFit of a pass's output (_ROWS, 3), with the NumPy path's dtypes."""
     (
         n_f, rms, width, coverage, contrast, level, plate, _, _, spread, sat_f, level_sd,
         tilt_sd, *_,
     ) = out  # fmt: skip
-    if typed is None:
-        typed = out[[_R_CONTRAST, _R_LEVEL, _R_DIRECTION]].astype(np.float32)
-        n, saturated = n_f.astype(np.int64), sat_f > 0.5
+    typed = out[[_R_CONTRAST, _R_LEVEL, _R_DIRECTION]].astype(np.float32)
+    n, saturated = n_f.astype(np.int64), sat_f > 0.5
     if score.color:  # the scores are float32 there
         contrast, level, direction = typed[0], typed[1], typed[2:]
     else:
@@ -1140,16 +1203,15 @@ def refine(
     score: MarkScore,
     ideal_map: F64 | None,
     camera: CameraModel | None,
-) -> tuple[F64, F64 | None, F64, EdgeFit, tuple[F64, float]] | Reason:
-    """TriangleDetector._passes by the kernel: from the triangle v (three (x, y), image
-    px), the vertices (3, 2) image px, their normalised coordinates (3, 2) (None without
-    a camera), the fitted lines (3, 3) (rows a, b, c), what the last pass measured, and
-    :func:`vertex_covariance`'s (covariance (3, 2, 2) px², largest σ px); or why not.
+) -> Refined | Reason:
+    """TriangleDetector._passes and the acceptance tests of its _validate, up to the
+    labelling, by the kernel: from the triangle v (three (x, y), image px) what passed
+    (with :func:`vertex_covariance`'s covariance and largest σ), or why not.
     ideal_map: the camera's, when it has distortion."""
     H, W = img.shape[:2]
-    out, typed = np.empty((_ROWS, 3)), np.empty((3, 3), np.float32)
-    n, saturated = np.empty(3, np.int64), np.empty(3, np.bool_)
-    vertices, cov, worst = np.empty((3, 3, 2)), np.empty((3, 2, 2)), np.empty(1)
+    out, n = np.empty((_ROWS, 3)), np.empty(3, np.int64)
+    vertices, lines, cov = np.empty((3, 3, 2)), np.empty((3, 3)), np.empty((3, 2, 2))
+    scalars = np.empty(_SCALARS)
     consts, settings = _constants(config, score)
     intrinsics, coefficients = (_NO_LENS[0] if camera is None else camera._intrinsics), _NO_LENS[1]
     if ideal_map is None:
@@ -1161,14 +1223,15 @@ def refine(
     status = _refine(
         _pixels(img), W, H, float(x0), float(y0), float(x1), float(y1), float(x2), float(y2),
         consts, settings, score._edge_metric, lens_map, intrinsics, coefficients,
-        out, typed, n, saturated, vertices, cov, worst,
+        out, n, vertices, lines, cov, scalars,
     )  # fmt: skip
     if status != _OK:
         return _REASONS[status]
-    fit = _edge_fit(out, score, typed, n, saturated)
-    lines = out[_R_LINE : _R_LINE + 3].T.copy()
-    normalized = None if camera is None else vertices[2]
-    return vertices[0], normalized, lines, fit, (cov, math.sqrt(worst[0]))
+    worst, score_, contrast, saturated = scalars.tolist()
+    return Refined(
+        vertices[0], None if camera is None else vertices[2], lines, out[_R_RMS], n,
+        out[_R_WIDTH], cov, math.sqrt(worst), contrast, score_, saturated > 0.5,
+    )  # fmt: skip
 
 
 def corners_ok(
@@ -1198,10 +1261,10 @@ def warm_up() -> None:
     v = np.array([(3.0, 3.0), (12.0, 3.0), (7.5, 12.0)])
     consts, settings = np.zeros(_CONSTS), np.ones(_SETTINGS)
     out, vertices = np.zeros((_ROWS, 3)), np.empty((3, 3, 2))
-    typed, n, saturated = np.empty((3, 3), np.float32), np.empty(3, np.int64), np.empty(3, bool)
     _refine(
         pix, size, size, *v.ravel().tolist(), consts, settings, np.eye(3), _NO_MAP, *_NO_LENS,
-        out, typed, n, saturated, vertices, np.empty((3, 2, 2)), np.empty(1),
+        out, np.empty(3, np.int64), vertices, np.empty((3, 3)), np.empty((3, 2, 2)),
+        np.empty(_SCALARS),
     )  # fmt: skip
     pts = [tuple(p) for p in v.tolist()]
     L = _lines.lines_from_vertices(pts)

@@ -16,6 +16,7 @@ from tracker.camera import CameraModel
 from tracker.detect import DetectorConfig, TriangleDetector, edges
 from tracker.detect.config import COMPRESSED_CHROMA_WEIGHT
 from tracker.detect.lines import lines_from_vertices, vertices_from_lines
+from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 from tracker.sim import render as rd
 from tracker.sim import trajectory as tj
@@ -187,6 +188,43 @@ def test_frames_without_a_mark_fail_for_the_same_reason():
     ref, got = both([small, two, blank], lambda: TriangleDetector(camera=LENS))
     assert_same_sequence(ref, got)
     assert all(d is None for d, _ in ref)
+
+
+#: One acceptance test made strict enough to refuse a clean tracked frame, and the
+#: reason it gives (the kernel runs these tests, the NumPy path its _validate).
+STRICT = [
+    (dict(border_px=260), "outside"),
+    (dict(min_side_px=150.0), "too_small"),
+    (dict(min_coverage=1.01), "occluded"),
+    (dict(max_edge_width_px=0.3), "blurred"),
+    (dict(max_residual_px=1e-4), "edge_fit"),
+    (dict(min_contrast_ratio=0.9999), "contrast"),
+    (dict(plate_consistency=0.9999), "occluded"),
+    (dict(max_vertex_sigma_px=1e-6), "edge_fit"),
+    (dict(score_rms_px=0.01, sharp_width_px=0.1, score_width_px=0.2), None),  # the score
+]
+
+
+@pytest.mark.parametrize("strict, reason", STRICT, ids=[next(iter(s)) for s, _ in STRICT])
+def test_each_acceptance_test_refuses_the_same_tracked_frame(strict, reason):
+    from dataclasses import replace
+
+    T = tj.smooth_random(2, 60.0, seed=4, depth=(0.45, 0.5), lateral=0.05, max_tilt=0.6)
+    images = [frame(t, seed=20 + i, gain=1.3) for i, t in enumerate(T)]
+    got = []
+    for kernel in (False, True):
+        det = TriangleDetector(camera=LENS)
+        with path(kernel):
+            assert det.detect(images[0]) is not None  # acquired with the defaults
+            det.config = replace(det.config, **strict)
+            # The tracked attempt itself (detect() would go on to an acquisition).
+            r = det._refine(images[1], det._predict(None), tracked=True)
+            got.append((None, r) if isinstance(r, Reason) else (r, None))
+    assert_same_sequence(got[:1], got[1:])
+    if reason is None:
+        assert got[0][0] is not None and got[0][0].tracked and got[0][0].score < 0.5
+    else:
+        assert got[0][1] == reason
 
 
 @pytest.mark.parametrize("lens", [False, True])
