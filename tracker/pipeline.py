@@ -204,6 +204,10 @@ class Pipeline:
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = None if T_base_cam is None else inv(self.T_base_cam)
         self.T_tcp_tool = None if T_tcp_tool is None else np.asarray(T_tcp_tool, dtype=np.float64)
+        #: (3, 4, 4) T_cam_base, T_tcp_tool, T_base_cam: the kernels' rig (None without one).
+        self._rig = None
+        if self.T_cam_base is not None and self.T_tcp_tool is not None:
+            self._rig = np.stack([self.T_cam_base, self.T_tcp_tool, self.T_base_cam])
         # Undistorted pixels (the detector's vertex covariances are in them) through a
         # pinhole of the same K: the lens is already taken out of the vertices.
         self._pinhole = CameraModel(
@@ -241,9 +245,21 @@ class Pipeline:
 
     def _mapped_prior(self, T_base_tcp: F64) -> F64 | None:
         """:meth:`prior_from_robot` for a ``T_base_tcp`` already checked."""
-        if self.T_cam_base is None or self.T_tcp_tool is None:
+        if self._rig is None:
             return None
+        if jit.enabled():  # as the common-frame kernel maps it, to the bit
+            out = np.empty((4, 4))
+            _pose_kernels().map_prior(self._rig, jit.array_arg(T_base_tcp), out)
+            return out
         return self.T_cam_base @ np.asarray(T_base_tcp, dtype=np.float64) @ self.T_tcp_tool
+
+    def _in_base(self, T_cam_tool: F64) -> F64:
+        """T_base_tool (4, 4) of a T_cam_tool, when the extrinsics are known."""
+        if jit.enabled():
+            out = np.empty((4, 4))
+            _pose_kernels().compose_into(self.T_base_cam, T_cam_tool, out)
+            return out
+        return self.T_base_cam @ T_cam_tool
 
     def process(
         self, image: NDArray, t_ns: int, seq: int, T_base_tcp: F64 | None = None
@@ -264,22 +280,14 @@ class Pipeline:
             res.quality = {"reason": str(self.detector.last_reason)}
             res.stage_ns = {"detect": t1 - t0}
             return res
-        prior = None
-        if T_base_tcp is not None and prior_problem is None:
-            prior = self._mapped_prior(T_base_tcp)
         res.vertices_px = det.vertices
         res.vertex_cov_px = det.vertex_cov
-        if (
-            prior is not None
-            and det.tracked
-            and self.sel.fuse_prior
-            and det.vertex_cov is not None
-            and self.common_kernel
-            and jit.enabled()
-            and self._common_frame(det, prior, res, int(t_ns))
-        ):
-            res.stage_ns = {"detect": t1 - t0, "pose": time.perf_counter_ns() - t1}
-            return res
+        prior = None
+        if T_base_tcp is not None and prior_problem is None and self._rig is not None:
+            prior = self._common_frame(det, T_base_tcp, res, int(t_ns))
+            if prior is None:
+                res.stage_ns = {"detect": t1 - t0, "pose": time.perf_counter_ns() - t1}
+                return res
         cands = self._candidates(det)
         t2 = time.perf_counter_ns()
         res.all_candidates = [c.T_cam_tool for c in cands]
@@ -318,7 +326,7 @@ class Pipeline:
             res.chosen_index = cands.index(chosen)
             res.selected_by = choice.how
             if self.T_base_cam is not None:
-                res.T_base_tool = self.T_base_cam @ T_cam_tool
+                res.T_base_tool = self._in_base(T_cam_tool)
             others = [c.T_cam_tool for c in cands if c is not chosen and c.shift == chosen.shift]
             q = singularity.analyze_pose(self.X, T_cam_tool, np.array(others) if others else None)
             # Near the cylinder the estimate itself is least certain, and so is the
@@ -373,37 +381,47 @@ class Pipeline:
             return None
         return rigid_problem(T_base_tcp)
 
-    def _common_frame(self, det: Detection, prior: F64, res: PoseResult, t_ns: int) -> bool:
+    def _common_frame(
+        self, det: Detection, T_base_tcp: F64, res: PoseResult, t_ns: int
+    ) -> F64 | None:
         """The common frame (tracked, the prior fused, the branch decided by the
         linearised evidence, the MAP one linear step away) in one kernel
-        (:mod:`tracker.pose_jit`): ``res`` filled as the general path fills it, and True;
-        False (``res`` untouched) for any other frame, which the general path then takes.
+        (:mod:`tracker.pose_jit`), from the robot's report ``T_base_tcp`` (checked):
+        ``res`` filled as the general path fills it, and None; for any other frame the
+        prior T_cam_tool (4, 4) the kernel mapped (``res`` untouched), which the general
+        path then takes (the prior mapped alone when the kernel may not take the frame).
         ``common_frames`` counts the kernel's answers."""
+        if not (
+            det.tracked
+            and self.sel.fuse_prior
+            and det.vertex_cov is not None
+            and self.common_kernel
+            and jit.enabled()
+        ):
+            return self._mapped_prior(T_base_tcp)
         pk = _pose_kernels()
         cands, T, cov = np.empty((4, 4, 4)), np.empty((4, 4)), np.empty((6, 6))
-        q, scal = np.empty(8), np.empty(pk.N_SCALARS)
+        q, scal, frames = np.empty(8), np.empty(pk.N_SCALARS), np.empty((2, 4, 4))
         arg = jit.array_arg
         code = pk.tracked_prior_kernel(
             self.X, arg(det.normalized), arg(det.vertex_cov), arg(det.residuals),
             self._pinhole.K, self._pinhole.D, self._front_arr, self._front_dot_centre,
-            self.sel.front_only, arg(prior), self._prior_info, self.sel.max_chi2,
-            self.sel.min_branch_ratio, LINEAR_STEP_M**2, LINEAR_STEP_RAD**2,
-            cands, T, cov, q, scal,
+            self.sel.front_only, self._rig, arg(T_base_tcp), self._prior_info,
+            self.sel.max_chi2, self.sel.min_branch_ratio, LINEAR_STEP_M**2,
+            LINEAR_STEP_RAD**2, cands, T, cov, q, scal, frames,
         )  # fmt: skip
         self.common_frames[code] += 1
         if code != pk.DONE:
-            return False
+            return frames[0]
         n, k0, ratio, chi2, s_ref, sigma_p, sigma_r, rms = scal.tolist()
         res.all_candidates = [cands[k] for k in range(int(n))]
         res.chosen_index = int(k0)
         res.selected_by = "prior"
-        if self.T_base_cam is not None:
-            res.T_base_tool = self.T_base_cam @ T
+        res.T_base_tool = frames[1]
         self._remember(t_ns, T, cov)
         res.T_cam_tool, res.covariance = T, cov
-        qual = singularity.quality_of(q)
         res.quality = {
-            **qual.as_dict(),
+            **singularity.quality_dict(q),
             "cylinder_distance_reference": s_ref,
             "reprojection_rms_px": rms,
             "detector_score": det.score,
@@ -413,12 +431,12 @@ class Pipeline:
             "branch_ratio": None if n == 1 else ratio,
             "chi2_reference": chi2,
         }
-        why = self._degraded_by(qual, s_ref, det, sigma_p, sigma_r, True)
+        why = self._uncertain_by(det, sigma_p, sigma_r)  # fused: only the covariance judges
         if why is not None:
             res.quality["reason"] = why
         res.quality["saturated"] = det.saturated
         res.status = Status.OK if why is None else Status.DEGRADED
-        return True
+        return None
 
     def _degraded_by(
         self,
@@ -438,6 +456,11 @@ class Pipeline:
                 return "near_singular"  # near the danger cylinder (seed 002)
             if q.gap_rotation < sel.min_gap_rotation:
                 return "close_solutions"  # another P3P solution nearly the same
+        return self._uncertain_by(det, sigma_p, sigma_r)
+
+    def _uncertain_by(self, det: Detection, sigma_p: float, sigma_r: float) -> str | None:
+        """What :meth:`_degraded_by` asks of every pose, fused or not."""
+        sel = self.sel
         if sigma_p > sel.max_sigma_position_m or sigma_r > sel.max_sigma_rotation_rad:
             return "uncertain"
         if det.score < sel.min_score:

@@ -45,6 +45,27 @@ N_SCALARS = 8
 
 
 @jit.kernel
+def compose_into(A: F64, B: F64, out: F64) -> None:
+    """out (4, 4) = A B, each entry summed over k in order: the pipeline's product of
+    poses on the kernel path, so that the common frame and the general one agree to
+    the bit (NumPy's matmul may sum otherwise)."""
+    for a in range(4):
+        for b in range(4):
+            out[a, b] = (
+                A[a, 0] * B[0, b] + A[a, 1] * B[1, b] + A[a, 2] * B[2, b] + A[a, 3] * B[3, b]
+            )
+
+
+@jit.kernel
+def map_prior(rig: F64, T_base_tcp: F64, out: F64) -> None:
+    """out (4, 4) = T_cam_base T_base_tcp T_tcp_tool, the prior T_cam_tool of a TCP
+    report T_base_tcp (4, 4), rig (3, 4, 4) holding T_cam_base, T_tcp_tool, T_base_cam."""
+    tmp = np.empty((4, 4))
+    compose_into(rig[0], T_base_tcp, tmp)
+    compose_into(tmp, rig[1], out)
+
+
+@jit.kernel
 def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
     X: F64,
     m: F64,
@@ -55,7 +76,8 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
     front: F64,
     front_dot_centre: float,
     front_only: bool,
-    prior_T: F64,
+    rig: F64,
+    T_base_tcp: F64,
     prior_info: F64,
     max_chi2: float,
     min_ratio: float,
@@ -66,6 +88,7 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
     cov: F64,
     quality: F64,
     scal: F64,
+    frames: F64,
 ) -> int:
     """The pose of a tracked frame with the robot prior fused.
 
@@ -73,16 +96,21 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
     coordinates and vertex_cov (3, 2, 2) their covariance (undistorted px²), in the
     tracked labels; residuals (3,) the edge fits' RMS (px); K (3, 3), D (5,) the pinhole
     the covariances are in; front (3,), front_dot_centre, front_only the printed face's
-    test; prior_T (4, 4) the prior T_cam_tool, prior_info (6, 6) its information;
-    max_chi2, min_ratio the selection's gates; max_step_m2, max_step_rad2 the squared
-    bounds of a linear MAP step (m², rad²).
+    test; rig (3, 4, 4) T_cam_base, T_tcp_tool, T_base_cam and T_base_tcp (4, 4) the
+    robot's report, which :func:`map_prior` turns into the prior T_cam_tool; prior_info
+    (6, 6) its information; max_chi2, min_ratio the selection's gates; max_step_m2,
+    max_step_rad2 the squared bounds of a linear MAP step (m², rad²).
 
-    Written: cands (4, 4, 4) the front-facing P3P poses T_cam_tool (the first
-    ``scal[N_CANDIDATES]``); T_out (4, 4) the MAP pose; cov (6, 6) its covariance
-    (posterior convention); quality (8,) ``singularity`` record (as ``analyze_into``);
-    scal (8,) the scalars at :data:`N_CANDIDATES` … :data:`RMS` (ratio NaN with one
-    candidate). Returns :data:`DONE`, or the code of why not (outputs then partial).
+    Written: frames (2, 4, 4): the prior T_cam_tool, always (the general path takes it
+    when the kernel declines), and the MAP pose in the base frame; cands (4, 4, 4) the
+    front-facing P3P poses T_cam_tool (the first ``scal[N_CANDIDATES]``); T_out (4, 4)
+    the MAP pose; cov (6, 6) its covariance (posterior convention); quality (8,)
+    ``singularity`` record (as ``analyze_into``); scal (8,) the scalars at
+    :data:`N_CANDIDATES` … :data:`RMS` (ratio NaN with one candidate). Returns
+    :data:`DONE`, or the code of why not (outputs then partial).
     """
+    prior_T = frames[0]
+    map_prior(rig, T_base_tcp, prior_T)
     R = np.zeros((_s.MAX_SOLUTIONS, 3, 3))
     t = np.zeros((_s.MAX_SOLUTIONS, 3))
     f0, f1, f2 = front[0], front[1], front[2]
@@ -139,6 +167,7 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
     ):
         return LONG_STEP
     pj.perturb_kernel(T[k0], s, T_out)
+    compose_into(rig[2], T_out, frames[1])
     H = np.empty((6, 6))
     if pj.posterior_cov_kernel(X, W[0], K, D, T_out, prior_T, prior_info, H, cov) != 0:
         return NUMERIC
@@ -238,10 +267,13 @@ def warm_up() -> None:
     P = X @ T[:3, :3].T + T[:3, 3]
     m = np.ascontiguousarray(P[:, :2] / P[:, 2:])
     C = np.ascontiguousarray(np.broadcast_to(np.eye(2) * 0.01, (3, 2, 2)))
+    rig = np.ascontiguousarray(np.broadcast_to(np.eye(4), (3, 4, 4)))
     rigid_ok(T, 1e-9, 1e-5, 1e3)
     published_cov_kernel(np.eye(6), np.eye(3), True, np.empty((6, 6)))
+    compose_into(T, T, np.empty((4, 4)))
+    map_prior(rig, T, np.empty((4, 4)))
     tracked_prior_kernel(
-        X, m, C, np.full(3, 0.1), K, D, np.array([0.0, 0.0, -1.0]), 0.0, True, T,
+        X, m, C, np.full(3, 0.1), K, D, np.array([0.0, 0.0, -1.0]), 0.0, True, rig, T,
         np.eye(6) * 1e4, 30.0, 100.0, 1e-6, 1e-5, np.empty((4, 4, 4)), np.empty((4, 4)),
-        np.empty((6, 6)), np.empty(8), np.empty(N_SCALARS),
+        np.empty((6, 6)), np.empty(8), np.empty(N_SCALARS), np.empty((2, 4, 4)),
     )  # fmt: skip

@@ -305,6 +305,14 @@ def _analyze_kernel(X: ArrayLike, T: F64, others: F64) -> PoseQuality:
     return quality_of(out)
 
 
+def quality_dict(out: F64) -> dict[str, float | int | None]:
+    """``quality_of(out).as_dict()`` without the record (the common frame's path)."""
+    values = out.tolist()
+    d = {k: v if math.isfinite(v) else None for k, v in zip(_FIELDS[:-1], values[:-1], strict=True)}
+    d["n_solutions"] = int(values[-1])
+    return d
+
+
 def quality_of(out: F64) -> PoseQuality:
     """The PoseQuality of a kernel's out (8,) (``singularity_jit.analyze_into``'s order)."""
     s, cond, min_sv, kappa, shape, gap_r, gap_t, n = out.tolist()

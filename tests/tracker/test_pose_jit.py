@@ -35,7 +35,8 @@ def _gate_open(monkeypatch):
     """The pipeline takes the kernel only when numba runs: without it, open the gate so
     the kernel's Python body is what runs (the other modules keep their NumPy path)."""
     if not jit.enabled():
-        monkeypatch.setattr(pl_mod, "jit", type("J", (), {"enabled": staticmethod(lambda: True)}))
+        gate = {"enabled": staticmethod(lambda: True), "array_arg": staticmethod(jit.array_arg)}
+        monkeypatch.setattr(pl_mod, "jit", type("J", (), gate))
 
 
 def _frames(n: int, seed: int, max_tilt_deg: float = 60.0):
@@ -58,6 +59,14 @@ def _pair() -> tuple[Pipeline, Pipeline]:
     return a, b
 
 
+def _equal(x, y) -> bool:
+    """Bit for bit with numba. Without it the kernel's Python body meets the general
+    path's NumPy calls, which round otherwise: then to 1e-9 relative."""
+    if jit.enabled():
+        return np.array_equal(x, y)
+    return np.allclose(x, y, rtol=1e-9, atol=1e-9 * np.abs(x).max())
+
+
 def _same(a, b, where: str) -> None:
     assert a.status == b.status, where
     assert a.chosen_index == b.chosen_index and a.selected_by == b.selected_by, where
@@ -65,11 +74,18 @@ def _same(a, b, where: str) -> None:
         x, y = getattr(a, name), getattr(b, name)
         assert (x is None) == (y is None), (where, name)
         if x is not None:
-            assert np.array_equal(x, y), (where, name, np.abs(x - y).max())
+            assert _equal(x, y), (where, name, np.abs(x - y).max())
     assert len(a.all_candidates) == len(b.all_candidates), where
     for x, y in zip(a.all_candidates, b.all_candidates, strict=True):
-        assert np.array_equal(x, y), where
-    assert a.quality == b.quality, where
+        assert _equal(x, y), where
+    qa, qb = a.quality, b.quality
+    assert qa.keys() == qb.keys(), where
+    for k, x in qa.items():
+        y = qb[k]
+        if isinstance(x, float) and isinstance(y, float):
+            assert _equal(np.array(x), np.array(y)), (where, k, x, y)
+        else:
+            assert x == y, (where, k, x, y)
 
 
 def _run(imgs, priors, a: Pipeline, b: Pipeline) -> None:
@@ -141,8 +157,9 @@ def test_rigid_ok_says_yes_exactly_when_rigid_problem_does():
         elif kind == 6:
             T[:3, :3] *= 1e200  # an overflow in the products
         cases.append(T)
-    answers = [(bool(pk.rigid_ok(T, LAST_ROW_TOL, ROTATION_TOL, MAX_TRANSLATION_M)),
-                rigid_problem(T) is None) for T in cases]  # fmt: skip
+    with np.errstate(over="ignore", invalid="ignore"):  # the Python body's, without numba
+        answers = [(bool(pk.rigid_ok(T, LAST_ROW_TOL, ROTATION_TOL, MAX_TRANSLATION_M)),
+                    rigid_problem(T) is None) for T in cases]  # fmt: skip
     assert all(x == y for x, y in answers)
     assert 0 < sum(y for _, y in answers) < len(answers)  # both answers occur
 
@@ -203,8 +220,11 @@ def test_the_frame_path_calls_only_what_warm_up_compiled():
     if not jit.enabled():
         assert took == {}
         return
-    kernels = (pk.tracked_prior_kernel, pk.rigid_ok, pk.published_cov_kernel)
-    assert [len(k.signatures) for k in kernels] == [1, 1, 1]
+    kernels = (
+        pk.tracked_prior_kernel, pk.rigid_ok, pk.published_cov_kernel, pk.map_prior,
+        pk.compose_into,
+    )  # fmt: skip
+    assert [len(k.signatures) for k in kernels] == [1] * len(kernels)
     imgs, priors = _frames(6, 9)
     X = np.array(rd.TOOL_TRIANGLE, dtype=np.float64)
     X.setflags(write=False)
@@ -216,4 +236,4 @@ def test_the_frame_path_calls_only_what_warm_up_compiled():
         res = pl.process(img, i * 16_666_667, i, prior)
         schema.encode(schema.pose_message(res, "cam", i))
     assert pl.common_frames[pk.DONE] >= 4
-    assert [len(k.signatures) for k in kernels] == [1, 1, 1]  # no compile in the run
+    assert [len(k.signatures) for k in kernels] == [1] * len(kernels)  # no compile in the run
