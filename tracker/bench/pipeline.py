@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from tracker import jit
 from tracker.app.config import load
 from tracker.app.rendering import render_recording
 from tracker.sim import scenes
@@ -110,6 +111,9 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         progress.stage(f"rendering {n} frames")
         rec = Path(tmp) / "rec"
         render_recording(rec, scenes.RenderOptions(frames=n, fps=fps, seed=5))
+        # Compiled now, not in the daemon's start while the subscriber's clock runs: a
+        # cold cache compiles for a minute or more.
+        jit.warm_up()
         progress.stage("starting the daemon and the subscriber")
         port = _free_port()
         cfg_path = Path(tmp) / "bench.toml"
