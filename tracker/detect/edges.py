@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -155,15 +155,6 @@ class EdgeFit:
     #: Standard deviation (3,) of each line's angle from the fitted change of the light
     #: along it (rad; 0 where none was fitted).
     tilt_sd: F64 | None = None
-
-    def reordered(self, order: Sequence[int]) -> EdgeFit:
-        """The same fit with edge i taken from edge order[i]."""
-        per_edge = {
-            f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[order]
-            for f in fields(self)
-            if f.name != "direction"
-        }
-        return EdgeFit(**per_edge, direction=self.direction)
 
 
 class Refined(NamedTuple):

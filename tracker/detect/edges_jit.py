@@ -1,5 +1,6 @@
 """The tracked edge pass compiled (numba, :mod:`tracker.jit`): TriangleDetector's edge
-passes, the lines' intersection, the settle test and the corner check in one call.
+passes, the lines' intersection, the settle test, the corner check and the acceptance
+tests with the score in one call.
 
 The same steps as :meth:`TriangleDetector._passes <tracker.detect.detector.TriangleDetector>`
 with :func:`tracker.detect.edges.fit_edges` and :func:`~tracker.detect.edges.corners_ok`

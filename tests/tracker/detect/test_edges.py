@@ -63,14 +63,11 @@ def test_no_lines_when_the_windows_leave_the_image_or_miss_the_edges():
     assert fit_edges(img, *start(far), CONFIG, SCORE) is Reason.EDGE_MISSING
 
 
-def test_edge_fit_reorders_every_field_together():
+def test_edge_fit_is_frozen():
     img, true = frame()
     _, fit = fit_edges(img, *start(true), CONFIG, SCORE)
-    moved = fit.reordered([2, 0, 1])
-    assert np.array_equal(moved.rms, fit.rms[[2, 0, 1]])
-    assert np.array_equal(moved.plate, fit.plate[[2, 0, 1]])
     with pytest.raises(AttributeError):
-        fit.rms = fit.width  # frozen
+        fit.rms = fit.width
 
 
 def test_a_cut_corner_is_seen():
