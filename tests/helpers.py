@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.bench.ports import free_port  # noqa: F401 (the tests' import of it)
+
 REPO = Path(__file__).resolve().parents[1]
 #: Controller versions of the two UR families the simulator speaks.
 CB3, ESERIES = "3.15.7", "5.11.1"
@@ -38,37 +40,6 @@ def wait_until(pred, timeout: float = 2.0, step: float = 0.01) -> bool:
             return True
         time.sleep(step)
     return bool(pred())
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 nobody listens on right now, never the same twice in a
-    session, and below the kernel's ephemeral range: a port the kernel handed out (bind
-    to port 0) can be taken as the source port of any outgoing connection before the
-    test's server binds it (seen: a daemon's listen refused, exit 2, in a full run)."""
-    lo = _ephemeral_low()
-    for _ in range(1000):
-        port = _PORTS.randrange(10_000, lo)
-        if port in _GIVEN:
-            continue
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        _GIVEN.add(port)
-        return port
-    raise RuntimeError(f"no free port in 10000–{lo}")
-
-
-_PORTS = random.Random()  # its own: tests that seed the global one must not repeat ports
-_GIVEN: set[int] = set()
-
-
-def _ephemeral_low() -> int:
-    try:
-        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        return 32768  # Linux's default
 
 
 class URSim:

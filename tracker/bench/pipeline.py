@@ -15,7 +15,6 @@ floor that Zenoh and the two Python processes set on this machine.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,7 @@ import zenoh
 from tracker import jit
 from tracker.app.config import load
 from tracker.app.rendering import render_recording
+from tracker.bench.ports import free_port
 from tracker.sim import scenes
 
 _SUBSCRIBER = textwrap.dedent(
@@ -54,12 +54,6 @@ _SUBSCRIBER = textwrap.dedent(
         print(json.dumps([m["seq"], m["t_capture_ns"], m["t_publish_ns"], t, "floor" in m]))
     """
 )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _row(name: str, v: np.ndarray, digits: int) -> str:
@@ -115,7 +109,7 @@ def main(fps: float = 200.0, seconds: float = 3.0) -> str:
         # cold cache compiles for a minute or more.
         jit.warm_up()
         progress.stage("starting the daemon and the subscriber")
-        port = _free_port()
+        port = free_port()
         cfg_path = Path(tmp) / "bench.toml"
         cfg_path.write_text(
             f'[camera]\nname = "bench"\ndriver = "replay"\n[camera.replay]\npath = "{rec}"\n'

@@ -13,25 +13,18 @@ settle within 0.5 mm / 0.2°, and where the tool truly ended.
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 
 from tracker.app import closed_loop
 from tracker.app.demo import Dashboard, demo_config, start_simulator, stop_simulator
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tracker.bench.ports import free_port
 
 
 def one_run(host: str = "127.0.0.1") -> dict:
     """One closed-loop run against a fresh simulator on ``host``: its result dict."""
     from dataclasses import replace
 
-    cfg = demo_config(None, host, _free_port())
+    cfg = demo_config(None, host, free_port())
     cfg = replace(cfg, view=replace(cfg.view, enabled=False))
     sim = start_simulator(host)
     try:
@@ -51,7 +44,7 @@ def stream_only(host: str = "127.0.0.1", fps: float = 30.0, timeout_s: float = 2
     from tracker.app.servo import streaming
     from tracker.servo.command import Measurement
 
-    cfg = demo_config(None, host, _free_port())
+    cfg = demo_config(None, host, free_port())
     T_tcp_tool = np.asarray(cfg.T_tcp_tool)
     sim = start_simulator(host)
     stop = threading.Event()

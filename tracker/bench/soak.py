@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,6 +25,7 @@ import time
 from pathlib import Path
 
 from tracker.app.rendering import render_recording
+from tracker.bench.ports import free_port
 from tracker.client import TrackerClient, TrackerUnavailable
 from tracker.sim import scenes
 
@@ -33,12 +33,6 @@ from tracker.sim import scenes
 _FRAMES = 60
 #: RSS samples before this are the warm-up (imports, preload, JIT-free but lazy caches).
 WARMUP_S = 60.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_kb(pid: int) -> int:
@@ -95,7 +89,7 @@ def main(fps: float = 200.0, seconds: float = 600.0, interval: float = 30.0) -> 
             progress.note = "rendering"
             rec = tmpd / "rec"
             render_recording(rec, scenes.RenderOptions(frames=_FRAMES, fps=60.0, seed=9))
-            port = _free_port()
+            port = free_port()
             cfg = tmpd / "soak.toml"
             cfg.write_text(
                 f'[camera]\nname = "soak"\ndriver = "replay"\n[camera.replay]\npath = "{rec}"\n'
