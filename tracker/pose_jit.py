@@ -191,15 +191,30 @@ def tracked_prior_kernel(  # noqa: C901 (the common frame, in one piece)
 
 
 @jit.kernel
-def published_cov_kernel(C: F64, R: F64, rotate: bool, out: F64) -> int:
-    """out (6, 6) = the published covariance of C (6, 6): turned by blockdiag(R, R) (R
-    (3, 3)) when ``rotate``, made exactly symmetric; 0, or 1 if C is not finite, 2 if
-    out is not positive definite (``schema._published_covariance``'s tests)."""
+def _camera_in_base(T_base_tool: F64, T_cam_tool: F64, R: F64) -> None:
+    """R (3, 3) = R_base_tool R_cam_toolᵀ, the camera's rotation in the base frame."""
+    for a in range(3):
+        for b in range(3):
+            R[a, b] = (
+                T_base_tool[a, 0] * T_cam_tool[b, 0]
+                + T_base_tool[a, 1] * T_cam_tool[b, 1]
+                + T_base_tool[a, 2] * T_cam_tool[b, 2]
+            )
+
+
+@jit.kernel
+def published_cov_kernel(C: F64, T_base_tool: F64, T_cam_tool: F64, rotate: bool, out: F64) -> int:
+    """out (6, 6) = the published covariance of C (6, 6): turned by blockdiag(R, R),
+    R = R_base_tool R_cam_toolᵀ (the camera's rotation in the base frame, from the two
+    (4, 4) poses) when ``rotate``, made exactly symmetric; 0, or 1 if C is not finite, 2
+    if out is not positive definite (``schema._published_covariance``'s tests)."""
     for a in range(6):
         for b in range(6):
             if not math.isfinite(C[a, b]):
                 return 1
     if rotate:
+        R = np.empty((3, 3))
+        _camera_in_base(T_base_tool, T_cam_tool, R)
         tmp = np.empty((6, 6))
         for bi in range(2):  # tmp = B C: each 3-row block of C turned by R
             for a in range(3):
@@ -269,7 +284,7 @@ def warm_up() -> None:
     C = np.ascontiguousarray(np.broadcast_to(np.eye(2) * 0.01, (3, 2, 2)))
     rig = np.ascontiguousarray(np.broadcast_to(np.eye(4), (3, 4, 4)))
     rigid_ok(T, 1e-9, 1e-5, 1e3)
-    published_cov_kernel(np.eye(6), np.eye(3), True, np.empty((6, 6)))
+    published_cov_kernel(np.eye(6), T, T, True, np.empty((6, 6)))
     compose_into(T, T, np.empty((4, 4)))
     map_prior(rig, T, np.empty((4, 4)))
     tracked_prior_kernel(

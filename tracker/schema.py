@@ -146,14 +146,11 @@ def _published_covariance(result: PoseResult, frame: str | None) -> list[float] 
         # One kernel for the finite test, the turn, the symmetry and the definiteness
         # test (measured 9 µs against the NumPy calls' 24); its Cholesky also refuses a pivot
         # lost to rounding (below 1e-14 of its diagonal), NumPy's only a non-positive one.
-        from tracker import pose_jit
-
-        R = np.eye(3)
-        if frame == "base":
-            R = np.asarray(result.T_base_tool)[:3, :3] @ np.asarray(result.T_cam_tool)[:3, :3].T
+        base = frame == "base"
+        T_cam = jit.array_arg(result.T_cam_tool)
+        T_base = jit.array_arg(result.T_base_tool) if base else T_cam
         out = np.empty((6, 6))
-        C, R = jit.array_arg(cov), jit.array_arg(R)
-        if pose_jit.published_cov_kernel(C, R, frame == "base", out):
+        if _pose_kernels().published_cov_kernel(jit.array_arg(cov), T_base, T_cam, base, out):
             return None
         return out.ravel().tolist()
     if not np.all(np.isfinite(cov)):
@@ -517,3 +514,17 @@ def robot_pose_from_message(msg: Any) -> tuple[float, np.ndarray]:
     if problem is not None:
         raise ValueError(f"T_base_tcp: {problem}")
     return float(t_s), np.array(msg["T_base_tcp"], dtype=np.float64)
+
+
+_pose_jit = None
+
+
+def _pose_kernels():
+    """:mod:`tracker.pose_jit`, imported at the first message that needs it (it imports
+    numba, which a process on the NumPy path never needs)."""
+    global _pose_jit
+    if _pose_jit is None:
+        from tracker import pose_jit
+
+        _pose_jit = pose_jit
+    return _pose_jit

@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 from tracker import jit
 
 
@@ -163,3 +165,31 @@ def test_stale_kernel_caches_are_pruned_and_the_one_in_use_kept(tmp_path):
     assert jit.prune_caches(live) == [old]
     assert live.is_dir() and recent.is_dir() and other.is_dir() and not old.exists()
     assert live.stat().st_mtime > time.time() - 60  # marked as used now
+
+
+#: The tests that hold each kernel to its NumPy reference.
+PAIR_TESTS = (
+    "tests/tracker/test_p3p_jit.py",
+    "tests/tracker/test_posterior_jit.py",
+    "tests/tracker/test_singularity_jit.py",
+    "tests/tracker/test_pose_jit.py",
+    "tests/tracker/detect/test_edges_jit.py",
+    "tests/tracker/detect/test_acquire_jit.py",
+)
+
+
+@pytest.mark.timeout(900)
+def test_the_kernels_python_bodies_pass_their_pair_tests_without_numba():
+    """Where numba has no wheel the kernels are plain Python, and the pair tests run
+    their bodies against the NumPy path: they must hold there too. (One had rotted
+    unseen: nothing ran them without numba.)"""
+    import os
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "TRACKER_JIT": "0"}
+    cmd = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *PAIR_TESTS]
+    p = subprocess.run(cmd, cwd=repo, env=env, capture_output=True, text=True, timeout=880)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
+    assert re.search(r"\d+ passed", p.stdout) and "skipped" not in p.stdout, p.stdout[-500:]
