@@ -17,7 +17,10 @@ image by ``minMarkerLengthRatioOriginalImg`` (left at 0 it does not, and costs w
 plain ArUco costs). The ratio is the largest of :data:`ARUCO3_RATIOS` (the most
 downscaling, the fastest) that still finds the marker in every frame of the set, and
 is printed. "paced" rows take the frames 5 ms apart, as the daemon gets them (caches
-and branch predictors cold again): back to back flatters every detector.
+and branch predictors cold again): back to back flatters every detector. The "warmed"
+row is paced too, but a second pipeline processes the previous frame
+:data:`WARM_AHEAD_S` before each one: what a daemon that warms its caches ahead of an
+expected frame would see, for twice the CPU (the daemon does not do this).
 Errors are against the exact projections of the vertices/corners, after matching
 labels (cyclically); "labels%" says how often the detector's own labels were the right
 ones — ArUco's code fixes its corners, a plain triangle's outline can't.
@@ -79,6 +82,8 @@ def _radial(truth: np.ndarray, err: np.ndarray) -> np.ndarray:
 ARUCO3_RATIOS = (0.2, 0.15, 0.12, 0.1, 0.08, 0.07, 0.06, 0.05, 0.04, 0.03, 0.02, 0.01)
 #: The paced rows' frame interval (s).
 PACE_S = 0.005
+#: How long before each frame the "warmed" row's second pipeline starts the previous one.
+WARM_AHEAD_S = 0.0003
 
 
 def _aruco_detector(ratio: float | None) -> cv2.aruco.ArucoDetector:
@@ -110,6 +115,25 @@ def _paced(paced: bool) -> Callable[[], None]:
 
     def wait() -> None:
         nxt[0] += PACE_S
+        while (d := nxt[0] - time.perf_counter()) > 0:
+            time.sleep(d)
+
+    return wait
+
+
+def _warmed(warm: Pipeline, frames: list[np.ndarray], reports: np.ndarray) -> Callable[[], None]:
+    """The paced wait, with the previous frame put through ``warm`` (another pipeline:
+    the timed one's state is untouched) :data:`WARM_AHEAD_S` before each slot."""
+    nxt, k = [time.perf_counter()], [0]
+
+    def wait() -> None:
+        nxt[0] += PACE_S
+        while (d := nxt[0] - WARM_AHEAD_S - time.perf_counter()) > 0:
+            time.sleep(d)
+        if k[0] > 0:
+            i = k[0] - 1
+            warm.process(frames[i], i * FRAME_NS, i, reports[i])
+        k[0] += 1
         while (d := nxt[0] - time.perf_counter()) > 0:
             time.sleep(d)
 
@@ -176,12 +200,20 @@ def run_resolution(
     reports = rig.report(T)
 
     def with_pose(
-        name: str, paced: bool = False, numpy: bool = False, general: bool = False
+        name: str,
+        paced: bool = False,
+        numpy: bool = False,
+        general: bool = False,
+        warmed: bool = False,
     ) -> Result:
-        with jit.numpy_path() if numpy else contextlib.nullcontext():
-            times, poses = posed_times_ms(
-                cam, tri, rig, reports, _paced(paced), common_kernel=not general
+        wait = _paced(paced)
+        if warmed:
+            warm = Pipeline(
+                cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool
             )
+            wait = _warmed(warm, tri, reports)
+        with jit.numpy_path() if numpy else contextlib.nullcontext():
+            times, poses = posed_times_ms(cam, tri, rig, reports, wait, common_kernel=not general)
         errs, rad = [], []
         labels = 0
         for r, truth in zip(poses, t_tri, strict=True):
@@ -220,6 +252,7 @@ def run_resolution(
         (TRACKED_NUMPY, lambda: ours(TRACKED_NUMPY, True, numpy=True)),
         (POSE, lambda: with_pose(POSE)),
         (POSE_PACED, lambda: with_pose(POSE_PACED, paced=True)),
+        (POSE_WARMED, lambda: with_pose(POSE_WARMED, warmed=True)),
         (POSE_GENERAL, lambda: with_pose(POSE_GENERAL, general=True)),
         (POSE_GENERAL_PACED, lambda: with_pose(POSE_GENERAL_PACED, paced=True, general=True)),
         (POSE_NUMPY, lambda: with_pose(POSE_NUMPY, numpy=True)),
@@ -305,6 +338,7 @@ TRACKED, TRACKED_PACED, TRACKED_NUMPY = (
 POSE, POSE_PACED, POSE_NUMPY = (
     "tracked + pose", "tracked + pose, paced", "tracked + pose, NumPy"
 )  # fmt: skip
+POSE_WARMED = "tracked + pose, paced, warmed"
 #: The same without the common-frame kernel (tracker.pose_jit): the pipeline's general path.
 POSE_GENERAL, POSE_GENERAL_PACED = "tracked + pose, general", "tracked + pose, general, paced"
 FULL = "triangle, full-frame"
@@ -312,8 +346,8 @@ FULL = "triangle, full-frame"
 FRAME_NS = 16_666_667
 ARUCO3, ARUCO3_PACED = "ArUco3, downscaling", "ArUco3, downscaling, paced"
 
-#: Progress stages: per resolution, rendering, the ratio and twelve rows; then the rounds.
-STAGES = 2 * 14 + 1
+#: Progress stages: per resolution, rendering, the ratio and thirteen rows; then the rounds.
+STAGES = 2 * 15 + 1
 
 
 def main(n: int = 200) -> str:
