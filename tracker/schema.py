@@ -179,7 +179,11 @@ def status_header(camera: str, run_id: str, t_ns: int, time_unix_ns: int) -> dic
 
 def encode(msg: dict) -> bytes:
     """Compact JSON bytes (NaN and infinity refused: JSON has none)."""
-    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODER.encode(msg).encode()
+
+
+# One encoder for every message: json.dumps with these options builds one per call.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 #: Largest payload a receiver parses (bytes); a pose message is about 1–3 kB.
