@@ -44,6 +44,19 @@ KERNEL_MODULES: tuple[str, ...] = (
 _state: dict[str, Any] = {}
 
 
+def lazy_module(name: str) -> Callable[[], Any]:
+    """A function returning the module ``name``, imported at its first call: a caller's
+    kernel module imports numba, which a process on the NumPy path never needs."""
+    module: list[Any] = []
+
+    def get() -> Any:
+        if not module:
+            module.append(importlib.import_module(name))
+        return module[0]
+
+    return get
+
+
 def _numba():
     """The numba module, or None (not installed, refused to import, or turned off)."""
     if "numba" not in _state:

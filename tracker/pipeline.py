@@ -758,18 +758,8 @@ def _mahalanobis2(T: F64, T_ref: F64, cov: F64) -> float:
     return float(d @ np.linalg.solve(cov, d))
 
 
-_pose_jit = None
-
-
-def _pose_kernels():
-    """:mod:`tracker.pose_jit`, imported at the first frame that runs it (it imports
-    numba, which a process on the NumPy path never needs)."""
-    global _pose_jit
-    if _pose_jit is None:
-        from tracker import pose_jit
-
-        _pose_jit = pose_jit
-    return _pose_jit
+#: :mod:`tracker.pose_jit`, imported at the first frame that runs it.
+_pose_kernels = jit.lazy_module("tracker.pose_jit")
 
 
 def _rms(values: list[float]) -> float:

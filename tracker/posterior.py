@@ -651,15 +651,5 @@ def _largest_eigenvalue(A: list) -> float:
     return q + 2.0 * p * math.cos(phi)
 
 
-_posterior_jit = None
-
-
-def _kernels():
-    """:mod:`tracker.posterior_jit`, imported at the first call that runs a kernel (it
-    imports numba, which a process on the NumPy path never needs)."""
-    global _posterior_jit
-    if _posterior_jit is None:
-        from tracker import posterior_jit
-
-        _posterior_jit = posterior_jit
-    return _posterior_jit
+#: :mod:`tracker.posterior_jit`, imported at the first call that runs a kernel.
+_kernels = jit.lazy_module("tracker.posterior_jit")

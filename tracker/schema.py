@@ -520,15 +520,5 @@ def robot_pose_from_message(msg: Any) -> tuple[float, np.ndarray]:
     return float(t_s), np.array(msg["T_base_tcp"], dtype=np.float64)
 
 
-_pose_jit = None
-
-
-def _pose_kernels():
-    """:mod:`tracker.pose_jit`, imported at the first message that needs it (it imports
-    numba, which a process on the NumPy path never needs)."""
-    global _pose_jit
-    if _pose_jit is None:
-        from tracker import pose_jit
-
-        _pose_jit = pose_jit
-    return _pose_jit
+#: :mod:`tracker.pose_jit`, imported at the first message that needs it.
+_pose_kernels = jit.lazy_module("tracker.pose_jit")

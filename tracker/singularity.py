@@ -319,15 +319,5 @@ def quality_of(out: F64) -> PoseQuality:
     return PoseQuality(s, cond, min_sv, kappa, shape, gap_r, gap_t, int(n))
 
 
-_singularity_jit = None
-
-
-def _kernels():
-    """:mod:`tracker.singularity_jit`, imported at the first call that runs a kernel (it
-    imports numba, which a process on the NumPy path never needs)."""
-    global _singularity_jit
-    if _singularity_jit is None:
-        from tracker import singularity_jit
-
-        _singularity_jit = singularity_jit
-    return _singularity_jit
+#: :mod:`tracker.singularity_jit`, imported at the first call that runs a kernel.
+_kernels = jit.lazy_module("tracker.singularity_jit")

@@ -107,37 +107,41 @@ def aruco3_ratio(frames: list[np.ndarray]) -> float:
     return ARUCO3_RATIOS[-1]
 
 
-def _paced(paced: bool) -> Callable[[], None]:
-    """A wait before each frame: until the next PACE_S slot when ``paced``, else none."""
+def _paced(paced: bool, ahead: Callable[[], None] | None = None) -> Callable[[], None]:
+    """A wait before each frame: until the next PACE_S slot when ``paced``, else none;
+    ``ahead`` runs :data:`WARM_AHEAD_S` before each slot."""
     if not paced:
         return lambda: None
     nxt = [time.perf_counter()]
 
+    def until(t: float) -> None:
+        while (d := t - time.perf_counter()) > 0:
+            time.sleep(d)
+
     def wait() -> None:
         nxt[0] += PACE_S
-        while (d := nxt[0] - time.perf_counter()) > 0:
-            time.sleep(d)
+        if ahead is not None:
+            until(nxt[0] - WARM_AHEAD_S)
+            ahead()
+        until(nxt[0])
 
     return wait
 
 
-def _warmed(warm: Pipeline, frames: list[np.ndarray], reports: np.ndarray) -> Callable[[], None]:
-    """The paced wait, with the previous frame put through ``warm`` (another pipeline:
-    the timed one's state is untouched) :data:`WARM_AHEAD_S` before each slot."""
-    nxt, k = [time.perf_counter()], [0]
+def _warm_previous(
+    warm: Pipeline, frames: list[np.ndarray], reports: np.ndarray
+) -> Callable[[], None]:
+    """Before each frame, the previous one through ``warm`` (another pipeline: the timed
+    one's state is untouched)."""
+    k = [0]
 
-    def wait() -> None:
-        nxt[0] += PACE_S
-        while (d := nxt[0] - WARM_AHEAD_S - time.perf_counter()) > 0:
-            time.sleep(d)
+    def run() -> None:
         if k[0] > 0:
             i = k[0] - 1
             warm.process(frames[i], i * FRAME_NS, i, reports[i])
         k[0] += 1
-        while (d := nxt[0] - time.perf_counter()) > 0:
-            time.sleep(d)
 
-    return wait
+    return run
 
 
 def _no_stage(name: str) -> None:
@@ -211,7 +215,7 @@ def run_resolution(
             warm = Pipeline(
                 cam, rd.TOOL_TRIANGLE, T_base_cam=rig.T_base_cam, T_tcp_tool=rig.T_tcp_tool
             )
-            wait = _warmed(warm, tri, reports)
+            wait = _paced(True, _warm_previous(warm, tri, reports))
         with jit.numpy_path() if numpy else contextlib.nullcontext():
             times, poses = posed_times_ms(cam, tri, rig, reports, wait, common_kernel=not general)
         errs, rad = [], []

@@ -40,6 +40,8 @@ from tracker.detect.lines import Line, Point, lines_from_vertices, vertices_from
 from tracker.detect.reasons import Reason
 from tracker.detect.score import MarkScore
 
+#: The compiled edge pass, imported when first used (it imports numba).
+_edge_kernels = jit.lazy_module("tracker.detect.edges_jit")
 #: A usable image is at least this many smallest marks across, each way ...
 _MIN_IMAGE_OF_SIDE = 2
 #: ... and its coarse acquisition mask at least this many coarse pixels.
@@ -242,9 +244,7 @@ class TriangleDetector:
             if not (m <= x <= W - 1 - m and m <= y <= H - 1 - m):
                 return Reason.OUTSIDE  # partly outside the image (or about to be), or NaN
         if jit.enabled():  # the same passes and tests compiled, the covariance with them
-            from tracker.detect import edges_jit
-
-            refined = edges_jit.refine(img, v, cfg, self._score, self._ideal_map, self.camera)
+            refined = _edge_kernels().refine(img, v, cfg, self._score, self._ideal_map, self.camera)
         else:
             result = self._passes(img, v)
             if isinstance(result, Reason):

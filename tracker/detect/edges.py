@@ -353,11 +353,8 @@ def fit_edges(
     )
 
 
-def _kernels():
-    """The compiled edge pass (imported when first used: it imports numba)."""
-    from tracker.detect import edges_jit
-
-    return edges_jit
+#: The compiled edge pass, imported when first used.
+_kernels = jit.lazy_module("tracker.detect.edges_jit")
 
 
 def _pair_sum_crossing(
